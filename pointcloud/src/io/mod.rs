@@ -1,0 +1,8 @@
+//! File helpers shared by every reader and writer: atomic writes, whole-file reads, greyscale PNG.
+
+mod atomic;
+pub mod png;
+
+pub use atomic::{read_bytes, write_atomic};
+pub mod pcd;
+pub mod ply;
