@@ -1,1 +1,45 @@
-fn main() {}
+//! `heapscan`: 3-D perception of piles, from the command line.
+//!
+//! One subcommand per stage and per pipeline; `heapscan <command> --help` describes each. Long work shows a
+//! progress bar on stderr; results go to stdout as a table, or as JSON with `--json`.
+
+mod commands;
+mod progress;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// heapscan: 3-D perception of piles (food in bins, garbage heaps)
+#[derive(Parser)]
+#[command(name = "heapscan", version, about, long_about = None)]
+struct Cli {
+    /// Print results as JSON instead of a table.
+    #[arg(long, global = true)]
+    json: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Write synthetic scenes with exact ground truth (bin, rgbd, heap, shapes).
+    Fixtures(commands::fixtures::FixturesArgs),
+    /// Make one scene of each kind and run every pipeline on it end to end.
+    Demo(commands::demo::DemoArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match &cli.command {
+        Command::Fixtures(args) => commands::fixtures::run(args, cli.json),
+        Command::Demo(args) => commands::demo::run(args, cli.json),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,86 @@
+//! `heapscan demo`: every pipeline end to end on scenes it makes itself.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use clap::Args;
+use serde_json::json;
+
+use super::fixtures::{BinArgs, Common, HeapArgs, ShapesArgs, bin, heap, print_summary, shapes};
+
+/// Arguments of `heapscan demo`.
+#[derive(Args)]
+pub struct DemoArgs {
+    /// Folder for the demo's files (default: a temporary folder, removed afterwards).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Random seed of the scenes.
+    #[arg(long, default_value_t = 7)]
+    seed: u64,
+    /// Smaller images (320x240 depth, 800x600 photos, 4 views) for a run of a few seconds.
+    #[arg(long)]
+    quick: bool,
+}
+
+/// Runs `heapscan demo`.
+pub fn run(args: &DemoArgs, json_out: bool) -> Result<()> {
+    let tmp;
+    let root = match &args.out {
+        Some(p) => p.clone(),
+        None => {
+            tmp = tempfile::tempdir().context("creating a temporary folder")?;
+            tmp.path().to_path_buf()
+        }
+    };
+    let common = |name: &str| Common { out: root.join(name), seed: args.seed };
+    let bin_args = |name: &str| BinArgs {
+        common: common(name),
+        count: 1,
+        width: if args.quick { 320 } else { 640 },
+        height: if args.quick { 240 } else { 480 },
+        items_min: 2,
+        items_max: 30,
+        fill_holes: false,
+    };
+    let mut steps = Vec::new();
+    let t = Instant::now();
+    steps.push(("fixtures bin", bin(&bin_args("bin"), false)?, t.elapsed()));
+    let t = Instant::now();
+    steps.push(("fixtures rgbd", bin(&bin_args("rgbd"), true)?, t.elapsed()));
+    let t = Instant::now();
+    let heap_args = HeapArgs {
+        common: common("heap"),
+        width: if args.quick { 800 } else { 1600 },
+        height: if args.quick { 600 } else { 1200 },
+        views: if args.quick { 4 } else { 8 },
+        arc: 180.0,
+        no_marker: false,
+        gps_noise: 3.0,
+    };
+    steps.push(("fixtures heap", heap(&heap_args)?, t.elapsed()));
+    let t = Instant::now();
+    steps.push((
+        "fixtures shapes",
+        shapes(&ShapesArgs { common: common("shapes"), points: 20_000, noise: 0.002 })?,
+        t.elapsed(),
+    ));
+
+    if json_out {
+        let report: Vec<_> = steps
+            .iter()
+            .map(|(name, summary, dt)| json!({ "step": name, "seconds": dt.as_secs_f64(), "summary": summary }))
+            .collect();
+        println!("{}", serde_json::to_string_pretty(&json!({ "out": root, "steps": report }))?);
+    } else {
+        println!("heapscan demo in {}", root.display());
+        for (name, summary, dt) in &steps {
+            println!("\n== {name} ({:.1} s)", dt.as_secs_f64());
+            print_summary(summary, false);
+        }
+        if args.out.is_none() {
+            println!("\n(files removed; pass --out DIR to keep them)");
+        }
+    }
+    Ok(())
+}

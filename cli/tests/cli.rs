@@ -1,0 +1,92 @@
+//! The `heapscan` binary end to end: files, determinism, summaries and errors.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn heapscan(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_heapscan")).args(args).output().expect("run heapscan")
+}
+
+fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).expect("read dir") {
+            let p = e.expect("entry").path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.push((p.strip_prefix(dir).expect("prefix").display().to_string(), std::fs::read(&p).expect("read")));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn fixtures_write_the_documented_layout_identically_for_a_seed() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let cases: [(&str, &[&str], &[&str]); 4] = [
+        ("bin", &["--count", "2", "--width", "160", "--height", "120"], &["scene_0001/depth.png", "scene_0001/intrinsics.json", "scene_0001/labels.png", "scene_0001/scene.json", "scene_0002/depth.png"]),
+        ("rgbd", &["--width", "160", "--height", "120"], &["coco.json", "scene_0001/color.png", "scene_0001/depth.png", "scene_0001/labels.png"]),
+        ("heap", &["--width", "200", "--height", "150", "--views", "3"], &["images/IMG_0001.jpg", "images/IMG_0003.jpg", "truth/cameras.txt", "truth/images.txt", "truth/points3D.txt", "truth/heap.ply", "truth/scene.json"]),
+        ("shapes", &["--points", "300"], &["shapes.json", "sphere.ply", "sphere_cloud.ply", "torus.ply", "box_cloud.ply", "capsule.ply"]),
+    ];
+    for (kind, extra, expected) in cases {
+        let mut outs = Vec::new();
+        for run in ["a", "b"] {
+            let out = tmp.path().join(format!("{kind}_{run}"));
+            let mut args = vec!["fixtures", kind, "--out", out.to_str().expect("utf-8"), "--seed", "7"];
+            args.extend_from_slice(extra);
+            let o = heapscan(&args);
+            assert!(o.status.success(), "{kind}: {}", String::from_utf8_lossy(&o.stderr));
+            assert!(!o.stdout.is_empty(), "{kind} prints a summary");
+            outs.push(files(&out));
+        }
+        for f in expected {
+            assert!(outs[0].iter().any(|(name, _)| name == f), "{kind} writes {f}");
+        }
+        assert!(outs[0] == outs[1], "{kind}: the same seed gives identical bytes");
+    }
+}
+
+#[test]
+fn json_summary_and_bad_options_fail_cleanly() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let out = tmp.path().join("s");
+    let o = heapscan(&["--json", "fixtures", "shapes", "--out", out.to_str().expect("utf-8"), "--points", "100"]);
+    assert!(o.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON on stdout");
+    assert_eq!(v["shapes"].as_array().map(Vec::len), Some(4));
+
+    let o = heapscan(&["fixtures", "bin", "--out", out.to_str().expect("utf-8"), "--items-min", "5", "--items-max", "2"]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("items"), "names the bad option: {err}");
+
+    let o = heapscan(&["fixtures", "heap", "--out", out.to_str().expect("utf-8"), "--views", "0"]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("views"));
+
+    // An output path under a file cannot be created: a clear error, no panic.
+    let file = tmp.path().join("plain-file");
+    std::fs::write(&file, b"x").expect("write");
+    let o = heapscan(&["fixtures", "shapes", "--out", file.join("sub").to_str().expect("utf-8")]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("plain-file") && !err.contains("panicked"), "{err}");
+}
+
+#[test]
+fn demo_runs_every_pipeline() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let out = tmp.path().join("demo");
+    let o = heapscan(&["--json", "demo", "--quick", "--out", out.to_str().expect("utf-8")]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    let steps: Vec<&str> = v["steps"].as_array().expect("steps").iter().filter_map(|s| s["step"].as_str()).collect();
+    assert_eq!(steps, ["fixtures bin", "fixtures rgbd", "fixtures heap", "fixtures shapes"]);
+    assert!(out.join("heap/truth/scene.json").exists());
+    assert!(out.join("rgbd/coco.json").exists());
+}
