@@ -27,6 +27,10 @@ enum Command {
     Fixtures(commands::fixtures::FixturesArgs),
     /// Make one scene of each kind and run every pipeline on it end to end.
     Demo(commands::demo::DemoArgs),
+    /// Convert a point cloud between PLY and PCD, ASCII and binary.
+    Convert(commands::convert::ConvertArgs),
+    /// Describe files in heapscan's formats (depth, labels, intrinsics, clouds, meshes, COCO, COLMAP).
+    Info(commands::info::InfoArgs),
 }
 
 fn main() -> ExitCode {
@@ -34,6 +38,8 @@ fn main() -> ExitCode {
     let result = match &cli.command {
         Command::Fixtures(args) => commands::fixtures::run(args, cli.json),
         Command::Demo(args) => commands::demo::run(args, cli.json),
+        Command::Convert(args) => commands::convert::run(args, cli.json),
+        Command::Info(args) => commands::info::run(args, cli.json),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

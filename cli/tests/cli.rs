@@ -1,4 +1,5 @@
 //! The `heapscan` binary end to end: files, determinism, summaries and errors.
+#![allow(clippy::expect_used, clippy::unwrap_used)]
 
 use std::path::Path;
 use std::process::{Command, Output};
@@ -16,7 +17,10 @@ fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
             if p.is_dir() {
                 stack.push(p);
             } else {
-                out.push((p.strip_prefix(dir).expect("prefix").display().to_string(), std::fs::read(&p).expect("read")));
+                out.push((
+                    p.strip_prefix(dir).expect("prefix").display().to_string(),
+                    std::fs::read(&p).expect("read"),
+                ));
             }
         }
     }
@@ -28,10 +32,40 @@ fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
 fn fixtures_write_the_documented_layout_identically_for_a_seed() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let cases: [(&str, &[&str], &[&str]); 4] = [
-        ("bin", &["--count", "2", "--width", "160", "--height", "120"], &["scene_0001/depth.png", "scene_0001/intrinsics.json", "scene_0001/labels.png", "scene_0001/scene.json", "scene_0002/depth.png"]),
-        ("rgbd", &["--width", "160", "--height", "120"], &["coco.json", "scene_0001/color.png", "scene_0001/depth.png", "scene_0001/labels.png"]),
-        ("heap", &["--width", "200", "--height", "150", "--views", "3"], &["images/IMG_0001.jpg", "images/IMG_0003.jpg", "truth/cameras.txt", "truth/images.txt", "truth/points3D.txt", "truth/heap.ply", "truth/scene.json"]),
-        ("shapes", &["--points", "300"], &["shapes.json", "sphere.ply", "sphere_cloud.ply", "torus.ply", "box_cloud.ply", "capsule.ply"]),
+        (
+            "bin",
+            &["--count", "2", "--width", "160", "--height", "120"],
+            &[
+                "scene_0001/depth.png",
+                "scene_0001/intrinsics.json",
+                "scene_0001/labels.png",
+                "scene_0001/scene.json",
+                "scene_0002/depth.png",
+            ],
+        ),
+        (
+            "rgbd",
+            &["--width", "160", "--height", "120"],
+            &["coco.json", "scene_0001/color.png", "scene_0001/depth.png", "scene_0001/labels.png"],
+        ),
+        (
+            "heap",
+            &["--width", "200", "--height", "150", "--views", "3"],
+            &[
+                "images/IMG_0001.jpg",
+                "images/IMG_0003.jpg",
+                "truth/cameras.txt",
+                "truth/images.txt",
+                "truth/points3D.txt",
+                "truth/heap.ply",
+                "truth/scene.json",
+            ],
+        ),
+        (
+            "shapes",
+            &["--points", "300"],
+            &["shapes.json", "sphere.ply", "sphere_cloud.ply", "torus.ply", "box_cloud.ply", "capsule.ply"],
+        ),
     ];
     for (kind, extra, expected) in cases {
         let mut outs = Vec::new();
@@ -55,12 +89,22 @@ fn fixtures_write_the_documented_layout_identically_for_a_seed() {
 fn json_summary_and_bad_options_fail_cleanly() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let out = tmp.path().join("s");
-    let o = heapscan(&["--json", "fixtures", "shapes", "--out", out.to_str().expect("utf-8"), "--points", "100"]);
+    let o =
+        heapscan(&["--json", "fixtures", "shapes", "--out", out.to_str().expect("utf-8"), "--points", "100"]);
     assert!(o.status.success());
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON on stdout");
     assert_eq!(v["shapes"].as_array().map(Vec::len), Some(4));
 
-    let o = heapscan(&["fixtures", "bin", "--out", out.to_str().expect("utf-8"), "--items-min", "5", "--items-max", "2"]);
+    let o = heapscan(&[
+        "fixtures",
+        "bin",
+        "--out",
+        out.to_str().expect("utf-8"),
+        "--items-min",
+        "5",
+        "--items-max",
+        "2",
+    ]);
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("items"), "names the bad option: {err}");
@@ -85,8 +129,93 @@ fn demo_runs_every_pipeline() {
     let o = heapscan(&["--json", "demo", "--quick", "--out", out.to_str().expect("utf-8")]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
-    let steps: Vec<&str> = v["steps"].as_array().expect("steps").iter().filter_map(|s| s["step"].as_str()).collect();
+    let steps: Vec<&str> =
+        v["steps"].as_array().expect("steps").iter().filter_map(|s| s["step"].as_str()).collect();
     assert_eq!(steps, ["fixtures bin", "fixtures rgbd", "fixtures heap", "fixtures shapes"]);
     assert!(out.join("heap/truth/scene.json").exists());
     assert!(out.join("rgbd/coco.json").exists());
+}
+
+#[test]
+fn convert_round_trips_and_rejects_bad_clouds() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let shapes = tmp.path().join("shapes");
+    assert!(
+        heapscan(&["fixtures", "shapes", "--out", shapes.to_str().expect("utf-8"), "--points", "200"])
+            .status
+            .success()
+    );
+    let src = shapes.join("torus_cloud.ply");
+    let reference = heapscan_pointcloud::PointCloud::read(&src).expect("read");
+    let mut previous = src.clone();
+    for (name, ascii) in [("a.pcd", true), ("b.pcd", false), ("c.ply", true), ("d.ply", false)] {
+        let out = tmp.path().join(name);
+        let mut args = vec!["convert", previous.to_str().expect("utf-8"), out.to_str().expect("utf-8")];
+        if ascii {
+            args.push("--ascii");
+        }
+        let o = heapscan(&args);
+        assert!(o.status.success(), "{name}: {}", String::from_utf8_lossy(&o.stderr));
+        assert_eq!(heapscan_pointcloud::PointCloud::read(&out).expect("read"), reference, "{name}");
+        previous = out;
+    }
+    let bad = tmp.path().join("bad.ply");
+    let bytes = std::fs::read(&src).expect("read");
+    std::fs::write(&bad, &bytes[..bytes.len() - 5]).expect("write");
+    let o = heapscan(&[
+        "convert",
+        bad.to_str().expect("utf-8"),
+        tmp.path().join("x.pcd").to_str().expect("utf-8"),
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("bad.ply") && err.contains("truncated"), "{err}");
+    assert!(!tmp.path().join("x.pcd").exists(), "nothing written on failure");
+}
+
+#[test]
+fn info_describes_files_and_names_bad_ones() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let bin = tmp.path().join("bin");
+    assert!(
+        heapscan(&[
+            "fixtures",
+            "bin",
+            "--out",
+            bin.to_str().expect("utf-8"),
+            "--width",
+            "160",
+            "--height",
+            "120"
+        ])
+        .status
+        .success()
+    );
+    let scene = bin.join("scene_0001");
+    let depth = scene.join("depth.png");
+    let o = heapscan(&[
+        "--json",
+        "info",
+        depth.to_str().expect("utf-8"),
+        scene.join("intrinsics.json").to_str().expect("utf-8"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    assert_eq!(v[0]["kind"], "depth image");
+    let (lo, hi) = (v[0]["min_m"].as_f64().expect("min"), v[0]["max_m"].as_f64().expect("max"));
+    assert!(lo > 0.3 && hi < 1.2 && lo < hi, "depths of a bin seen from 0.5-1 m: {lo}..{hi}");
+    assert_eq!(v[1]["kind"], "intrinsics");
+    assert_eq!(v[1]["width"], 160);
+    // The label image is 16-bit too, but read as labels it lists the instances.
+    let o = heapscan(&["--json", "info", "--labels", scene.join("labels.png").to_str().expect("utf-8")]);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    assert!(v[0]["instances"].as_u64().expect("count") >= 1);
+    // A truncated depth PNG: non-zero exit, the file named, the other file still described.
+    let cut = tmp.path().join("cut.png");
+    let bytes = std::fs::read(&depth).expect("read");
+    std::fs::write(&cut, &bytes[..bytes.len() / 3]).expect("write");
+    let o = heapscan(&["info", cut.to_str().expect("utf-8"), depth.to_str().expect("utf-8")]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("cut.png"));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("depth image"));
 }
