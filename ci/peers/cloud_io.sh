@@ -5,15 +5,7 @@
 #
 #   bash ci/peers/cloud_io.sh [WORK_DIR]
 set -euo pipefail
-root="$(cd "$(dirname "$0")/../.." && pwd)"
-venv="$root/ci/peers/.venv"
-work="${1:-$(mktemp -d)}"
-mkdir -p "$work"
-if [ ! -x "$venv/bin/python" ]; then
-  python3 -m venv "$venv"
-fi
-"$venv/bin/pip" install --quiet --disable-pip-version-check open3d numpy
-cargo build --release -q -p heapscan --manifest-path "$root/Cargo.toml"
-target_dir="$(cargo metadata --format-version 1 --no-deps --manifest-path "$root/Cargo.toml" | "$venv/bin/python" -c 'import json,sys; print(json.load(sys.stdin)["target_directory"])')"
-"$target_dir/release/heapscan" fixtures shapes --out "$work/shapes" --seed 7 --points 1000000 >/dev/null
-"$venv/bin/python" "$root/ci/peers/cloud_io.py" "$target_dir/release/heapscan" "$work"
+PEER_PACKAGES="open3d numpy"
+source "$(dirname "$0")/venv.sh"
+"$hs" fixtures shapes --out "$work/shapes" --seed 7 --points 1000000 >/dev/null
+"$venv/bin/python" "$root/ci/peers/cloud_io.py" "$hs" "$work"

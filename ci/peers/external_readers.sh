@@ -5,19 +5,8 @@
 #
 #   bash ci/peers/external_readers.sh [WORK_DIR]
 set -euo pipefail
-root="$(cd "$(dirname "$0")/../.." && pwd)"
-venv="$root/ci/peers/.venv"
-work="${1:-$(mktemp -d)}"
-mkdir -p "$work"
-
-if [ ! -x "$venv/bin/python" ]; then
-  python3 -m venv "$venv"
-fi
-"$venv/bin/pip" install --quiet --disable-pip-version-check open3d pycocotools numpy pillow
-
-cargo build --release -q -p heapscan --manifest-path "$root/Cargo.toml"
-target_dir="$(cargo metadata --format-version 1 --no-deps --manifest-path "$root/Cargo.toml" | "$venv/bin/python" -c 'import json,sys; print(json.load(sys.stdin)["target_directory"])')"
-hs="$target_dir/release/heapscan"
+PEER_PACKAGES="open3d pycocotools numpy pillow"
+source "$(dirname "$0")/venv.sh"
 
 "$hs" fixtures shapes --out "$work/shapes" --seed 7 --points 5000 >/dev/null
 for name in sphere torus; do

@@ -9,23 +9,7 @@ fn heapscan(args: &[&str]) -> Output {
 }
 
 fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
-    let mut out = Vec::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).expect("read dir") {
-            let p = e.expect("entry").path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                out.push((
-                    p.strip_prefix(dir).expect("prefix").display().to_string(),
-                    std::fs::read(&p).expect("read"),
-                ));
-            }
-        }
-    }
-    out.sort();
-    out
+    heapscan_fixtures::snapshot(dir).expect("snapshot")
 }
 
 #[test]

@@ -16,7 +16,9 @@ fn pcd_io(c: &mut Criterion) {
         b.iter(|| cloud.write(black_box(&path), CloudFormat::PcdBinary).expect("write"))
     });
     cloud.write(&path, CloudFormat::PcdBinary).expect("write");
-    c.bench_function("pcd_binary_read_100k", |b| b.iter(|| PointCloud::read(black_box(&path)).expect("read")));
+    c.bench_function("pcd_binary_read_100k", |b| {
+        b.iter(|| PointCloud::read(black_box(&path)).expect("read"))
+    });
 }
 
 criterion_group!(benches, pcd_io);

@@ -16,7 +16,9 @@ fn ply_io(c: &mut Criterion) {
         b.iter(|| cloud.write(black_box(&path), CloudFormat::PlyBinary).expect("write"))
     });
     cloud.write(&path, CloudFormat::PlyBinary).expect("write");
-    c.bench_function("ply_binary_read_100k", |b| b.iter(|| PointCloud::read(black_box(&path)).expect("read")));
+    c.bench_function("ply_binary_read_100k", |b| {
+        b.iter(|| PointCloud::read(black_box(&path)).expect("read"))
+    });
 }
 
 criterion_group!(benches, ply_io);

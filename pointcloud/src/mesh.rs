@@ -18,6 +18,34 @@ pub struct TriangleMesh {
 }
 
 impl TriangleMesh {
+    /// An axis-aligned box from `min` to `max`: 8 vertices, 12 outward-wound triangles.
+    pub fn cuboid(min: Point3<f64>, max: Point3<f64>) -> Self {
+        let vertices = (0..8)
+            .map(|i| {
+                Point3::new(
+                    if i & 1 == 0 { min.x } else { max.x },
+                    if i >> 1 & 1 == 0 { min.y } else { max.y },
+                    if i >> 2 & 1 == 0 { min.z } else { max.z },
+                )
+            })
+            .collect();
+        let faces = vec![
+            [0, 2, 1],
+            [1, 2, 3],
+            [4, 5, 6],
+            [5, 7, 6],
+            [0, 1, 4],
+            [1, 5, 4],
+            [2, 6, 3],
+            [3, 6, 7],
+            [0, 4, 2],
+            [2, 4, 6],
+            [1, 3, 5],
+            [3, 7, 5],
+        ];
+        Self { vertices, faces }
+    }
+
     /// Checks that every face index refers to a vertex.
     ///
     /// # Errors
@@ -134,32 +162,9 @@ impl TriangleMesh {
 mod tests {
     use super::*;
 
-    /// The unit cube [0,1]³, outward faces.
-    pub(crate) fn cube(side: f64, shift: [f64; 3]) -> TriangleMesh {
-        let vertices = (0..8)
-            .map(|i| {
-                Point3::new(
-                    (i & 1) as f64 * side + shift[0],
-                    (i >> 1 & 1) as f64 * side + shift[1],
-                    (i >> 2 & 1) as f64 * side + shift[2],
-                )
-            })
-            .collect();
-        let faces = vec![
-            [0, 2, 1],
-            [1, 2, 3],
-            [4, 5, 6],
-            [5, 7, 6],
-            [0, 1, 4],
-            [1, 5, 4],
-            [2, 6, 3],
-            [3, 6, 7],
-            [0, 4, 2],
-            [2, 4, 6],
-            [1, 3, 5],
-            [3, 7, 5],
-        ];
-        TriangleMesh { vertices, faces }
+    fn cube(side: f64, shift: [f64; 3]) -> TriangleMesh {
+        let min = Point3::from(shift);
+        TriangleMesh::cuboid(min, min + nalgebra::Vector3::repeat(side))
     }
 
     #[test]
