@@ -120,6 +120,26 @@ impl PointCloud {
         }
     }
 
+    /// The points at `indices`, with their attributes; the result is unorganized.
+    ///
+    /// Indices must be in range (they come from this cloud's own queries).
+    pub fn select(&self, indices: &[usize]) -> PointCloud {
+        PointCloud {
+            positions: indices.iter().map(|&i| self.positions[i]).collect(),
+            colors: self.colors.as_ref().map(|c| indices.iter().map(|&i| c[i]).collect()),
+            normals: self.normals.as_ref().map(|n| indices.iter().map(|&i| n[i]).collect()),
+            labels: self.labels.as_ref().map(|l| indices.iter().map(|&i| l[i]).collect()),
+            organized: None,
+        }
+    }
+
+    /// The cloud without its non-finite points (an organized cloud becomes dense and unorganized).
+    pub fn dense(&self) -> PointCloud {
+        let keep: Vec<usize> =
+            (0..self.len()).filter(|&i| self.positions[i].coords.iter().all(|c| c.is_finite())).collect();
+        self.select(&keep)
+    }
+
     /// Reads a `.ply` or `.pcd` file.
     ///
     /// # Errors

@@ -36,6 +36,7 @@ pub mod error;
 pub mod io;
 pub mod mask;
 pub mod mesh;
+pub mod ops;
 pub mod rle;
 
 pub use camera::{CameraIntrinsics, Distortion};

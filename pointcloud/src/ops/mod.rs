@@ -1,0 +1,13 @@
+//! Cloud operations: nearest neighbours, normals, voxel and Poisson-disk downsampling, outlier removal.
+
+pub mod knn;
+pub mod normals;
+pub mod outliers;
+pub mod poisson_disk;
+pub mod voxel;
+
+pub use knn::{KnnIndex, Neighbour};
+pub use normals::{NormalOptions, NormalOrientation, estimate_normals, plane_normal};
+pub use outliers::{OutlierOptions, remove_statistical_outliers, statistical_outlier_indices};
+pub use poisson_disk::{PoissonDiskOptions, poisson_disk_indices, poisson_disk_subsample};
+pub use voxel::voxel_downsample;
