@@ -29,7 +29,7 @@ impl Default for OutlierOptions {
 /// # Errors
 /// [`Error::Inconsistent`] for `k = 0`, a negative ratio or non-finite points.
 pub fn statistical_outlier_indices(points: &[Point3<f32>], options: &OutlierOptions) -> Result<Vec<usize>> {
-    if options.k == 0 || !(options.std_ratio >= 0.0) {
+    if options.k == 0 || options.std_ratio.is_nan() || options.std_ratio < 0.0 {
         return Err(Error::inconsistent("outlier removal", "need k >= 1 and std_ratio >= 0"));
     }
     if points.len() <= options.k {
