@@ -31,8 +31,10 @@ pub mod camera_io;
 pub mod cloud;
 pub mod coco;
 pub mod colmap;
+pub mod color;
 pub mod depth;
 pub mod error;
+pub mod extract;
 pub mod io;
 pub mod mask;
 pub mod mesh;
@@ -41,6 +43,7 @@ pub mod rle;
 
 pub use camera::{CameraIntrinsics, Distortion};
 pub use cloud::{CloudFormat, PointCloud};
+pub use color::ColorImage;
 pub use depth::{DEFAULT_DEPTH_SCALE, DepthImage, DepthPngOptions};
 pub use error::{Error, Result};
 pub use io::ply::PlyEncoding;
