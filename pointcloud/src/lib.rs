@@ -40,6 +40,7 @@ pub mod mask;
 pub mod mesh;
 pub mod ops;
 pub mod rle;
+pub mod ros2;
 
 pub use camera::{CameraIntrinsics, Distortion};
 pub use cloud::{CloudFormat, PointCloud};

@@ -3,6 +3,6 @@
 mod atomic;
 pub mod png;
 
-pub use atomic::{read_bytes, write_atomic};
+pub use atomic::{read_bytes, temp_beside, write_atomic};
 pub mod pcd;
 pub mod ply;
