@@ -25,6 +25,8 @@ struct Cli {
 enum Command {
     /// Write synthetic scenes with exact ground truth (bin, rgbd, heap, shapes).
     Fixtures(commands::fixtures::FixturesArgs),
+    /// Instance masks → per-class point clouds with centroids and grasp data (PLY, PCD, MCAP).
+    Cloud(Box<commands::cloud::CloudArgs>),
     /// Make one scene of each kind and run every pipeline on it end to end.
     Demo(commands::demo::DemoArgs),
     /// Convert a point cloud between PLY and PCD, ASCII and binary.
@@ -37,6 +39,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::Fixtures(args) => commands::fixtures::run(args, cli.json),
+        Command::Cloud(args) => commands::cloud::run(args, cli.json),
         Command::Demo(args) => commands::demo::run(args, cli.json),
         Command::Convert(args) => commands::convert::run(args, cli.json),
         Command::Info(args) => commands::info::run(args, cli.json),

@@ -115,7 +115,26 @@ fn demo_runs_every_pipeline() {
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
     let steps: Vec<&str> =
         v["steps"].as_array().expect("steps").iter().filter_map(|s| s["step"].as_str()).collect();
-    assert_eq!(steps, ["fixtures bin", "fixtures rgbd", "fixtures heap", "fixtures shapes"]);
+    assert_eq!(
+        steps,
+        [
+            "fixtures bin",
+            "fixtures rgbd",
+            "cloud (masks -> per-class clouds, MCAP)",
+            "fixtures heap",
+            "fixtures shapes"
+        ]
+    );
+    assert!(out.join("clouds/clouds.mcap").exists());
+    // The demo reports each instance's centroid error against the fixture's truth.
+    let cloud = &v["steps"][2]["summary"]["frames"][0];
+    let errors: Vec<f64> = cloud["instances"]
+        .as_array()
+        .expect("instances")
+        .iter()
+        .filter_map(|i| i["centroid_error_m"].as_f64())
+        .collect();
+    assert!(!errors.is_empty() && errors.iter().all(|&e| e < 0.005), "{errors:?}");
     assert!(out.join("heap/truth/scene.json").exists());
     assert!(out.join("rgbd/coco.json").exists());
 }
@@ -202,4 +221,128 @@ fn info_describes_files_and_names_bad_ones() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("cut.png"));
     assert!(String::from_utf8_lossy(&o.stdout).contains("depth image"));
+}
+
+#[test]
+fn cloud_writes_per_class_files_and_refuses_bad_input_without_touching_outputs() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let rgbd = tmp.path().join("rgbd");
+    let s = |p: &Path| p.to_str().expect("utf-8").to_string();
+    assert!(
+        heapscan(&[
+            "fixtures",
+            "rgbd",
+            "--out",
+            &s(&rgbd),
+            "--width",
+            "160",
+            "--height",
+            "120",
+            "--items-min",
+            "4",
+            "--items-max",
+            "4"
+        ])
+        .status
+        .success()
+    );
+    let scene = rgbd.join("scene_0001");
+    let out = tmp.path().join("out");
+    let o = heapscan(&[
+        "--json",
+        "cloud",
+        "--depth",
+        &s(&scene.join("depth.png")),
+        "--masks",
+        &s(&scene.join("labels.png")),
+        "--intrinsics",
+        &s(&scene.join("intrinsics.json")),
+        "--color",
+        &s(&scene.join("color.png")),
+        "--classes",
+        &s(&scene.join("scene.json")),
+        "--out",
+        &s(&out),
+        "--format",
+        "ply",
+        "--format",
+        "pcd",
+        "--format",
+        "mcap",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    let frame = &v["frames"][0];
+    let classes = frame["classes"].as_array().expect("classes");
+    assert!(!classes.is_empty());
+    for c in classes {
+        let stem = format!("class_{}_{}", c["class_id"], c["class"].as_str().expect("name"));
+        let cloud =
+            heapscan_pointcloud::PointCloud::read(&out.join(format!("{stem}.pcd"))).expect("class cloud");
+        assert_eq!(cloud.len() as u64, c["points"].as_u64().expect("points"));
+        assert!(out.join(format!("{stem}.ply")).exists());
+    }
+    assert!(out.join("clouds.mcap").exists() && out.join("summary.json").exists());
+    let before = files(&out);
+
+    // Bad inputs: a clear error naming the file, a non-zero exit, the earlier outputs untouched.
+    let bad_cases: Vec<(Vec<String>, &str)> = vec![
+        (vec!["--depth".into(), s(&scene.join("color.png"))], "16-bit"),
+        (vec!["--masks".into(), s(&scene.join("color.png"))], "16-bit"),
+        (vec!["--masks".into(), s(&rgbd.join("coco.json")), "--image-id".into(), "42".into()], "image id 42"),
+    ];
+    for (over, needle) in bad_cases {
+        let mut args: Vec<String> = vec!["cloud".into(), "--out".into(), s(&out)];
+        let mut given: std::collections::BTreeMap<String, String> = [
+            ("--depth", scene.join("depth.png")),
+            ("--masks", scene.join("labels.png")),
+            ("--intrinsics", scene.join("intrinsics.json")),
+        ]
+        .into_iter()
+        .map(|(k, p)| (k.to_string(), s(&p)))
+        .collect();
+        let mut extra = Vec::new();
+        let mut it = over.into_iter();
+        while let Some(k) = it.next() {
+            let val = it.next().expect("value");
+            if let Some(slot) = given.get_mut(&k) {
+                *slot = val;
+            } else {
+                extra.push(k);
+                extra.push(val);
+            }
+        }
+        for (k, val) in given {
+            args.push(k);
+            args.push(val);
+        }
+        args.extend(extra);
+        let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+        let o = heapscan(&refs);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{args:?} should fail");
+        assert!(err.contains(needle) && !err.contains("panicked"), "{args:?}: {err}");
+    }
+    // Intrinsics of another size.
+    let other = tmp.path().join("other.json");
+    std::fs::write(
+        &other,
+        r#"{"width": 320, "height": 240, "intrinsic_matrix": [300, 0, 0, 0, 300, 0, 160, 120, 1]}"#,
+    )
+    .expect("write");
+    let o = heapscan(&[
+        "cloud",
+        "--depth",
+        &s(&scene.join("depth.png")),
+        "--masks",
+        &s(&scene.join("labels.png")),
+        "--intrinsics",
+        &s(&other),
+        "--out",
+        &s(&out),
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("labels.png") && err.contains("320x240"), "{err}");
+    assert!(files(&out) == before, "failed runs leave earlier outputs untouched");
 }

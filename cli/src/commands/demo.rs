@@ -7,6 +7,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use serde_json::json;
 
+use super::cloud::{CloudArgs, extract};
 use super::fixtures::{BinArgs, Common, HeapArgs, ShapesArgs, bin, heap, print_summary, shapes};
 
 /// Arguments of `heapscan demo`.
@@ -48,6 +49,9 @@ pub fn run(args: &DemoArgs, json_out: bool) -> Result<()> {
     steps.push(("fixtures bin", bin(&bin_args("bin"), false)?, t.elapsed()));
     let t = Instant::now();
     steps.push(("fixtures rgbd", bin(&bin_args("rgbd"), true)?, t.elapsed()));
+    let t = Instant::now();
+    let cloud_args = CloudArgs::for_frames(root.join("rgbd"), root.join("clouds"));
+    steps.push(("cloud (masks -> per-class clouds, MCAP)", extract(&cloud_args)?, t.elapsed()));
     let t = Instant::now();
     let heap_args = HeapArgs {
         common: common("heap"),

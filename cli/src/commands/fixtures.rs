@@ -222,6 +222,7 @@ pub fn print_summary(summary: &Value, json: bool) {
             summary["volume_m3"].as_f64().unwrap_or(0.0),
             if summary["marker"].as_bool() == Some(true) { "yes" } else { "no" }
         ),
+        Some("cloud") => super::cloud::print_report(summary),
         Some(kind) => println!(
             "{kind}: {} scenes in {}, {} items, {} visible",
             summary["scenes"],

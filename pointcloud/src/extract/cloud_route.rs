@@ -7,6 +7,9 @@ use crate::camera::CameraIntrinsics;
 use crate::cloud::PointCloud;
 use crate::error::{Error, Result};
 use crate::extract::contour::largest_contour;
+use crate::extract::frame::{FrameExtraction, InstanceCloud, gather_classes};
+use crate::extract::masks::InstanceMask;
+use crate::extract::summary::summarize;
 use crate::mask::Mask;
 
 /// The finite points of an organized cloud (one point per pixel, row-major, registered to the mask's image)
@@ -53,4 +56,45 @@ pub fn extract_through_contour(
         })
         .collect();
     Ok(cloud.select(&keep))
+}
+
+/// Runs the registered-cloud route on one frame: with `cam_from_cloud = None` the cloud must be organized and
+/// registered to the masks; otherwise each mask's largest contour selects the points (the paper's fallback).
+/// Summaries are in the cloud's frame. Points are labelled with their instance id.
+///
+/// # Errors
+/// As [`extract_from_organized`] and [`extract_through_contour`].
+pub fn extract_cloud_frame(
+    cloud: &PointCloud,
+    masks: &[InstanceMask],
+    intrinsics: &CameraIntrinsics,
+    cam_from_cloud: Option<&Isometry3<f32>>,
+    normal_neighbours: usize,
+) -> Result<FrameExtraction> {
+    let mut instances = Vec::with_capacity(masks.len());
+    let mut warnings = Vec::new();
+    for m in masks {
+        let mut selected = match cam_from_cloud {
+            None => extract_from_organized(cloud, &m.mask)?,
+            Some(t) => extract_through_contour(cloud, &m.mask, intrinsics, t)?,
+        };
+        selected.labels = Some(vec![m.id; selected.len()]);
+        let summary = summarize(&selected.positions, normal_neighbours);
+        if summary.is_none() {
+            warnings
+                .push(format!("instance {} ({}): no point under the mask, empty cloud", m.id, m.class_name));
+        }
+        instances.push(InstanceCloud {
+            id: m.id,
+            class_id: m.class_id,
+            class_name: m.class_name.clone(),
+            score: m.score,
+            mask_pixels: m.mask.count(),
+            pixels: Vec::new(),
+            cloud: selected,
+            summary,
+        });
+    }
+    let classes = gather_classes(&instances, None);
+    Ok(FrameExtraction { instances, classes, warnings })
 }

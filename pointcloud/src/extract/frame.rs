@@ -76,7 +76,7 @@ pub struct InstanceCloud {
     pub score: Option<f32>,
     /// Pixels in the mask as given.
     pub mask_pixels: usize,
-    /// Pixel index (v·width + u) of each point.
+    /// Pixel index (v·width + u) of each point (depth route; empty for the cloud route).
     pub pixels: Vec<u32>,
     /// The points, coloured, labelled with the instance id; organized when asked for.
     pub cloud: PointCloud,
@@ -310,7 +310,7 @@ pub fn gather_classes(instances: &[InstanceCloud], organized: Option<(u32, u32)>
 impl FrameExtraction {
     /// Total points over all instances.
     pub fn point_count(&self) -> usize {
-        self.instances.iter().map(|i| i.pixels.len()).sum()
+        self.instances.iter().map(|i| i.summary.map_or(0, |s| s.points)).sum()
     }
 
     /// Fails when any instance's cloud is inconsistent (a guard for writers).

@@ -15,7 +15,7 @@ mod summary;
 
 pub use backproject::Backprojector;
 pub use cleanup::{erode, reject_flying_pixels};
-pub use cloud_route::{extract_from_organized, extract_through_contour};
+pub use cloud_route::{extract_cloud_frame, extract_from_organized, extract_through_contour};
 pub use contour::{Polygon, largest_contour};
 pub use frame::{
     CLASS_PALETTE, ClassCloud, ExtractOptions, FrameExtraction, InstanceCloud, InstanceReport,
