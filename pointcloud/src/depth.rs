@@ -13,18 +13,52 @@ use crate::io::png::{read_grey16, write_grey16};
 /// Default depth scale: PNG units per metre (millimetres).
 pub const DEFAULT_DEPTH_SCALE: f32 = 1000.0;
 
-/// How to turn a 16-bit depth PNG into metres.
+/// How the 16-bit samples of a depth file encode depth.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum DepthEncoding {
+    /// `metres = value / depth_scale` (RealSense, Redwood, Open3D, TUM with scale 5000).
+    #[default]
+    Linear,
+    /// SUN RGB-D: the millimetres are stored rotated right by 3 bits, `mm = (v >> 3) | (v << 13)`.
+    SunRgbd,
+    /// NYU Depth v2 raw Kinect values (16-bit PGM): `metres = 351.3 / (1092.5 − v)`, invalid when ≤ 0. The NYU
+    /// toolbox's PGMs hold the samples little-endian, against the format's big-endian rule; they are swapped back
+    /// here (as Open3D's NYU reader does), so `v` is the file's sample with its bytes swapped.
+    NyuKinectRaw,
+}
+
+/// How to turn a 16-bit depth image (PNG, or PGM for NYU) into metres.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DepthPngOptions {
-    /// PNG units per metre (1000 = millimetres).
+    /// PNG units per metre (1000 = millimetres); used by [`DepthEncoding::Linear`].
     pub depth_scale: f32,
     /// Depths beyond this distance in metres are invalid; `None` keeps every non-zero depth.
     pub truncation_m: Option<f32>,
+    /// How samples encode depth.
+    pub encoding: DepthEncoding,
 }
 
 impl Default for DepthPngOptions {
     fn default() -> Self {
-        Self { depth_scale: DEFAULT_DEPTH_SCALE, truncation_m: None }
+        Self { depth_scale: DEFAULT_DEPTH_SCALE, truncation_m: None, encoding: DepthEncoding::Linear }
+    }
+}
+
+impl DepthEncoding {
+    /// Metres of one sample (NaN where invalid).
+    pub fn decode(self, v: u16, depth_scale: f32) -> f32 {
+        match self {
+            DepthEncoding::Linear if v == 0 => f32::NAN,
+            DepthEncoding::Linear => v as f32 / depth_scale,
+            DepthEncoding::SunRgbd => {
+                let mm = v.rotate_right(3);
+                if mm == 0 { f32::NAN } else { mm as f32 / 1000.0 }
+            }
+            DepthEncoding::NyuKinectRaw => {
+                let d = 351.3 / (1092.5 - v.swap_bytes() as f32);
+                if d > 0.0 { d } else { f32::NAN }
+            }
+        }
     }
 }
 
@@ -115,16 +149,16 @@ impl DepthImage {
         }
     }
 
-    /// Reads a 16-bit depth PNG.
+    /// Reads a 16-bit depth PNG (or 16-bit PGM, as NYU Depth v2 stores raw frames).
     ///
     /// # Errors
-    /// [`Error::Malformed`] naming the file when it is not a 16-bit single-channel PNG (an 8-bit or colour PNG
-    /// is refused, not rescaled), or is truncated; [`Error::Inconsistent`] for bad options.
+    /// [`Error::Malformed`] naming the file when it is not a 16-bit single-channel PNG/PGM (an 8-bit or colour
+    /// image is refused, not rescaled), or is truncated; [`Error::Inconsistent`] for bad options.
     pub fn read_png(path: &Path, options: &DepthPngOptions) -> Result<Self> {
         options.validate()?;
         let g = read_grey16(path, "depth")?;
         let mut depth_m: Vec<f32> =
-            g.data.iter().map(|&v| if v == 0 { f32::NAN } else { v as f32 / options.depth_scale }).collect();
+            g.data.iter().map(|&v| options.encoding.decode(v, options.depth_scale)).collect();
         if let Some(t) = options.truncation_m {
             depth_m.iter_mut().filter(|d| **d > t).for_each(|d| *d = f32::NAN);
         }
@@ -201,9 +235,21 @@ mod tests {
         let truncated =
             DepthImage::read_png(&p, &DepthPngOptions { truncation_m: Some(1.5), ..Default::default() })?;
         assert_eq!(truncated.valid_count(), 2);
-        let tum = DepthImage::read_png(&p, &DepthPngOptions { depth_scale: 5000.0, truncation_m: None })?;
+        let tum = DepthImage::read_png(&p, &DepthPngOptions { depth_scale: 5000.0, ..Default::default() })?;
         assert_eq!(tum.get(0, 0), Some(0.1));
         Ok(())
+    }
+
+    #[test]
+    fn sun_and_nyu_encodings() {
+        // 1234 mm rotated left by 3 bits, as SUN RGB-D stores it.
+        assert_eq!(DepthEncoding::SunRgbd.decode(1234u16.rotate_left(3), 1000.0), 1.234);
+        assert!(DepthEncoding::SunRgbd.decode(0, 1000.0).is_nan());
+        assert!(
+            (DepthEncoding::NyuKinectRaw.decode(800u16.swap_bytes(), 1000.0) - 351.3 / 292.5).abs() < 1e-6
+        );
+        assert!(DepthEncoding::NyuKinectRaw.decode(2047u16.swap_bytes(), 1000.0) > 0.0);
+        assert!(DepthEncoding::NyuKinectRaw.decode(1100u16.swap_bytes(), 1000.0).is_nan());
     }
 
     #[test]
@@ -239,7 +285,7 @@ mod tests {
             DepthImage::read_png_for(&good, &DepthPngOptions::default(), &cam).expect_err("size").to_string();
         assert!(err.contains("good.png") && err.contains("64x48"), "{err}");
 
-        let bad = DepthPngOptions { depth_scale: 0.0, truncation_m: None };
+        let bad = DepthPngOptions { depth_scale: 0.0, ..Default::default() };
         assert!(DepthImage::read_png(&good, &bad).is_err());
         Ok(())
     }

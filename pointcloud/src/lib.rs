@@ -45,7 +45,7 @@ pub mod ros2;
 pub use camera::{CameraIntrinsics, Distortion};
 pub use cloud::{CloudFormat, PointCloud};
 pub use color::ColorImage;
-pub use depth::{DEFAULT_DEPTH_SCALE, DepthImage, DepthPngOptions};
+pub use depth::{DEFAULT_DEPTH_SCALE, DepthEncoding, DepthImage, DepthPngOptions};
 pub use error::{Error, Result};
 pub use io::ply::PlyEncoding;
 pub use mask::{LabelImage, Mask, PixelBox};

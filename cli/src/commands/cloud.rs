@@ -16,7 +16,8 @@ use heapscan_pointcloud::nalgebra::{Isometry3, Quaternion, Translation3, UnitQua
 use heapscan_pointcloud::ops::OutlierOptions;
 use heapscan_pointcloud::ros2::{McapRecorder, RecorderOptions};
 use heapscan_pointcloud::{
-    CameraIntrinsics, CloudFormat, ColorImage, DepthImage, DepthPngOptions, LabelImage, PointCloud,
+    CameraIntrinsics, CloudFormat, ColorImage, DepthEncoding, DepthImage, DepthPngOptions, LabelImage,
+    PointCloud,
 };
 use serde_json::{Value, json};
 
@@ -48,8 +49,9 @@ pub struct CloudArgs {
     /// Depth PNG (16-bit).
     #[arg(long, required_unless_present = "frames")]
     depth: Option<PathBuf>,
-    /// Instance masks: a 16-bit label PNG or a COCO JSON with RLE masks.
-    #[arg(long, required_unless_present = "frames")]
+    /// Instance masks: a 16-bit label PNG or a COCO JSON with RLE masks. Without masks the whole frame is
+    /// back-projected into `frame.<format>`.
+    #[arg(long)]
     masks: Option<PathBuf>,
     /// Intrinsics (.json Open3D or .yaml ROS camera_info).
     #[arg(long, required_unless_present = "frames")]
@@ -103,6 +105,30 @@ pub struct CloudArgs {
     /// Depth beyond this (m) is invalid.
     #[arg(long)]
     truncation: Option<f32>,
+    /// How the depth image encodes depth.
+    #[arg(long, value_enum, default_value = "linear")]
+    encoding: Encoding,
+}
+
+/// Depth encodings (see `heapscan_pointcloud::DepthEncoding`).
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
+pub enum Encoding {
+    /// metres = value / depth-scale.
+    Linear,
+    /// SUN RGB-D's bit-rotated millimetres.
+    Sun,
+    /// NYU Depth v2 raw Kinect PGM.
+    Nyu,
+}
+
+impl From<Encoding> for DepthEncoding {
+    fn from(e: Encoding) -> Self {
+        match e {
+            Encoding::Linear => DepthEncoding::Linear,
+            Encoding::Sun => DepthEncoding::SunRgbd,
+            Encoding::Nyu => DepthEncoding::NyuKinectRaw,
+        }
+    }
 }
 
 impl CloudArgs {
@@ -128,6 +154,7 @@ impl CloudArgs {
             class_colours: false,
             depth_scale: 1000.0,
             truncation: None,
+            encoding: Encoding::Linear,
         }
     }
 }
@@ -245,7 +272,7 @@ fn frames_of(args: &CloudArgs) -> Result<Vec<FrameInput>> {
             .collect());
     }
     let (Some(depth), Some(masks), Some(intrinsics)) = (&args.depth, &args.masks, &args.intrinsics) else {
-        bail!("give --depth, --masks and --intrinsics, or --frames DIR");
+        bail!("give --depth, --intrinsics and --masks, or --frames DIR");
     };
     let name = depth
         .parent()
@@ -306,6 +333,14 @@ fn truth_centroids(path: Option<&PathBuf>) -> BTreeMap<u32, [f64; 3]> {
 
 /// Runs the extraction and returns the report (also used by `heapscan demo`).
 pub fn extract(args: &CloudArgs) -> Result<Value> {
+    let depth_options = DepthPngOptions {
+        depth_scale: args.depth_scale,
+        truncation_m: args.truncation,
+        encoding: args.encoding.into(),
+    };
+    if args.frames.is_none() && args.masks.is_none() {
+        return full_frame(args, &depth_options);
+    }
     let frames = frames_of(args)?;
     let options = ExtractOptions {
         erode_px: args.erode,
@@ -315,7 +350,6 @@ pub fn extract(args: &CloudArgs) -> Result<Value> {
         colour_by_class: args.class_colours,
         ..ExtractOptions::default()
     };
-    let depth_options = DepthPngOptions { depth_scale: args.depth_scale, truncation_m: args.truncation };
     let cam_from_cloud = match &args.cam_from_cloud {
         Some(v) => {
             let q = UnitQuaternion::from_quaternion(Quaternion::new(v[0], v[1], v[2], v[3]));
@@ -436,8 +470,46 @@ pub fn extract(args: &CloudArgs) -> Result<Value> {
     }))
 }
 
+/// Back-projects a whole depth frame (no masks) into `frame.<format>` for each PLY/PCD format asked for.
+fn full_frame(args: &CloudArgs, depth_options: &DepthPngOptions) -> Result<Value> {
+    let (Some(depth_path), Some(k_path)) = (&args.depth, &args.intrinsics) else {
+        bail!("give --depth and --intrinsics");
+    };
+    let k = CameraIntrinsics::read(k_path)?;
+    let depth = DepthImage::read_png_for(depth_path, depth_options, &k)?;
+    let color = match &args.color {
+        Some(p) => Some(ColorImage::read(p)?),
+        None => None,
+    };
+    let b = Backprojector::new(&k)?;
+    let t = Instant::now();
+    let cloud = b
+        .frame_cloud(&depth, color.as_ref(), args.organized)
+        .with_context(|| format!("{}", depth_path.display()))?;
+    let ms = 1000.0 * t.elapsed().as_secs_f64();
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let mut files = Vec::new();
+    for fmt in &args.format {
+        let (format, ext) = match fmt {
+            Format::Ply => (CloudFormat::PlyBinary, "ply"),
+            Format::Pcd => (CloudFormat::PcdBinary, "pcd"),
+            Format::Mcap => bail!("--format mcap needs masks (one topic per class)"),
+        };
+        let path = args.out.join(format!("frame.{ext}"));
+        cloud.write(&path, format)?;
+        files.push(path);
+    }
+    Ok(json!({
+        "kind": "cloud", "out": args.out, "frames": [], "full_frame": { "points": cloud.dense().len(), "files": files, "is_dense": cloud.is_dense() },
+        "extract_ms_per_frame": ms,
+    }))
+}
+
 /// Prints the report as a table.
 pub fn print_report(report: &Value) {
+    if let Some(f) = report["full_frame"].as_object() {
+        println!("full frame: {} points -> {}", f["points"], f["files"]);
+    }
     for f in report["frames"].as_array().map(Vec::as_slice).unwrap_or_default() {
         println!("{}: {} points", f["frame"].as_str().unwrap_or("?"), f["points"]);
         println!("  {:>4} {:<12} {:>7} {:>22} {:>9}", "id", "class", "points", "centroid (m)", "err mm");

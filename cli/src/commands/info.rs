@@ -27,6 +27,9 @@ pub struct InfoArgs {
     /// Depths beyond this distance (m) count as invalid.
     #[arg(long)]
     truncation: Option<f32>,
+    /// How depth images encode depth.
+    #[arg(long, value_enum, default_value = "linear")]
+    encoding: super::cloud::Encoding,
 }
 
 fn ext(path: &Path) -> String {
@@ -43,15 +46,19 @@ fn describe(path: &Path, args: &InfoArgs) -> Result<Value> {
         }));
     }
     match ext(path).as_str() {
-        "png" if args.labels => {
+        "png" | "pgm" if args.labels => {
             let l = LabelImage::read_png(path)?;
             let ids = l.instance_ids();
             Ok(
                 json!({ "file": path, "kind": "label image", "width": l.width(), "height": l.height(), "instances": ids.len(), "ids": ids }),
             )
         }
-        "png" => {
-            let opts = DepthPngOptions { depth_scale: args.depth_scale, truncation_m: args.truncation };
+        "png" | "pgm" => {
+            let opts = DepthPngOptions {
+                depth_scale: args.depth_scale,
+                truncation_m: args.truncation,
+                encoding: args.encoding.into(),
+            };
             let d = DepthImage::read_png(path, &opts)?;
             let valid: Vec<f32> = d.as_slice().iter().copied().filter(|v| v.is_finite()).collect();
             let (lo, hi) =

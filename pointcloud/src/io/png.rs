@@ -20,11 +20,13 @@ pub struct Grey<T> {
 
 fn decode(path: &Path) -> Result<DynamicImage> {
     let bytes = read_bytes(path)?;
-    if !bytes.starts_with(b"\x89PNG\r\n\x1a\n") {
+    // Binary PGM (P5) for raw sensor frames such as NYU Depth v2; PNG otherwise.
+    let format = if bytes.starts_with(b"P5") { ImageFormat::Pnm } else { ImageFormat::Png };
+    if format == ImageFormat::Png && !bytes.starts_with(b"\x89PNG\r\n\x1a\n") {
         return Err(Error::malformed(path, "not a PNG file (bad signature)"));
     }
-    image::load_from_memory_with_format(&bytes, ImageFormat::Png)
-        .map_err(|e| Error::malformed(path, format!("cannot decode PNG: {e}")))
+    image::load_from_memory_with_format(&bytes, format)
+        .map_err(|e| Error::malformed(path, format!("cannot decode {format:?}: {e}")))
 }
 
 fn describe(img: &DynamicImage) -> String {
