@@ -29,6 +29,10 @@ enum Command {
     Cloud(Box<commands::cloud::CloudArgs>),
     /// Make one scene of each kind and run every pipeline on it end to end.
     Demo(commands::demo::DemoArgs),
+    /// Estimate normals of a point cloud (PCA over k neighbours; viewpoint or spanning-tree orientation).
+    Normals(commands::cloud_ops::NormalsArgs),
+    /// Downsample a point cloud: statistical outliers, voxel grid, Poisson disk.
+    Downsample(commands::cloud_ops::DownsampleArgs),
     /// Convert a point cloud between PLY and PCD, ASCII and binary.
     Convert(commands::convert::ConvertArgs),
     /// Describe files in heapscan's formats (depth, labels, intrinsics, clouds, meshes, COCO, COLMAP).
@@ -42,6 +46,8 @@ fn main() -> ExitCode {
         Command::Cloud(args) => commands::cloud::run(args, cli.json),
         Command::Demo(args) => commands::demo::run(args, cli.json),
         Command::Convert(args) => commands::convert::run(args, cli.json),
+        Command::Normals(args) => commands::cloud_ops::normals(args, cli.json),
+        Command::Downsample(args) => commands::cloud_ops::downsample(args, cli.json),
         Command::Info(args) => commands::info::run(args, cli.json),
     };
     match result {

@@ -248,8 +248,13 @@ mod tests {
         assert!(
             (DepthEncoding::NyuKinectRaw.decode(800u16.swap_bytes(), 1000.0) - 351.3 / 292.5).abs() < 1e-6
         );
-        assert!((DepthEncoding::NyuKinectRaw.decode(1000u16.swap_bytes(), 1000.0) - 351.3 / 92.5).abs() < 1e-6);
-        assert!(DepthEncoding::NyuKinectRaw.decode(2047u16.swap_bytes(), 1000.0).is_nan(), "Kinect no-data value");
+        assert!(
+            (DepthEncoding::NyuKinectRaw.decode(1000u16.swap_bytes(), 1000.0) - 351.3 / 92.5).abs() < 1e-6
+        );
+        assert!(
+            DepthEncoding::NyuKinectRaw.decode(2047u16.swap_bytes(), 1000.0).is_nan(),
+            "Kinect no-data value"
+        );
         assert!(DepthEncoding::NyuKinectRaw.decode(1100u16.swap_bytes(), 1000.0).is_nan());
     }
 

@@ -108,6 +108,23 @@ pub struct CloudArgs {
     /// How the depth image encodes depth.
     #[arg(long, value_enum, default_value = "linear")]
     encoding: Encoding,
+    /// Run each frame's extraction this many times and report the median time (for benchmarks).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+    repeat: u32,
+}
+
+/// Runs `f` `n` times; its last result and the median time in seconds.
+fn timed<T>(n: u32, mut f: impl FnMut() -> Result<T>) -> Result<(T, f64)> {
+    let mut times = Vec::with_capacity(n as usize);
+    let mut last = None;
+    for _ in 0..n {
+        let t = Instant::now();
+        last = Some(f()?);
+        times.push(t.elapsed().as_secs_f64());
+    }
+    times.sort_by(f64::total_cmp);
+    let out = last.context("no run")?;
+    Ok((out, times[times.len() / 2]))
 }
 
 /// Depth encodings (see `heapscan_pointcloud::DepthEncoding`).
@@ -155,6 +172,7 @@ impl CloudArgs {
             depth_scale: 1000.0,
             truncation: None,
             encoding: Encoding::Linear,
+            repeat: 1,
         }
     }
 }
@@ -390,9 +408,10 @@ pub fn extract(args: &CloudArgs) -> Result<Value> {
                     }
                     None => None,
                 };
-                let t0 = Instant::now();
-                let e = extract_depth_frame(&depth, b, color.as_ref(), &masks, &options)?;
-                extract_seconds += t0.elapsed().as_secs_f64();
+                let (e, secs) = timed(args.repeat, || {
+                    Ok(extract_depth_frame(&depth, b, color.as_ref(), &masks, &options)?)
+                })?;
+                extract_seconds += secs;
                 e
             }
             Route::Cloud => {

@@ -1,6 +1,7 @@
 //! One module per subcommand.
 
 pub mod cloud;
+pub mod cloud_ops;
 pub mod convert;
 pub mod demo;
 pub mod fixtures;

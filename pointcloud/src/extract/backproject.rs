@@ -71,42 +71,107 @@ impl Backprojector {
         color: Option<&ColorImage>,
         organized: bool,
     ) -> Result<PointCloud> {
+        let mut cloud = PointCloud::default();
+        self.frame_cloud_into(depth, color, organized, &mut cloud)?;
+        Ok(cloud)
+    }
+
+    /// As [`Backprojector::frame_cloud`], reusing `out`'s buffers: a stream of frames allocates (and faults in
+    /// the pages of) its output once.
+    ///
+    /// # Errors
+    /// As [`Backprojector::frame_cloud`].
+    pub fn frame_cloud_into(
+        &self,
+        depth: &DepthImage,
+        color: Option<&ColorImage>,
+        organized: bool,
+        out: &mut PointCloud,
+    ) -> Result<()> {
         let k = &self.intrinsics;
         k.check_image_size(depth.width(), depth.height(), "depth")?;
         if let Some(c) = color {
             k.check_image_size(c.width(), c.height(), "colour")?;
         }
-        let w = k.width;
-        let rows: Vec<Vec<(u32, Point3<f32>)>> = (0..k.height)
-            .into_par_iter()
-            .map(|v| {
-                (0..w).filter_map(|u| depth.get(u, v).map(|d| (v * w + u, self.point(u, v, d)))).collect()
-            })
-            .collect();
-        let colour_of = |i: u32| color.map(|c| c.as_slice()[i as usize]);
+        let (w, h) = (k.width as usize, k.height as usize);
+        // Per-column and per-row ray components: a pinhole back-projection is two multiplications per pixel.
+        let (col, row): (Vec<f32>, Vec<f32>) = if self.rays.is_empty() {
+            (
+                (0..w).map(|u| ((u as f64 - k.cx) / k.fx) as f32).collect(),
+                (0..h).map(|v| ((v as f64 - k.cy) / k.fy) as f32).collect(),
+            )
+        } else {
+            (Vec::new(), Vec::new())
+        };
+        let depth_m = depth.as_slice();
+        let colour = |i: usize| color.map_or([0; 3], |c| c.as_slice()[i]);
         if organized {
-            let n = w as usize * k.height as usize;
-            let mut cloud = PointCloud {
-                positions: vec![Point3::new(f32::NAN, f32::NAN, f32::NAN); n],
-                colors: color.map(|_| vec![[0; 3]; n]),
-                organized: Some((w, k.height)),
+            let nan = Point3::new(f32::NAN, f32::NAN, f32::NAN);
+            let mut positions = std::mem::take(&mut out.positions);
+            positions.clear();
+            positions.resize(w * h, nan);
+            positions.par_chunks_mut(w).enumerate().for_each(|(v, row_out)| {
+                for (u, p) in row_out.iter_mut().enumerate() {
+                    let d = depth_m[v * w + u];
+                    if d.is_finite() {
+                        let [x, y] =
+                            if self.rays.is_empty() { [col[u], row[v]] } else { self.rays[v * w + u] };
+                        *p = Point3::new(x * d, y * d, d);
+                    }
+                }
+            });
+            let colors = color.map(|_| {
+                (0..w * h).map(|i| if depth_m[i].is_finite() { colour(i) } else { [0; 3] }).collect()
+            });
+            *out = PointCloud {
+                positions,
+                colors,
+                organized: Some((k.width, k.height)),
                 ..PointCloud::default()
             };
-            for (i, p) in rows.into_iter().flatten() {
-                cloud.positions[i as usize] = p;
-                if let (Some(dst), Some(c)) = (&mut cloud.colors, colour_of(i)) {
-                    dst[i as usize] = c;
+            return Ok(());
+        }
+        // Dense: count valid pixels per band of rows, then fill each band's slice of the output in parallel.
+        const BAND: usize = 16;
+        let bands: Vec<usize> =
+            depth_m.par_chunks(w * BAND).map(|b| b.iter().filter(|d| d.is_finite()).count()).collect();
+        let total: usize = bands.iter().sum();
+        let mut positions = std::mem::take(&mut out.positions);
+        positions.clear();
+        positions.resize(total, Point3::origin());
+        let mut colors = color.map(|_| vec![[0u8; 3]; total]);
+        let mut pos_slices = Vec::with_capacity(bands.len());
+        let mut rest = positions.as_mut_slice();
+        for &n in &bands {
+            let (a, b) = rest.split_at_mut(n);
+            pos_slices.push(a);
+            rest = b;
+        }
+        pos_slices.into_par_iter().enumerate().for_each(|(band, band_out)| {
+            let mut o = 0;
+            for v in band * BAND..((band + 1) * BAND).min(h) {
+                let depth_row = &depth_m[v * w..(v + 1) * w];
+                for (u, &d) in depth_row.iter().enumerate() {
+                    if d.is_finite() {
+                        let [x, y] =
+                            if self.rays.is_empty() { [col[u], row[v]] } else { self.rays[v * w + u] };
+                        band_out[o] = Point3::new(x * d, y * d, d);
+                        o += 1;
+                    }
                 }
             }
-            Ok(cloud)
-        } else {
-            let flat: Vec<(u32, Point3<f32>)> = rows.into_iter().flatten().collect();
-            Ok(PointCloud {
-                colors: color.map(|_| flat.iter().filter_map(|(i, _)| colour_of(*i)).collect()),
-                positions: flat.into_iter().map(|(_, p)| p).collect(),
-                ..PointCloud::default()
-            })
+        });
+        if let Some(cs) = &mut colors {
+            let mut o = 0;
+            for (i, d) in depth_m.iter().enumerate() {
+                if d.is_finite() {
+                    cs[o] = colour(i);
+                    o += 1;
+                }
+            }
         }
+        *out = PointCloud { positions, colors, ..PointCloud::default() };
+        Ok(())
     }
 }
 

@@ -4,7 +4,6 @@
 use nalgebra::{Matrix3, Point3, SymmetricEigen, Vector3};
 use serde::Serialize;
 
-use crate::ops::knn::KnnIndex;
 use crate::ops::normals::plane_normal;
 
 /// A box along the principal axes.
@@ -69,12 +68,14 @@ pub fn summarize(points: &[Point3<f32>], normal_neighbours: usize) -> Option<Ins
     }
     let box_centre = (0..3).fold(mean, |c, k| c + axes[k] * (lo[k] + hi[k]) / 2.0);
     let centroid = Point3::from(mean.cast::<f32>());
-    let normal = KnnIndex::new(points)
-        .ok()
-        .and_then(|index| {
-            let nb = index.nearest(&centroid, normal_neighbours.max(3));
-            plane_normal(nb.iter().map(|x| points[x.index as usize]))
-        })
+    // The points nearest the centroid, by partial selection (one query does not pay for a k-d tree).
+    let k = normal_neighbours.max(3).min(n);
+    let mut by_distance: Vec<(f32, u32)> =
+        points.iter().enumerate().map(|(i, p)| ((p - centroid).norm_squared(), i as u32)).collect();
+    if k < n {
+        by_distance.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0));
+    }
+    let normal = plane_normal(by_distance[..k].iter().map(|&(_, i)| points[i as usize]))
         .map(|(nrm, _)| if nrm.dot(&(-centroid.coords)) < 0.0 { -nrm } else { nrm })
         .unwrap_or_else(|| -centroid.coords.normalize());
     let (depth_min, depth_max) =

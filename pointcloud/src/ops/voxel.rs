@@ -1,10 +1,8 @@
 //! Voxel-grid downsampling: one point per occupied voxel, the mean of the points in it (as Open3D's
 //! `voxel_down_sample`), with colours, normals averaged and the most frequent label kept.
 
-use std::cmp::Reverse;
-use std::collections::HashMap;
-
 use nalgebra::{Point3, Vector3};
+use rayon::prelude::*;
 
 use crate::cloud::PointCloud;
 use crate::error::{Error, Result};
@@ -24,60 +22,64 @@ pub fn voxel_downsample(cloud: &PointCloud, voxel_m: f32) -> Result<PointCloud> 
         return Ok(PointCloud::default());
     }
     let min = cloud.positions.iter().fold(Point3::from([f32::INFINITY; 3]), |m, p| m.inf(p));
+    let max = cloud.positions.iter().fold(Point3::from([f32::NEG_INFINITY; 3]), |m, p| m.sup(p));
+    let cells = (max - min) / voxel_m;
+    if cells.iter().any(|&c| c >= (1u64 << 21) as f32) {
+        return Err(Error::inconsistent(
+            "voxel size",
+            format!("{voxel_m} m gives more than 2^21 voxels along an axis"),
+        ));
+    }
+    // Key = z, y, x voxel indices packed 21 bits each: sorting by key orders voxels z-major, then y, then x.
     let key = |p: &Point3<f32>| {
         let c = (p - min) / voxel_m;
-        [c.x.floor() as i64, c.y.floor() as i64, c.z.floor() as i64]
+        (c.z as u64) << 42 | (c.y as u64) << 21 | c.x as u64
     };
-    #[derive(Default)]
-    struct Acc {
-        sum: Vector3<f64>,
-        rgb: [u64; 3],
-        normal: Vector3<f64>,
-        labels: HashMap<u32, u32>,
-        n: u32,
-    }
-    let mut cells: HashMap<[i64; 3], Acc> = HashMap::new();
-    for (i, p) in cloud.positions.iter().enumerate() {
-        let a = cells.entry(key(p)).or_default();
-        a.sum += p.coords.cast::<f64>();
-        if let Some(c) = &cloud.colors {
-            (0..3).for_each(|k| a.rgb[k] += c[i][k] as u64);
-        }
-        if let Some(n) = &cloud.normals {
-            a.normal += n[i].cast::<f64>();
-        }
-        if let Some(l) = &cloud.labels {
-            *a.labels.entry(l[i]).or_default() += 1;
-        }
-        a.n += 1;
-    }
-    let mut keys: Vec<[i64; 3]> = cells.keys().copied().collect();
-    keys.sort_by_key(|k| (k[2], k[1], k[0]));
+    let mut order: Vec<(u64, u32)> =
+        cloud.positions.par_iter().enumerate().map(|(i, p)| (key(p), i as u32)).collect();
+    order.par_sort_unstable();
     let mut out = PointCloud {
-        colors: cloud.colors.as_ref().map(|_| Vec::with_capacity(keys.len())),
-        normals: cloud.normals.as_ref().map(|_| Vec::with_capacity(keys.len())),
-        labels: cloud.labels.as_ref().map(|_| Vec::with_capacity(keys.len())),
+        colors: cloud.colors.as_ref().map(|_| Vec::new()),
+        normals: cloud.normals.as_ref().map(|_| Vec::new()),
+        labels: cloud.labels.as_ref().map(|_| Vec::new()),
         ..PointCloud::default()
     };
-    for k in keys {
-        let a = &cells[&k];
-        let n = a.n as f64;
-        out.positions.push(Point3::from((a.sum / n).cast::<f32>()));
-        if let Some(c) = &mut out.colors {
-            c.push(a.rgb.map(|v| (v as f64 / n).round() as u8));
+    let mut start = 0;
+    while start < order.len() {
+        let mut end = start + 1;
+        while end < order.len() && order[end].0 == order[start].0 {
+            end += 1;
         }
-        if let Some(v) = &mut out.normals {
-            let m = a.normal.cast::<f32>();
-            v.push(if m.norm() > 0.0 { m.normalize() } else { m });
+        let members = &order[start..end];
+        let n = members.len() as f64;
+        let sum = members
+            .iter()
+            .fold(Vector3::<f64>::zeros(), |a, &(_, i)| a + cloud.positions[i as usize].coords.cast::<f64>());
+        out.positions.push(Point3::from((sum / n).cast::<f32>()));
+        if let (Some(dst), Some(src)) = (&mut out.colors, &cloud.colors) {
+            let mut rgb = [0u64; 3];
+            members.iter().for_each(|&(_, i)| (0..3).for_each(|k| rgb[k] += src[i as usize][k] as u64));
+            dst.push(rgb.map(|v| (v as f64 / n).round() as u8));
         }
-        if let Some(l) = &mut out.labels {
-            let best = a
-                .labels
-                .iter()
-                .max_by_key(|(label, count)| (**count, Reverse(**label)))
-                .map_or(0, |(l, _)| *l);
-            l.push(best);
+        if let (Some(dst), Some(src)) = (&mut out.normals, &cloud.normals) {
+            let m: Vector3<f32> = members.iter().fold(Vector3::zeros(), |a, &(_, i)| a + src[i as usize]);
+            dst.push(if m.norm() > 0.0 { m.normalize() } else { m });
         }
+        if let (Some(dst), Some(src)) = (&mut out.labels, &cloud.labels) {
+            // The most frequent label, the smallest on ties.
+            let mut ls: Vec<u32> = members.iter().map(|&(_, i)| src[i as usize]).collect();
+            ls.sort_unstable();
+            let (mut best, mut best_n, mut k) = (ls[0], 0, 0);
+            while k < ls.len() {
+                let run = ls[k..].iter().take_while(|&&l| l == ls[k]).count();
+                if run > best_n {
+                    (best, best_n) = (ls[k], run);
+                }
+                k += run;
+            }
+            dst.push(best);
+        }
+        start = end;
     }
     Ok(out)
 }
