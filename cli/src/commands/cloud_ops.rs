@@ -1,6 +1,6 @@
 //! `heapscan normals` and `heapscan downsample`: the cloud operations the meshing stage needs, on files.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
@@ -49,7 +49,7 @@ pub struct DownsampleArgs {
     outliers: Option<f32>,
 }
 
-fn read_dense(path: &PathBuf) -> Result<PointCloud> {
+fn read_dense(path: &Path) -> Result<PointCloud> {
     let cloud = PointCloud::read(path)?;
     let dense = cloud.dense();
     if dense.is_empty() {
