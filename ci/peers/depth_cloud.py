@@ -53,9 +53,9 @@ labels = np.array(Image.open(scene / "labels.png")).astype(np.uint16)
 depth_img = o3d.geometry.Image(depth_np)
 
 rows = []
-# Full frame: our in-process time (library call, median of 20 in one process, as reported) against Open3D's call.
+# Full frame: our in-process time (library call, median of 100 in one process, reusing the output buffer, as reported) against Open3D's call.
 ours = median_ours("extract_ms_per_frame", "cloud", "--depth", scene / "depth.png", "--intrinsics", scene / "intrinsics.json",
-                   "--out", work / "full", "--format", "ply", "--repeat", 20) / 1000.0
+                   "--out", work / "full", "--format", "ply", "--repeat", 100) / 1000.0
 theirs = median_theirs(lambda: o3d.geometry.PointCloud.create_from_depth_image(depth_img, intr, depth_scale=1000.0, depth_trunc=1000.0))
 rows.append(("full frame 640x480", ours, theirs))
 
@@ -69,7 +69,7 @@ ids = [i for i in np.unique(labels) if i != 0]
 masked = [o3d.geometry.Image(np.where(labels == i, depth_np, 0).astype(np.uint16)) for i in ids]
 ours = median_ours("extract_ms_per_frame", "cloud", "--depth", scene / "depth.png", "--masks", scene / "labels.png",
                    "--intrinsics", scene / "intrinsics.json", "--color", scene / "color.png", "--classes", scene / "scene.json",
-                   "--out", work / "masks", "--format", "ply", "--format", "pcd", "--format", "mcap", "--repeat", 20) / 1000.0
+                   "--out", work / "masks", "--format", "ply", "--format", "pcd", "--format", "mcap", "--repeat", 100) / 1000.0
 theirs = median_theirs(lambda: [o3d.geometry.PointCloud.create_from_depth_image(d, intr, depth_scale=1000.0, depth_trunc=1000.0) for d in masked])
 rows.append((f"{len(ids)} masks (depth route)", ours, theirs))
 

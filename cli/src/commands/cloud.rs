@@ -417,16 +417,17 @@ pub fn extract(args: &CloudArgs) -> Result<Value> {
             Route::Cloud => {
                 let path = args.cloud.as_ref().context("--cloud")?;
                 let cloud = PointCloud::read(path)?;
-                let t0 = Instant::now();
-                let e = extract_cloud_frame(
-                    &cloud,
-                    &masks,
-                    &k,
-                    cam_from_cloud.as_ref(),
-                    options.normal_neighbours,
-                )
-                .with_context(|| format!("{}", path.display()))?;
-                extract_seconds += t0.elapsed().as_secs_f64();
+                let (e, secs) = timed(args.repeat, || {
+                    extract_cloud_frame(
+                        &cloud,
+                        &masks,
+                        &k,
+                        cam_from_cloud.as_ref(),
+                        options.normal_neighbours,
+                    )
+                    .with_context(|| format!("{}", path.display()))
+                })?;
+                extract_seconds += secs;
                 e
             }
         };
@@ -501,11 +502,13 @@ fn full_frame(args: &CloudArgs, depth_options: &DepthPngOptions) -> Result<Value
         None => None,
     };
     let b = Backprojector::new(&k)?;
-    let t = Instant::now();
-    let cloud = b
-        .frame_cloud(&depth, color.as_ref(), args.organized)
-        .with_context(|| format!("{}", depth_path.display()))?;
-    let ms = 1000.0 * t.elapsed().as_secs_f64();
+    // Repeats reuse one output buffer, as a stream of frames would.
+    let mut cloud = PointCloud::default();
+    let ((), secs) = timed(args.repeat, || {
+        b.frame_cloud_into(&depth, color.as_ref(), args.organized, &mut cloud)
+            .with_context(|| format!("{}", depth_path.display()))
+    })?;
+    let ms = 1000.0 * secs;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let mut files = Vec::new();
     for fmt in &args.format {
