@@ -33,6 +33,8 @@ enum Command {
     Normals(commands::cloud_ops::NormalsArgs),
     /// Downsample a point cloud: statistical outliers, voxel grid, Poisson disk.
     Downsample(commands::cloud_ops::DownsampleArgs),
+    /// Volume, area and topology of meshes (PLY, OBJ, STL, OFF), optionally repaired.
+    Measure(commands::measure::MeasureArgs),
     /// Convert a point cloud between PLY and PCD, ASCII and binary.
     Convert(commands::convert::ConvertArgs),
     /// Describe files in heapscan's formats (depth, labels, intrinsics, clouds, meshes, COCO, COLMAP).
@@ -46,6 +48,7 @@ fn main() -> ExitCode {
         Command::Cloud(args) => commands::cloud::run(args, cli.json),
         Command::Demo(args) => commands::demo::run(args, cli.json),
         Command::Convert(args) => commands::convert::run(args, cli.json),
+        Command::Measure(args) => commands::measure::run(args, cli.json),
         Command::Normals(args) => commands::cloud_ops::normals(args, cli.json),
         Command::Downsample(args) => commands::cloud_ops::downsample(args, cli.json),
         Command::Info(args) => commands::info::run(args, cli.json),

@@ -122,10 +122,17 @@ fn demo_runs_every_pipeline() {
             "fixtures rgbd",
             "cloud (masks -> per-class clouds, MCAP)",
             "fixtures heap",
-            "fixtures shapes"
+            "fixtures shapes",
+            "measure (meshes -> volume, watertight)"
         ]
     );
     assert!(out.join("clouds/clouds.mcap").exists());
+    let meshes = v["steps"][5]["summary"]["meshes"].as_array().expect("meshes");
+    assert!(
+        meshes
+            .iter()
+            .all(|m| m["watertight"] == true && m["error_percent"].as_f64().is_some_and(|e| e.abs() < 0.1))
+    );
     // The demo reports each instance's centroid error against the fixture's truth.
     let cloud = &v["steps"][2]["summary"]["frames"][0];
     let errors: Vec<f64> = cloud["instances"]
@@ -345,4 +352,42 @@ fn cloud_writes_per_class_files_and_refuses_bad_input_without_touching_outputs()
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("labels.png") && err.contains("320x240"), "{err}");
     assert!(files(&out) == before, "failed runs leave earlier outputs untouched");
+}
+
+#[test]
+fn measure_reports_volumes_and_open_meshes() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let shapes = tmp.path().join("shapes");
+    let s = |p: &Path| p.to_str().expect("utf-8").to_string();
+    assert!(heapscan(&["fixtures", "shapes", "--out", &s(&shapes), "--points", "100"]).status.success());
+    let stl = tmp.path().join("box.stl");
+    let o = heapscan(&[
+        "--json",
+        "measure",
+        "--mesh",
+        &s(&shapes.join("box.ply")),
+        "--repair",
+        "--out",
+        &s(&stl),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    assert!((v[0]["report"]["volume_m3"].as_f64().expect("volume") - 0.12).abs() < 1e-12);
+    let o = heapscan(&["--json", "measure", "--mesh", &s(&stl)]);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    assert!((v[0]["report"]["volume_m3"].as_f64().expect("volume") - 0.12).abs() < 1e-6, "STL round trip");
+    // An open mesh: reported open, no volume.
+    let open = tmp.path().join("open.obj");
+    std::fs::write(&open, "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 1 4 3\n").expect("write");
+    let o = heapscan(&["--json", "measure", "--mesh", &s(&open)]);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    assert_eq!(v[0]["report"]["topology"]["watertight"], false);
+    assert_eq!(v[0]["report"]["topology"]["boundary_edges"], 3);
+    assert!(v[0]["report"]["volume_m3"].is_null());
+    let bad = tmp.path().join("bad.obj");
+    std::fs::write(&bad, "v 0 0 0\nf 1 2 3\n").expect("write");
+    let o = heapscan(&["measure", "--mesh", &s(&bad)]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("bad.obj") && err.contains("out of range"), "{err}");
 }

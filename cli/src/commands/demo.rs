@@ -24,6 +24,25 @@ pub struct DemoArgs {
     quick: bool,
 }
 
+/// Reads back every shape mesh, checks it and compares its volume with the analytic one.
+fn measure_shapes(dir: &std::path::Path, summary: &serde_json::Value) -> Result<serde_json::Value> {
+    let mut rows = Vec::new();
+    for s in summary["shapes"].as_array().map(Vec::as_slice).unwrap_or_default() {
+        let name = s["name"].as_str().unwrap_or("?");
+        let mesh = heapscan_meshvol::io::read_mesh(&dir.join(format!("{name}.ply")))?;
+        let r = heapscan_meshvol::measure(&mesh);
+        let analytic = s["volume_m3"].as_f64().unwrap_or(f64::NAN);
+        rows.push(json!({
+            "name": name,
+            "watertight": r.topology.watertight,
+            "volume_m3": r.volume_m3,
+            "analytic_m3": analytic,
+            "error_percent": r.volume_m3.map(|v| 100.0 * (v / analytic - 1.0)),
+        }));
+    }
+    Ok(json!({ "kind": "measure", "meshes": rows }))
+}
+
 /// Runs `heapscan demo`.
 pub fn run(args: &DemoArgs, json_out: bool) -> Result<()> {
     let tmp;
@@ -64,11 +83,12 @@ pub fn run(args: &DemoArgs, json_out: bool) -> Result<()> {
     };
     steps.push(("fixtures heap", heap(&heap_args)?, t.elapsed()));
     let t = Instant::now();
-    steps.push((
-        "fixtures shapes",
-        shapes(&ShapesArgs { common: common("shapes"), points: 20_000, noise: 0.002 })?,
-        t.elapsed(),
-    ));
+    let points = if args.quick { 2_000 } else { 20_000 };
+    let shapes_summary = shapes(&ShapesArgs { common: common("shapes"), points, noise: 0.002 })?;
+    steps.push(("fixtures shapes", shapes_summary.clone(), t.elapsed()));
+    let t = Instant::now();
+    let measured = measure_shapes(&root.join("shapes"), &shapes_summary)?;
+    steps.push(("measure (meshes -> volume, watertight)", measured, t.elapsed()));
 
     if json_out {
         let report: Vec<_> = steps

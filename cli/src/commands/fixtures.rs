@@ -223,6 +223,22 @@ pub fn print_summary(summary: &Value, json: bool) {
             if summary["marker"].as_bool() == Some(true) { "yes" } else { "no" }
         ),
         Some("cloud") => super::cloud::print_report(summary),
+        Some("measure") => {
+            println!(
+                "{:<10} {:>10} {:>14} {:>14} {:>10}",
+                "mesh", "watertight", "volume m3", "analytic m3", "error %"
+            );
+            for m in summary["meshes"].as_array().map(Vec::as_slice).unwrap_or_default() {
+                println!(
+                    "{:<10} {:>10} {:>14.6} {:>14.6} {:>10.4}",
+                    m["name"].as_str().unwrap_or("?"),
+                    m["watertight"],
+                    m["volume_m3"].as_f64().unwrap_or(f64::NAN),
+                    m["analytic_m3"].as_f64().unwrap_or(f64::NAN),
+                    m["error_percent"].as_f64().unwrap_or(f64::NAN)
+                );
+            }
+        }
         Some(kind) => println!(
             "{kind}: {} scenes in {}, {} items, {} visible",
             summary["scenes"],

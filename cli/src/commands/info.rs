@@ -15,7 +15,7 @@ use serde_json::{Value, json};
 #[derive(Args)]
 pub struct InfoArgs {
     /// Files to describe: depth or label PNG, intrinsics (.json/.yaml), cloud (.ply/.pcd), mesh (.ply with
-    /// faces), COCO (.json with "annotations"), or a COLMAP text-model folder.
+    /// faces, .obj, .stl, .off), COCO (.json with "annotations"), or a COLMAP text-model folder.
     #[arg(required = true)]
     files: Vec<PathBuf>,
     /// Read PNGs as label images (16-bit instance ids) instead of depth.
@@ -97,6 +97,14 @@ fn describe(path: &Path, args: &InfoArgs) -> Result<Value> {
             Ok(json!({
                 "file": path, "kind": "point cloud", "points": c.len(), "colors": c.colors.is_some(),
                 "normals": c.normals.is_some(), "labels": c.labels.is_some(), "organized": c.organized, "is_dense": c.is_dense(),
+            }))
+        }
+        "obj" | "stl" | "off" => {
+            let mesh = heapscan_meshvol::io::read_mesh(path)?;
+            let r = heapscan_meshvol::measure(&mesh);
+            Ok(json!({
+                "file": path, "kind": "mesh", "vertices": mesh.vertices.len(), "faces": mesh.faces.len(),
+                "area_m2": r.area_m2, "watertight": r.topology.watertight, "volume_m3": r.volume_m3,
             }))
         }
         other => bail!("{}: no reader for .{other} files", path.display()),

@@ -6,3 +6,4 @@ pub mod convert;
 pub mod demo;
 pub mod fixtures;
 pub mod info;
+pub mod measure;

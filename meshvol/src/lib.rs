@@ -1,0 +1,51 @@
+//! # heapscan-meshvol
+//!
+//! Meshes for the third paper's volume stage (§6–7): reading and writing the formats users have (PLY, OBJ, STL
+//! binary and ASCII, OFF), topology checks (boundary and non-manifold edges, non-manifold vertices, orientation,
+//! components, Euler characteristic, watertightness), repair (merge duplicate vertices, drop degenerate and
+//! duplicate faces, orient consistently, keep the largest component), and exact measures (signed volume by the
+//! divergence theorem, area).
+//!
+//! Surface reconstruction (screened Poisson, ball pivoting) and heap volume against a fitted ground are not here
+//! yet.
+//!
+//! ```
+//! use heapscan_meshvol::{MeshReport, measure};
+//! use heapscan_pointcloud::TriangleMesh;
+//! use heapscan_pointcloud::nalgebra::Point3;
+//!
+//! let cube = TriangleMesh::cuboid(Point3::new(0.0, 0.0, 0.0), Point3::new(2.0, 1.0, 1.0));
+//! let report: MeshReport = measure(&cube);
+//! assert!(report.topology.watertight);
+//! assert!((report.volume_m3.unwrap() - 2.0).abs() < 1e-12);
+//! ```
+
+pub mod io;
+pub mod measure;
+pub mod repair;
+pub mod topology;
+
+pub use measure::{MeshReport, measure};
+pub use repair::{RepairOptions, RepairReport, repair};
+pub use topology::{Topology, topology};
+
+use std::path::PathBuf;
+
+/// Everything that can go wrong in `heapscan-meshvol`.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// A data-model error (file reading, inconsistent input).
+    #[error(transparent)]
+    PointCloud(#[from] heapscan_pointcloud::Error),
+    /// A mesh file's content is not what its format says.
+    #[error("{path}: {reason}")]
+    Malformed {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+/// `Result` with this crate's [`Error`].
+pub type Result<T> = std::result::Result<T, Error>;
