@@ -13,6 +13,8 @@ pub struct MeshReport {
     /// Enclosed volume (m³) by the divergence theorem; `None` unless the mesh is watertight, since an open
     /// mesh's "volume" depends on where the origin is.
     pub volume_m3: Option<f64>,
+    /// The same volume by parry3d's mass properties, as an independent cross-check; `None` when open.
+    pub volume_parry_m3: Option<f64>,
     /// Surface area (m²).
     pub area_m2: f64,
     /// Axis-aligned bounds `[min, max]`.
@@ -30,8 +32,16 @@ pub fn measure(mesh: &TriangleMesh) -> MeshReport {
             ]
         })
     });
+    let watertight = topology.watertight;
     MeshReport {
-        volume_m3: topology.watertight.then(|| mesh.signed_volume()),
+        volume_m3: watertight.then(|| mesh.signed_volume()),
+        volume_parry_m3: watertight.then(|| {
+            parry3d_f64::mass_properties::details::trimesh_signed_volume_and_center_of_mass(
+                &mesh.vertices,
+                &mesh.faces,
+            )
+            .0
+        }),
         area_m2: mesh.area(),
         bounds,
         topology,

@@ -21,6 +21,8 @@ fn fixture_meshes_are_watertight_with_analytic_volumes_in_every_format() {
         let genus_euler = if name == "torus" { 0 } else { 2 };
         assert_eq!(r.topology.euler_characteristic, genus_euler, "{name}");
         let v = r.volume_m3.expect("closed");
+        let vp = r.volume_parry_m3.expect("closed");
+        assert!((vp / v - 1.0).abs() < 1e-12, "{name}: parry3d's mass properties agree: {vp} vs {v}");
         assert!((v / shape.volume() - 1.0).abs() < MESH_VOLUME_REL_TOL, "{name}: {v} vs {}", shape.volume());
         for ext in ["ply", "obj", "stl", "off"] {
             let p = dir.path().join(format!("{name}.{ext}"));
