@@ -1,11 +1,12 @@
-//! The watertight check (topology) on a 1M-face closed mesh, and repair of its triangle soup.
+//! The watertight check (topology) and the self-intersection test on a 1M-face closed mesh, and repair of its
+//! triangle soup.
 #![allow(clippy::expect_used, missing_docs)]
 
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use heapscan_fixtures::shapes::Shape;
-use heapscan_meshvol::{RepairOptions, repair, topology};
+use heapscan_meshvol::{RepairOptions, repair, self_intersections, topology};
 use heapscan_pointcloud::TriangleMesh;
 
 fn watertight(c: &mut Criterion) {
@@ -15,6 +16,7 @@ fn watertight(c: &mut Criterion) {
     let mut g = c.benchmark_group("mesh_1m_faces");
     g.sample_size(10);
     g.bench_function("topology", |b| b.iter(|| topology(black_box(&mesh))));
+    g.bench_function("self_intersections", |b| b.iter(|| self_intersections(black_box(&mesh))));
     let mut soup = TriangleMesh::default();
     for k in 0..mesh.faces.len() {
         let base = soup.vertices.len() as u32;

@@ -2,7 +2,7 @@
 //!
 //! Meshes for the third paper's volume stage (§6–7): reading and writing the formats users have (PLY, OBJ, STL
 //! binary and ASCII, OFF), topology checks (boundary and non-manifold edges, non-manifold vertices, orientation,
-//! components, Euler characteristic, watertightness), repair (merge duplicate vertices, drop degenerate and
+//! components, Euler characteristic, watertightness; self-intersections on a BVH), repair (merge duplicate vertices, drop degenerate and
 //! duplicate faces, orient consistently, keep the largest component), and exact measures (signed volume by the
 //! divergence theorem, area).
 //!
@@ -23,10 +23,12 @@
 pub mod io;
 pub mod measure;
 pub mod repair;
+pub mod self_intersection;
 pub mod topology;
 
 pub use measure::{MeshReport, measure};
 pub use repair::{RepairOptions, RepairReport, repair};
+pub use self_intersection::{SelfIntersections, self_intersections};
 pub use topology::{Topology, topology};
 
 use std::path::PathBuf;

@@ -18,6 +18,7 @@ fn fixture_meshes_are_watertight_with_analytic_volumes_in_every_format() {
         let (mesh, _) = make_shape(&shape, centre, &opts, 1);
         let r = measure(&mesh);
         assert!(r.topology.watertight, "{name}: {:?}", r.topology);
+        assert_eq!(heapscan_meshvol::self_intersections(&mesh).pairs, 0, "{name} does not cross itself");
         let genus_euler = if name == "torus" { 0 } else { 2 };
         assert_eq!(r.topology.euler_characteristic, genus_euler, "{name}");
         let v = r.volume_m3.expect("closed");

@@ -26,6 +26,7 @@
 //! assert_eq!((p.x, p.y, p.z), (0.375, 0.25, 0.5));
 //! ```
 
+pub mod bvh;
 pub mod camera;
 pub mod camera_io;
 pub mod cloud;

@@ -23,6 +23,9 @@ pub struct MeasureArgs {
     /// Write the (repaired) mesh here (.ply, .obj, .stl, .off).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Also test for self-intersections (on a BVH).
+    #[arg(long)]
+    self_intersections: bool,
 }
 
 /// Runs `heapscan measure`.
@@ -37,6 +40,7 @@ pub fn run(args: &MeasureArgs, json_out: bool) -> Result<()> {
             )
         });
         let r = measure(&mesh);
+        let crossings = args.self_intersections.then(|| heapscan_meshvol::self_intersections(&mesh));
         if let Some(out) = &args.out {
             write_mesh(out, &mesh).with_context(|| format!("writing {}", out.display()))?;
         }
@@ -56,8 +60,12 @@ pub fn run(args: &MeasureArgs, json_out: bool) -> Result<()> {
                 t.components,
                 t.euler_characteristic
             );
+            if let Some(c) = &crossings {
+                println!("  self-intersecting face pairs: {} {:?}", c.pairs, c.examples);
+            }
         }
-        reports.push(json!({ "file": path, "report": r, "repair": repaired }));
+        reports
+            .push(json!({ "file": path, "report": r, "repair": repaired, "self_intersections": crossings }));
     }
     if json_out {
         println!("{}", serde_json::to_string_pretty(&reports)?);
