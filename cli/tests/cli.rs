@@ -122,12 +122,15 @@ fn demo_runs_every_pipeline() {
             "fixtures rgbd",
             "cloud (masks -> per-class clouds, MCAP)",
             "fixtures heap",
+            "heap volume (true surface above the fitted ground)",
             "fixtures shapes",
             "measure (meshes -> volume, watertight)"
         ]
     );
+    let heap = &v["steps"][4]["summary"]["meshes"][0];
+    assert!(heap["error_percent"].as_f64().is_some_and(|e| e.abs() < 1e-6), "{heap}");
     assert!(out.join("clouds/clouds.mcap").exists());
-    let meshes = v["steps"][5]["summary"]["meshes"].as_array().expect("meshes");
+    let meshes = v["steps"][6]["summary"]["meshes"].as_array().expect("meshes");
     assert!(
         meshes
             .iter()
@@ -384,6 +387,36 @@ fn measure_reports_volumes_and_open_meshes() {
     assert_eq!(v[0]["report"]["topology"]["watertight"], false);
     assert_eq!(v[0]["report"]["topology"]["boundary_edges"], 3);
     assert!(v[0]["report"]["volume_m3"].is_null());
+    // The heap fixture's open surface against the fitted ground gives the fixture's exact volume.
+    let heap = tmp.path().join("heap");
+    assert!(
+        heapscan(&[
+            "fixtures",
+            "heap",
+            "--out",
+            &s(&heap),
+            "--width",
+            "64",
+            "--height",
+            "48",
+            "--views",
+            "2"
+        ])
+        .status
+        .success()
+    );
+    let o = heapscan(&["--json", "measure", "--mesh", &s(&heap.join("truth/heap.ply")), "--ground", "auto"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    let truth: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(heap.join("truth/scene.json")).expect("truth")).expect("JSON");
+    let (got, want) = (
+        v[0]["heap"]["volume_above_m3"].as_f64().expect("volume"),
+        truth["volume_m3"].as_f64().expect("truth"),
+    );
+    assert!((got / want - 1.0).abs() < 1e-9, "{got} vs {want}");
+    let o = heapscan(&["measure", "--mesh", &s(&heap.join("truth/heap.ply")), "--ground", "0,0,0,1"]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("normal is zero"));
     let bad = tmp.path().join("bad.obj");
     std::fs::write(&bad, "v 0 0 0\nf 1 2 3\n").expect("write");
     let o = heapscan(&["measure", "--mesh", &s(&bad)]);

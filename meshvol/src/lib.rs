@@ -6,8 +6,8 @@
 //! duplicate faces, orient consistently, keep the largest component), and exact measures (signed volume by the
 //! divergence theorem, area).
 //!
-//! Surface reconstruction (screened Poisson, ball pivoting) and heap volume against a fitted ground are not here
-//! yet.
+//! Heap volume: an open surface closed against a given or RANSAC-fitted ground plane ([`ground`]).
+//! Surface reconstruction (screened Poisson, ball pivoting) is not here yet.
 //!
 //! ```
 //! use heapscan_meshvol::{MeshReport, measure};
@@ -20,12 +20,14 @@
 //! assert!((report.volume_m3.unwrap() - 2.0).abs() < 1e-12);
 //! ```
 
+pub mod ground;
 pub mod io;
 pub mod measure;
 pub mod repair;
 pub mod self_intersection;
 pub mod topology;
 
+pub use ground::{GroundOptions, Plane, fit_ground, volume_above};
 pub use measure::{MeshReport, measure};
 pub use repair::{RepairOptions, RepairReport, repair};
 pub use self_intersection::{SelfIntersections, self_intersections};

@@ -43,6 +43,19 @@ fn measure_shapes(dir: &std::path::Path, summary: &serde_json::Value) -> Result<
     Ok(json!({ "kind": "measure", "meshes": rows }))
 }
 
+/// The heap fixture's true surface closed against its RANSAC-fitted ground, against the exact volume.
+fn heap_volume(dir: &std::path::Path) -> Result<serde_json::Value> {
+    let mesh = heapscan_meshvol::io::read_mesh(&dir.join("truth/heap.ply"))?;
+    let plane = heapscan_meshvol::fit_ground(&mesh, &heapscan_meshvol::GroundOptions::default())?;
+    let volume = heapscan_meshvol::volume_above(&mesh, &plane);
+    let truth: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("truth/scene.json"))?)?;
+    let exact = truth["volume_m3"].as_f64().unwrap_or(f64::NAN);
+    Ok(json!({
+        "kind": "measure",
+        "meshes": [{ "name": "heap", "watertight": false, "volume_m3": volume, "analytic_m3": exact, "error_percent": 100.0 * (volume / exact - 1.0) }],
+    }))
+}
+
 /// Runs `heapscan demo`.
 pub fn run(args: &DemoArgs, json_out: bool) -> Result<()> {
     let tmp;
@@ -82,6 +95,12 @@ pub fn run(args: &DemoArgs, json_out: bool) -> Result<()> {
         gps_noise: 3.0,
     };
     steps.push(("fixtures heap", heap(&heap_args)?, t.elapsed()));
+    let t = Instant::now();
+    steps.push((
+        "heap volume (true surface above the fitted ground)",
+        heap_volume(&root.join("heap"))?,
+        t.elapsed(),
+    ));
     let t = Instant::now();
     let points = if args.quick { 2_000 } else { 20_000 };
     let shapes_summary = shapes(&ShapesArgs { common: common("shapes"), points, noise: 0.002 })?;

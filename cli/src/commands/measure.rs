@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Args;
 use heapscan_meshvol::io::{read_mesh, write_mesh};
-use heapscan_meshvol::{RepairOptions, measure, repair};
+use heapscan_meshvol::{GroundOptions, Plane, RepairOptions, fit_ground, measure, repair, volume_above};
 use serde_json::json;
 
 /// Arguments of `heapscan measure`.
@@ -26,6 +26,26 @@ pub struct MeasureArgs {
     /// Also test for self-intersections (on a BVH).
     #[arg(long)]
     self_intersections: bool,
+    /// Heap volume above a ground plane: `auto` (RANSAC on the vertices) or `nx,ny,nz,d` (normal · p = d).
+    #[arg(long)]
+    ground: Option<String>,
+}
+
+fn ground_plane(spec: &str, mesh: &heapscan_pointcloud::TriangleMesh) -> Result<Plane> {
+    if spec == "auto" {
+        return Ok(fit_ground(mesh, &GroundOptions::default())?);
+    }
+    let v: Vec<f64> = spec
+        .split(',')
+        .map(|t| t.trim().parse::<f64>())
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|_| anyhow::anyhow!("--ground {spec:?}: expected auto or nx,ny,nz,d"))?;
+    let [nx, ny, nz, d] = v[..] else { anyhow::bail!("--ground {spec:?}: expected four numbers nx,ny,nz,d") };
+    let n = (nx * nx + ny * ny + nz * nz).sqrt();
+    if !(n > 0.0 && n.is_finite()) {
+        anyhow::bail!("--ground {spec:?}: the normal is zero");
+    }
+    Ok(Plane { normal: [nx / n, ny / n, nz / n], offset: d / n })
 }
 
 /// Runs `heapscan measure`.
@@ -41,6 +61,13 @@ pub fn run(args: &MeasureArgs, json_out: bool) -> Result<()> {
         });
         let r = measure(&mesh);
         let crossings = args.self_intersections.then(|| heapscan_meshvol::self_intersections(&mesh));
+        let heap = match &args.ground {
+            Some(spec) => {
+                let plane = ground_plane(spec, &mesh).with_context(|| format!("{}", path.display()))?;
+                Some(json!({ "ground": plane, "volume_above_m3": volume_above(&mesh, &plane) }))
+            }
+            None => None,
+        };
         if let Some(out) = &args.out {
             write_mesh(out, &mesh).with_context(|| format!("writing {}", out.display()))?;
         }
@@ -60,12 +87,20 @@ pub fn run(args: &MeasureArgs, json_out: bool) -> Result<()> {
                 t.components,
                 t.euler_characteristic
             );
+            if let Some(h) = &heap {
+                println!(
+                    "  volume above the ground {}: {:.9e} m3",
+                    h["ground"],
+                    h["volume_above_m3"].as_f64().unwrap_or(f64::NAN)
+                );
+            }
             if let Some(c) = &crossings {
                 println!("  self-intersecting face pairs: {} {:?}", c.pairs, c.examples);
             }
         }
-        reports
-            .push(json!({ "file": path, "report": r, "repair": repaired, "self_intersections": crossings }));
+        reports.push(json!({
+            "file": path, "report": r, "repair": repaired, "self_intersections": crossings, "heap": heap,
+        }));
     }
     if json_out {
         println!("{}", serde_json::to_string_pretty(&reports)?);

@@ -7,7 +7,7 @@ pub mod poisson_disk;
 pub mod voxel;
 
 pub use knn::{KnnIndex, Neighbour};
-pub use normals::{NormalOptions, NormalOrientation, estimate_normals, plane_normal};
+pub use normals::{NormalOptions, NormalOrientation, estimate_normals, plane_fit, plane_normal};
 pub use outliers::{OutlierOptions, remove_statistical_outliers, statistical_outlier_indices};
 pub use poisson_disk::{PoissonDiskOptions, poisson_disk_indices, poisson_disk_subsample};
 pub use voxel::voxel_downsample;

@@ -55,9 +55,17 @@ impl NormalOptions {
 /// The unit normal of the best-fit plane through `points` (smallest principal axis), and the eigenvalues of the
 /// covariance ascending; `None` for fewer than 3 points.
 pub fn plane_normal(points: impl Iterator<Item = Point3<f32>> + Clone) -> Option<(Vector3<f32>, [f64; 3])> {
+    plane_fit(points.map(|p| p.cast::<f64>())).map(|(n, _, eig)| (n.cast::<f32>().normalize(), eig))
+}
+
+/// Least-squares plane through `points` in f64: unit normal, centroid, and covariance eigenvalues ascending;
+/// `None` for fewer than 3 points.
+pub fn plane_fit(
+    points: impl Iterator<Item = Point3<f64>> + Clone,
+) -> Option<(Vector3<f64>, Point3<f64>, [f64; 3])> {
     let (mut n, mut sum) = (0usize, Vector3::<f64>::zeros());
     for p in points.clone() {
-        sum += p.coords.cast::<f64>();
+        sum += p.coords;
         n += 1;
     }
     if n < 3 {
@@ -66,14 +74,14 @@ pub fn plane_normal(points: impl Iterator<Item = Point3<f32>> + Clone) -> Option
     let mean = sum / n as f64;
     let mut cov = Matrix3::<f64>::zeros();
     for p in points {
-        let d = p.coords.cast::<f64>() - mean;
+        let d = p.coords - mean;
         cov += d * d.transpose();
     }
     let eig = SymmetricEigen::new(cov / n as f64);
     let mut order = [0usize, 1, 2];
     order.sort_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]));
     let v = eig.eigenvectors.column(order[0]).into_owned();
-    Some((v.cast::<f32>().normalize(), order.map(|i| eig.eigenvalues[i])))
+    Some((v.normalize(), Point3::from(mean), order.map(|i| eig.eigenvalues[i])))
 }
 
 /// Estimates a unit normal per point.

@@ -1,0 +1,182 @@
+//! Heap volume: a surface open at its foot, closed against a ground plane. The plane is given or fitted by RANSAC
+//! on the vertices of the mesh's boundary — the foot of an open heap surface — (on all vertices for a closed
+//! mesh), refined by least squares on the inliers; the volume is the integral of the surface's height above the plane, with each
+//! triangle clipped exactly at the plane (the parts below it do not count).
+
+use heapscan_pointcloud::TriangleMesh;
+use heapscan_pointcloud::nalgebra::{Point3, Unit, Vector3};
+use heapscan_pointcloud::ops::plane_fit;
+use serde::Serialize;
+
+use crate::topology::{edge_groups, edge_uses};
+use crate::{Error, Result};
+
+/// A plane `normal · p = offset`, normal of unit length pointing up (toward the heap).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Plane {
+    /// Unit normal.
+    pub normal: [f64; 3],
+    /// Signed distance of the plane from the origin along the normal (m).
+    pub offset: f64,
+}
+
+impl Plane {
+    /// Height of `p` above the plane (m).
+    pub fn height(&self, p: &Point3<f64>) -> f64 {
+        Vector3::from(self.normal).dot(&p.coords) - self.offset
+    }
+}
+
+/// Options of [`fit_ground`].
+#[derive(Debug, Clone, Copy)]
+pub struct GroundOptions {
+    /// Inlier distance as a fraction of the bounding-box diagonal.
+    pub threshold_rel: f64,
+    /// RANSAC iterations.
+    pub iterations: usize,
+    /// Seed of the sampling.
+    pub seed: u64,
+}
+
+impl Default for GroundOptions {
+    fn default() -> Self {
+        Self { threshold_rel: 0.002, iterations: 500, seed: 7 }
+    }
+}
+
+/// SplitMix64: a seeded stream of indices without pulling a generator crate into the volume code.
+fn next(state: &mut u64) -> u64 {
+    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    let mut z = *state;
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Fits the ground plane to the mesh's boundary vertices (all vertices when it has fewer than 3); the normal is
+/// oriented so that the mesh lies above.
+///
+/// # Errors
+/// [`Error::PointCloud`] (inconsistent input) for fewer than 3 vertices or when no plane is found.
+pub fn fit_ground(mesh: &TriangleMesh, options: &GroundOptions) -> Result<Plane> {
+    let uses = edge_uses(mesh);
+    let mut on_boundary = vec![false; mesh.vertices.len()];
+    for g in edge_groups(&uses).filter(|g| g.len() == 1) {
+        on_boundary[g[0].a as usize] = true;
+        on_boundary[g[0].b as usize] = true;
+    }
+    let foot: Vec<Point3<f64>> =
+        mesh.vertices.iter().zip(&on_boundary).filter(|(_, b)| **b).map(|(p, _)| *p).collect();
+    let v: &[Point3<f64>] = if foot.len() >= 3 { &foot } else { &mesh.vertices };
+    let bad = |why: &str| Error::PointCloud(heapscan_pointcloud::Error::inconsistent("ground plane", why));
+    if v.len() < 3 {
+        return Err(bad("fewer than 3 vertices"));
+    }
+    let (lo, hi) = v.iter().fold((v[0], v[0]), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
+    let threshold = options.threshold_rel * (hi - lo).norm();
+    let mut state = options.seed;
+    let mut best: Option<(usize, Unit<Vector3<f64>>, f64)> = None;
+    for _ in 0..options.iterations {
+        let [a, b, c] = [0, 1, 2].map(|_| v[(next(&mut state) % v.len() as u64) as usize]);
+        let n = (b - a).cross(&(c - a));
+        if n.norm() < 1e-12 * (hi - lo).norm_squared() {
+            continue;
+        }
+        let n = Unit::new_normalize(n);
+        let d = n.dot(&a.coords);
+        let inliers = v.iter().filter(|p| (n.dot(&p.coords) - d).abs() <= threshold).count();
+        if best.as_ref().is_none_or(|b| inliers > b.0) {
+            best = Some((inliers, n, d));
+        }
+    }
+    let (_, n, d) = best.ok_or_else(|| bad("all vertex triples are collinear"))?;
+    // Least squares on the inliers.
+    let inliers = v.iter().copied().filter(|p| (n.dot(&p.coords) - d).abs() <= threshold);
+    let (mut normal, mut offset) = (n.into_inner(), d);
+    if let Some((m, centroid, _)) = plane_fit(inliers) {
+        normal = m;
+        offset = m.dot(&centroid.coords);
+    }
+    // Up is where the mesh is.
+    let above = mesh.vertices.iter().map(|p| normal.dot(&p.coords) - offset).sum::<f64>();
+    if above < 0.0 {
+        normal = -normal;
+        offset = -offset;
+    }
+    Ok(Plane { normal: normal.into(), offset })
+}
+
+/// Volume between the surface and the plane, counting only what lies above the plane. Faces must wind
+/// counter-clockwise seen from above (outward for a heap); the result is then positive.
+pub fn volume_above(mesh: &TriangleMesh, plane: &Plane) -> f64 {
+    let n = Vector3::from(plane.normal);
+    // An orthonormal frame (e1, e2, n) to measure projected areas in.
+    let e1 = if n.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+    let e1 = (e1 - n * n.dot(&e1)).normalize();
+    let e2 = n.cross(&e1);
+    let mut total = 0.0;
+    for k in 0..mesh.faces.len() {
+        let tri = mesh.triangle(k);
+        let h = tri.map(|p| plane.height(&p));
+        // Clip the triangle to h >= 0 (Sutherland–Hodgman against one plane).
+        let mut poly: Vec<(Point3<f64>, f64)> = Vec::with_capacity(4);
+        for i in 0..3 {
+            let (p, hp) = (tri[i], h[i]);
+            let (q, hq) = (tri[(i + 1) % 3], h[(i + 1) % 3]);
+            if hp >= 0.0 {
+                poly.push((p, hp));
+            }
+            if (hp >= 0.0) != (hq >= 0.0) {
+                let t = hp / (hp - hq);
+                poly.push((p + (q - p) * t, 0.0));
+            }
+        }
+        for j in 1..poly.len().saturating_sub(1) {
+            let (a, b, c) = (poly[0], poly[j], poly[j + 1]);
+            let (ab, ac) = (b.0 - a.0, c.0 - a.0);
+            let area = 0.5 * (ab.dot(&e1) * ac.dot(&e2) - ac.dot(&e1) * ab.dot(&e2));
+            total += area * (a.1 + b.1 + c.1) / 3.0;
+        }
+    }
+    total
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_tilted_pyramid_on_a_tilted_ground() {
+        // Square pyramid of base 2 x 2 and height 1 (volume 4/3) with a skirt of ground around it, all in a
+        // frame rotated 20° about x and shifted.
+        let mut verts =
+            vec![[-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [1.0, 1.0, 0.0], [-1.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        let mut faces = vec![[0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]];
+        // Ground ring: 8 vertices at ±2 around, triangulated to the base square.
+        let ring = [[-2.0, -2.0], [2.0, -2.0], [2.0, 2.0], [-2.0, 2.0]];
+        for r in ring {
+            verts.push([r[0], r[1], 0.0]);
+        }
+        for i in 0..4u32 {
+            let (b0, b1, r0, r1) = (i, (i + 1) % 4, 5 + i, 5 + (i + 1) % 4);
+            faces.push([r0, r1, b1]);
+            faces.push([r0, b1, b0]);
+        }
+        let (c, s) = (20f64.to_radians().cos(), 20f64.to_radians().sin());
+        let mesh = TriangleMesh {
+            vertices: verts
+                .iter()
+                .map(|p| Point3::new(p[0] + 3.0, c * p[1] - s * p[2] - 1.0, s * p[1] + c * p[2] + 5.0))
+                .collect(),
+            faces,
+        };
+        let plane = fit_ground(&mesh, &GroundOptions::default()).expect("plane");
+        let n = Vector3::from(plane.normal);
+        assert!((n - Vector3::new(0.0, -s, c)).norm() < 1e-9, "{n}");
+        let v = volume_above(&mesh, &plane);
+        assert!((v - 4.0 / 3.0).abs() < 1e-9, "{v}");
+        // A plane half-way up cuts the pyramid: only the top (a pyramid of half the size) counts.
+        let up = Plane { normal: plane.normal, offset: plane.offset + 0.5 };
+        assert!((volume_above(&mesh, &up) - 4.0 / 3.0 / 8.0).abs() < 1e-9);
+    }
+}
