@@ -6,9 +6,7 @@
 set -euo pipefail
 data="${1:?usage: ci/real_data.sh DATA_DIR}"
 root="$(cd "$(dirname "$0")/.." && pwd)"
-cargo build --release -q -p heapscan --manifest-path "$root/Cargo.toml"
-target_dir="$(cargo metadata --format-version 1 --no-deps --manifest-path "$root/Cargo.toml" | python3 -c 'import json,sys; print(json.load(sys.stdin)["target_directory"])')"
-hs="$target_dir/release/heapscan"
+source "$root/ci/heapscan-bin.sh"
 
 rgbd="$data/rgbd_open3d_testdata"
 echo "== depth decoding (Redwood frames: documented valid range 955-2702 mm, ~13 % holes)"

@@ -7,9 +7,8 @@
 set -euo pipefail
 data="${1:?usage: ci/real_meshes.sh DATA_DIR}"
 root="$(cd "$(dirname "$0")/.." && pwd)"
-cargo build --release -q -p heapscan --manifest-path "$root/Cargo.toml"
-target_dir="$(cargo metadata --format-version 1 --no-deps --manifest-path "$root/Cargo.toml" | python3 -c 'import json,sys; print(json.load(sys.stdin)["target_directory"])')"
+source "$root/ci/heapscan-bin.sh"
 meshes="$data/meshes_known_volume"
 args=()
 while IFS= read -r f; do args+=(--mesh "$meshes/$f"); done < <(python3 -c 'import csv,sys; [print(r["file"]) for r in csv.DictReader(open(sys.argv[1]))]' "$meshes/volumes.csv")
-"$target_dir/release/heapscan" --json measure "${args[@]}" | python3 "$root/ci/real_meshes_report.py" "$meshes/volumes.csv"
+"$hs" --json measure "${args[@]}" | python3 "$root/ci/real_meshes_report.py" "$meshes/volumes.csv"

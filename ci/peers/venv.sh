@@ -9,6 +9,4 @@ if [ ! -x "$venv/bin/python" ]; then
 fi
 # shellcheck disable=SC2086
 "$venv/bin/pip" install --quiet --disable-pip-version-check $PEER_PACKAGES
-cargo build --release -q -p heapscan --manifest-path "$root/Cargo.toml"
-target_dir="$(cargo metadata --format-version 1 --no-deps --manifest-path "$root/Cargo.toml" | "$venv/bin/python" -c 'import json,sys; print(json.load(sys.stdin)["target_directory"])')"
-hs="$target_dir/release/heapscan"
+source "$root/ci/heapscan-bin.sh"
