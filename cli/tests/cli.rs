@@ -379,6 +379,15 @@ fn measure_reports_volumes_and_open_meshes() {
     let o = heapscan(&["--json", "measure", "--mesh", &s(&stl)]);
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
     assert!((v[0]["report"]["volume_m3"].as_f64().expect("volume") - 0.12).abs() < 1e-6, "STL round trip");
+    // Distances from the sphere mesh to its own dense noisy cloud are of the order of the sample spacing.
+    let dense = tmp.path().join("dense");
+    assert!(heapscan(&["fixtures", "shapes", "--out", &s(&dense), "--points", "20000"]).status.success());
+    let (mesh, cloud) = (s(&dense.join("sphere.ply")), s(&dense.join("sphere_cloud.ply")));
+    let o = heapscan(&["--json", "measure", "--mesh", &mesh, "--reference", &cloud, "--samples", "20000"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    let chamfer = v[0]["distance"]["chamfer"].as_f64().expect("chamfer");
+    assert!(chamfer > 0.0 && chamfer < 0.01, "{chamfer}");
     // An open mesh: reported open, no volume.
     let open = tmp.path().join("open.obj");
     std::fs::write(&open, "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 1 4 3\n").expect("write");

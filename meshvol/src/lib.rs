@@ -20,6 +20,7 @@
 //! assert!((report.volume_m3.unwrap() - 2.0).abs() < 1e-12);
 //! ```
 
+pub mod distance;
 pub mod ground;
 pub mod io;
 pub mod measure;
@@ -27,6 +28,7 @@ pub mod repair;
 pub mod self_intersection;
 pub mod topology;
 
+pub use distance::{SurfaceDistances, distances, sample_surface};
 pub use ground::{GroundOptions, Plane, fit_ground, volume_above};
 pub use measure::{MeshReport, measure};
 pub use repair::{RepairOptions, RepairReport, repair};

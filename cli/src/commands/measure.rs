@@ -26,6 +26,12 @@ pub struct MeasureArgs {
     /// Also test for self-intersections (on a BVH).
     #[arg(long)]
     self_intersections: bool,
+    /// Chamfer and Hausdorff distances to this reference surface (mesh: .ply/.obj/.stl/.off; or cloud: .ply/.pcd).
+    #[arg(long)]
+    reference: Option<PathBuf>,
+    /// Points sampled on each mesh for the distances.
+    #[arg(long, default_value_t = 100_000)]
+    samples: usize,
     /// Heap volume above a ground plane: `auto` (RANSAC on the vertices) or `nx,ny,nz,d` (normal · p = d).
     #[arg(long)]
     ground: Option<String>,
@@ -61,6 +67,20 @@ pub fn run(args: &MeasureArgs, json_out: bool) -> Result<()> {
         });
         let r = measure(&mesh);
         let crossings = args.self_intersections.then(|| heapscan_meshvol::self_intersections(&mesh));
+        let distance = match &args.reference {
+            Some(reference) => {
+                let other = match heapscan_meshvol::io::read_mesh(reference) {
+                    Ok(m) => heapscan_meshvol::sample_surface(&m, args.samples, 2),
+                    Err(_) => heapscan_pointcloud::PointCloud::read(reference)?.dense().positions,
+                };
+                let own = heapscan_meshvol::sample_surface(&mesh, args.samples, 1);
+                Some(
+                    heapscan_meshvol::distances(&own, &other)
+                        .with_context(|| format!("distance to {}", reference.display()))?,
+                )
+            }
+            None => None,
+        };
         let heap = match &args.ground {
             Some(spec) => {
                 let plane = ground_plane(spec, &mesh).with_context(|| format!("{}", path.display()))?;
@@ -94,12 +114,15 @@ pub fn run(args: &MeasureArgs, json_out: bool) -> Result<()> {
                     h["volume_above_m3"].as_f64().unwrap_or(f64::NAN)
                 );
             }
+            if let Some(d) = &distance {
+                println!("  to the reference: Chamfer {:.6e} m, Hausdorff {:.6e} m", d.chamfer, d.hausdorff);
+            }
             if let Some(c) = &crossings {
                 println!("  self-intersecting face pairs: {} {:?}", c.pairs, c.examples);
             }
         }
         reports.push(json!({
-            "file": path, "report": r, "repair": repaired, "self_intersections": crossings, "heap": heap,
+            "file": path, "report": r, "repair": repaired, "self_intersections": crossings, "heap": heap, "distance": distance,
         }));
     }
     if json_out {
