@@ -46,8 +46,8 @@ pub enum Format {
 /// Arguments of `heapscan cloud`.
 #[derive(Args)]
 pub struct CloudArgs {
-    /// Depth PNG (16-bit).
-    #[arg(long, required_unless_present = "frames")]
+    /// Depth PNG (16-bit); not needed with `--route cloud`.
+    #[arg(long)]
     depth: Option<PathBuf>,
     /// Instance masks: a 16-bit label PNG or a COCO JSON with RLE masks. Without masks the whole frame is
     /// back-projected into `frame.<format>`.
@@ -289,17 +289,24 @@ fn frames_of(args: &CloudArgs) -> Result<Vec<FrameInput>> {
             })
             .collect());
     }
-    let (Some(depth), Some(masks), Some(intrinsics)) = (&args.depth, &args.masks, &args.intrinsics) else {
-        bail!("give --depth, --intrinsics and --masks, or --frames DIR");
+    // The depth route needs the depth image; the cloud route only masks and intrinsics (the frame is named after
+    // the cloud's folder then).
+    let source = match args.route {
+        Route::Depth => args.depth.as_ref(),
+        Route::Cloud => args.cloud.as_ref(),
     };
-    let name = depth
+    let (Some(source), Some(masks), Some(intrinsics)) = (source, &args.masks, &args.intrinsics) else {
+        bail!("give --depth (or --cloud with --route cloud), --intrinsics and --masks, or --frames DIR");
+    };
+    let depth = args.depth.clone().unwrap_or_default();
+    let name = source
         .parent()
         .and_then(|p| p.file_name())
         .map(|n| n.to_string_lossy().to_string())
         .unwrap_or_else(|| "frame".into());
     Ok(vec![FrameInput {
         name,
-        depth: depth.clone(),
+        depth,
         masks: masks.clone(),
         intrinsics: intrinsics.clone(),
         color: args.color.clone(),
