@@ -433,3 +433,138 @@ fn measure_reports_volumes_and_open_meshes() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("bad.obj") && err.contains("out of range"), "{err}");
 }
+
+#[test]
+fn cloud_route_masks_registered_and_unregistered_clouds() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let s = |p: &Path| p.to_str().expect("utf-8").to_string();
+    let rgbd = tmp.path().join("rgbd");
+    let args = [
+        "fixtures",
+        "rgbd",
+        "--out",
+        &s(&rgbd),
+        "--width",
+        "160",
+        "--height",
+        "120",
+        "--items-min",
+        "4",
+        "--items-max",
+        "4",
+    ];
+    assert!(heapscan(&args).status.success());
+    let scene = rgbd.join("scene_0001");
+    let (depth, labels, k) =
+        (s(&scene.join("depth.png")), s(&scene.join("labels.png")), s(&scene.join("intrinsics.json")));
+    let frame = tmp.path().join("frame");
+    assert!(
+        heapscan(&[
+            "cloud",
+            "--depth",
+            &depth,
+            "--intrinsics",
+            &k,
+            "--organized",
+            "--format",
+            "pcd",
+            "--out",
+            &s(&frame)
+        ])
+        .status
+        .success()
+    );
+    let organized = s(&frame.join("frame.pcd"));
+    let points = |o: &std::process::Output| -> Vec<u64> {
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+        v["frames"][0]["instances"]
+            .as_array()
+            .expect("instances")
+            .iter()
+            .map(|i| i["summary"]["points"].as_u64().unwrap_or(0))
+            .collect()
+    };
+    let by_depth = heapscan(&[
+        "--json",
+        "cloud",
+        "--depth",
+        &depth,
+        "--masks",
+        &labels,
+        "--intrinsics",
+        &k,
+        "--out",
+        &s(&tmp.path().join("a")),
+    ]);
+    let registered = heapscan(&[
+        "--json",
+        "cloud",
+        "--route",
+        "cloud",
+        "--cloud",
+        &organized,
+        "--masks",
+        &labels,
+        "--intrinsics",
+        &k,
+        "--out",
+        &s(&tmp.path().join("b")),
+    ]);
+    assert!(
+        by_depth.status.success() && registered.status.success(),
+        "{}",
+        String::from_utf8_lossy(&registered.stderr)
+    );
+    assert_eq!(points(&by_depth), points(&registered), "the registered cloud gives the depth route's points");
+    // The same cloud treated as unregistered (identity pose): the contour route keeps at least the interior points.
+    let contour = heapscan(&[
+        "--json",
+        "cloud",
+        "--route",
+        "cloud",
+        "--cloud",
+        &organized,
+        "--cam-from-cloud",
+        "1",
+        "0",
+        "0",
+        "0",
+        "0",
+        "0",
+        "0",
+        "--masks",
+        &labels,
+        "--intrinsics",
+        &k,
+        "--out",
+        &s(&tmp.path().join("c")),
+    ]);
+    assert!(contour.status.success(), "{}", String::from_utf8_lossy(&contour.stderr));
+    assert!(points(&contour).iter().sum::<u64>() > 0);
+    // A cloud that is not organized cannot be used as registered.
+    let dense = tmp.path().join("dense");
+    assert!(
+        heapscan(&["cloud", "--depth", &depth, "--intrinsics", &k, "--format", "pcd", "--out", &s(&dense)])
+            .status
+            .success()
+    );
+    let o = heapscan(&[
+        "cloud",
+        "--route",
+        "cloud",
+        "--cloud",
+        &s(&dense.join("frame.pcd")),
+        "--masks",
+        &labels,
+        "--intrinsics",
+        &k,
+        "--out",
+        &s(&tmp.path().join("d")),
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("organized"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}

@@ -285,9 +285,12 @@ pub fn gather_classes(instances: &[InstanceCloud], organized: Option<(u32, u32)>
                     cloud
                 }
                 None => {
+                    // Attributes only when every member has them.
+                    let all_coloured = members.iter().all(|m| m.cloud.colors.is_some());
+                    let all_labelled = members.iter().all(|m| m.cloud.labels.is_some());
                     let mut cloud = PointCloud {
-                        colors: Some(Vec::new()),
-                        labels: Some(Vec::new()),
+                        colors: all_coloured.then(Vec::new),
+                        labels: all_labelled.then(Vec::new),
                         ..PointCloud::default()
                     };
                     for m in members {
