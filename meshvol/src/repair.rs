@@ -24,6 +24,9 @@ pub struct RepairOptions {
     pub orient: bool,
     /// Keep only the component with the most faces.
     pub keep_largest_component: bool,
+    /// Close boundary loops of at most this many edges (0: leave holes open): a triangle for three edges, a fan
+    /// around the loop's centroid for more.
+    pub fill_holes_max_edges: usize,
 }
 
 impl Default for RepairOptions {
@@ -34,6 +37,7 @@ impl Default for RepairOptions {
             min_face_area_m2: 0.0,
             orient: true,
             keep_largest_component: false,
+            fill_holes_max_edges: 0,
         }
     }
 }
@@ -53,6 +57,8 @@ pub struct RepairReport {
     pub flipped_faces: usize,
     /// Faces removed with the smaller components.
     pub removed_component_faces: usize,
+    /// Boundary loops closed.
+    pub filled_holes: usize,
 }
 
 /// Repairs `mesh` in place and reports what changed.
@@ -89,6 +95,9 @@ pub fn repair(mesh: &mut TriangleMesh, options: &RepairOptions) -> RepairReport 
     }
     if options.keep_largest_component {
         report.removed_component_faces = keep_largest(mesh);
+    }
+    if options.fill_holes_max_edges >= 3 {
+        report.filled_holes = fill_holes(mesh, options.fill_holes_max_edges);
     }
     report.unreferenced_vertices = compact(mesh);
     report
@@ -234,6 +243,67 @@ fn orient(mesh: &mut TriangleMesh) -> usize {
     flipped.iter().filter(|&&x| x).count()
 }
 
+/// Closes boundary loops of at most `max_edges` edges; loops through a vertex with several boundary successors
+/// (pinched boundaries) are left open. New faces run each boundary edge against its face, so the orientation
+/// stays consistent.
+fn fill_holes(mesh: &mut TriangleMesh, max_edges: usize) -> usize {
+    let uses = edge_uses(mesh);
+    // For a boundary edge that its face runs x → y, the hole runs y → x.
+    let mut succ: HashMap<u32, u32> = HashMap::new();
+    let mut pinched: HashSet<u32> = HashSet::new();
+    for g in edge_groups(&uses).filter(|g| g.len() == 1) {
+        let (x, y) = if g[0].forward { (g[0].a, g[0].b) } else { (g[0].b, g[0].a) };
+        if succ.insert(y, x).is_some() {
+            pinched.insert(y);
+        }
+    }
+    let mut visited: HashSet<u32> = HashSet::new();
+    let mut starts: Vec<u32> = succ.keys().copied().collect();
+    starts.sort_unstable();
+    let mut filled = 0;
+    for start in starts {
+        if visited.contains(&start) {
+            continue;
+        }
+        let mut lp = vec![start];
+        let mut ok = !pinched.contains(&start);
+        visited.insert(start);
+        let mut cur = start;
+        loop {
+            let Some(&next) = succ.get(&cur) else {
+                ok = false;
+                break;
+            };
+            if next == start {
+                break;
+            }
+            if !visited.insert(next) || pinched.contains(&next) || lp.len() > max_edges {
+                ok = false;
+                break;
+            }
+            lp.push(next);
+            cur = next;
+        }
+        if !ok || lp.len() < 3 || lp.len() > max_edges {
+            continue;
+        }
+        if lp.len() == 3 {
+            mesh.faces.push([lp[0], lp[1], lp[2]]);
+        } else {
+            let centroid = lp.iter().fold(Point3::origin(), |c: Point3<f64>, &v| {
+                c + mesh.vertices[v as usize].coords / lp.len() as f64
+            });
+            let c = mesh.vertices.len() as u32;
+            mesh.vertices.push(centroid);
+            for i in 0..lp.len() {
+                mesh.faces.push([lp[i], lp[(i + 1) % lp.len()], c]);
+            }
+        }
+        filled += 1;
+    }
+    filled
+}
+
 fn keep_largest(mesh: &mut TriangleMesh) -> usize {
     let comps = components(&adjacency(mesh).0);
     let Some(best) = comps.iter().max_by_key(|c| c.len()) else { return 0 };
@@ -314,6 +384,32 @@ mod tests {
         let r = repair(&mut m, &RepairOptions::default());
         assert_eq!(r.flipped_faces, 12);
         assert!((m.signed_volume() - 6.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn small_holes_are_closed_with_consistent_orientation() {
+        let opts = RepairOptions { fill_holes_max_edges: 8, ..Default::default() };
+        // A triangle missing: a 3-edge hole.
+        let mut m = TriangleMesh::cuboid(Point3::new(0.0, 0.0, 0.0), Point3::new(1.0, 1.0, 1.0));
+        m.faces.remove(5);
+        assert_eq!(repair(&mut m, &opts).filled_holes, 1);
+        assert!(topology(&m).watertight);
+        assert!((m.signed_volume() - 1.0).abs() < 1e-12);
+        // A whole side missing: a 4-edge hole, fanned around its centre.
+        let mut m = TriangleMesh::cuboid(Point3::new(0.0, 0.0, 0.0), Point3::new(2.0, 1.0, 1.0));
+        m.faces.drain(4..6);
+        let r = repair(&mut m, &opts);
+        assert_eq!(r.filled_holes, 1);
+        assert!(topology(&m).watertight, "{:?}", topology(&m));
+        assert!((m.signed_volume() - 2.0).abs() < 1e-12);
+        // Holes larger than the limit stay open: bottom and one side gone leave one 6-edge hole.
+        let mut m = TriangleMesh::cuboid(Point3::new(0.0, 0.0, 0.0), Point3::new(1.0, 1.0, 1.0));
+        m.faces =
+            m.faces.iter().enumerate().filter(|(i, _)| ![0, 1, 4, 5].contains(i)).map(|(_, f)| *f).collect();
+        assert_eq!(topology(&m).boundary_edges, 6);
+        let r = repair(&mut m, &RepairOptions { fill_holes_max_edges: 4, ..Default::default() });
+        assert_eq!(r.filled_holes, 0);
+        assert!(!topology(&m).watertight);
     }
 
     #[test]

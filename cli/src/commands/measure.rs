@@ -20,6 +20,9 @@ pub struct MeasureArgs {
     /// Keep only the largest component (with --repair).
     #[arg(long, requires = "repair")]
     largest: bool,
+    /// Close holes of at most this many boundary edges (with --repair).
+    #[arg(long, requires = "repair", default_value_t = 0)]
+    fill_holes: usize,
     /// Write the (repaired) mesh here (.ply, .obj, .stl, .off).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -62,7 +65,11 @@ pub fn run(args: &MeasureArgs, json_out: bool) -> Result<()> {
         let repaired = args.repair.then(|| {
             repair(
                 &mut mesh,
-                &RepairOptions { keep_largest_component: args.largest, ..RepairOptions::default() },
+                &RepairOptions {
+                    keep_largest_component: args.largest,
+                    fill_holes_max_edges: args.fill_holes,
+                    ..RepairOptions::default()
+                },
             )
         });
         let r = measure(&mesh);
