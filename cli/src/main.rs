@@ -3,6 +3,18 @@
 //! One subcommand per stage and per pipeline; `heapscan <command> --help` describes each. Long work shows a
 //! progress bar on stderr; results go to stdout as a table, or as JSON with `--json`.
 
+/// `println!` that ends the program quietly when stdout is closed (`heapscan ... | head`) instead of panicking.
+macro_rules! outln {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        if let Err(e) = writeln!(std::io::stdout().lock(), $($arg)*) {
+            if e.kind() == std::io::ErrorKind::BrokenPipe {
+                std::process::exit(0);
+            }
+        }
+    }};
+}
+
 mod commands;
 mod progress;
 

@@ -537,17 +537,17 @@ fn full_frame(args: &CloudArgs, depth_options: &DepthPngOptions) -> Result<Value
 /// Prints the report as a table.
 pub fn print_report(report: &Value) {
     if let Some(f) = report["full_frame"].as_object() {
-        println!("full frame: {} points -> {}", f["points"], f["files"]);
+        outln!("full frame: {} points -> {}", f["points"], f["files"]);
     }
     for f in report["frames"].as_array().map(Vec::as_slice).unwrap_or_default() {
-        println!("{}: {} points", f["frame"].as_str().unwrap_or("?"), f["points"]);
-        println!("  {:>4} {:<12} {:>7} {:>22} {:>9}", "id", "class", "points", "centroid (m)", "err mm");
+        outln!("{}: {} points", f["frame"].as_str().unwrap_or("?"), f["points"]);
+        outln!("  {:>4} {:<12} {:>7} {:>22} {:>9}", "id", "class", "points", "centroid (m)", "err mm");
         for i in f["instances"].as_array().map(Vec::as_slice).unwrap_or_default() {
             let s = &i["summary"];
             let c = |k: usize| s["centroid"][k].as_f64().unwrap_or(f64::NAN);
             let err =
                 i["centroid_error_m"].as_f64().map_or("-".to_string(), |e| format!("{:.2}", 1000.0 * e));
-            println!(
+            outln!(
                 "  {:>4} {:<12} {:>7} {:>7.3} {:>6.3} {:>6.3} {:>9}",
                 i["id"],
                 i["class"].as_str().unwrap_or("?"),
@@ -560,16 +560,16 @@ pub fn print_report(report: &Value) {
         }
     }
     if let Some(m) = report["mcap"].as_object() {
-        println!("MCAP: {} ({} frames)", m["file"].as_str().unwrap_or("?"), m["frames"]);
+        outln!("MCAP: {} ({} frames)", m["file"].as_str().unwrap_or("?"), m["frames"]);
     }
-    println!("extraction: {:.3} ms per frame", report["extract_ms_per_frame"].as_f64().unwrap_or(0.0));
+    outln!("extraction: {:.3} ms per frame", report["extract_ms_per_frame"].as_f64().unwrap_or(0.0));
 }
 
 /// Runs `heapscan cloud`.
 pub fn run(args: &CloudArgs, json_out: bool) -> Result<()> {
     let report = extract(args)?;
     if json_out {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        outln!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         print_report(&report);
     }

@@ -67,14 +67,14 @@ fn report(
     path: &PathBuf,
 ) -> Result<()> {
     if json_out {
-        println!(
+        outln!(
             "{}",
             serde_json::to_string_pretty(
                 &json!({"op": what, "input_points": input, "output_points": output, "seconds": seconds, "output": path})
             )?
         );
     } else {
-        println!("{what}: {input} -> {output} points in {:.3} s -> {}", seconds, path.display());
+        outln!("{what}: {input} -> {output} points in {:.3} s -> {}", seconds, path.display());
     }
     Ok(())
 }

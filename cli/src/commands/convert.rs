@@ -40,9 +40,9 @@ pub fn run(args: &ConvertArgs, json_out: bool) -> Result<()> {
         "is_dense": cloud.is_dense(),
     });
     if json_out {
-        println!("{}", serde_json::to_string_pretty(&summary)?);
+        outln!("{}", serde_json::to_string_pretty(&summary)?);
     } else {
-        println!(
+        outln!(
             "{} -> {} ({format:?}): {} points{}{}{}{}",
             args.input.display(),
             args.output.display(),

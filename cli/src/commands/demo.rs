@@ -114,15 +114,15 @@ pub fn run(args: &DemoArgs, json_out: bool) -> Result<()> {
             .iter()
             .map(|(name, summary, dt)| json!({ "step": name, "seconds": dt.as_secs_f64(), "summary": summary }))
             .collect();
-        println!("{}", serde_json::to_string_pretty(&json!({ "out": root, "steps": report }))?);
+        outln!("{}", serde_json::to_string_pretty(&json!({ "out": root, "steps": report }))?);
     } else {
-        println!("heapscan demo in {}", root.display());
+        outln!("heapscan demo in {}", root.display());
         for (name, summary, dt) in &steps {
-            println!("\n== {name} ({:.1} s)", dt.as_secs_f64());
+            outln!("\n== {name} ({:.1} s)", dt.as_secs_f64());
             print_summary(summary, false);
         }
         if args.out.is_none() {
-            println!("\n(files removed; pass --out DIR to keep them)");
+            outln!("\n(files removed; pass --out DIR to keep them)");
         }
     }
     Ok(())

@@ -197,16 +197,16 @@ fn read_json(path: &Path) -> Result<Value> {
 /// Prints a summary as a short table (or JSON).
 pub fn print_summary(summary: &Value, json: bool) {
     if json {
-        println!("{}", serde_json::to_string_pretty(summary).unwrap_or_default());
+        outln!("{}", serde_json::to_string_pretty(summary).unwrap_or_default());
         return;
     }
     match summary["kind"].as_str() {
         Some("shapes") => {
-            println!("{:<10} {:>14} {:>14} {:>10}", "shape", "volume m3", "mesh m3", "error %");
+            outln!("{:<10} {:>14} {:>14} {:>10}", "shape", "volume m3", "mesh m3", "error %");
             for s in summary["shapes"].as_array().map(Vec::as_slice).unwrap_or_default() {
                 let (v, m) =
                     (s["volume_m3"].as_f64().unwrap_or(0.0), s["mesh_volume_m3"].as_f64().unwrap_or(0.0));
-                println!(
+                outln!(
                     "{:<10} {:>14.6} {:>14.6} {:>10.4}",
                     s["name"].as_str().unwrap_or("?"),
                     v,
@@ -215,7 +215,7 @@ pub fn print_summary(summary: &Value, json: bool) {
                 );
             }
         }
-        Some("heap") => println!(
+        Some("heap") => outln!(
             "heap: {} photos in {}/images, true volume {:.4} m3, marker {}",
             summary["photos"],
             summary["out"].as_str().unwrap_or(""),
@@ -224,12 +224,16 @@ pub fn print_summary(summary: &Value, json: bool) {
         ),
         Some("cloud") => super::cloud::print_report(summary),
         Some("measure") => {
-            println!(
+            outln!(
                 "{:<10} {:>10} {:>14} {:>14} {:>10}",
-                "mesh", "watertight", "volume m3", "analytic m3", "error %"
+                "mesh",
+                "watertight",
+                "volume m3",
+                "analytic m3",
+                "error %"
             );
             for m in summary["meshes"].as_array().map(Vec::as_slice).unwrap_or_default() {
-                println!(
+                outln!(
                     "{:<10} {:>10} {:>14.6} {:>14.6} {:>10.4}",
                     m["name"].as_str().unwrap_or("?"),
                     m["watertight"],
@@ -239,14 +243,14 @@ pub fn print_summary(summary: &Value, json: bool) {
                 );
             }
         }
-        Some(kind) => println!(
+        Some(kind) => outln!(
             "{kind}: {} scenes in {}, {} items, {} visible",
             summary["scenes"],
             summary["out"].as_str().unwrap_or(""),
             summary["items"],
             summary["visible_items"]
         ),
-        None => println!("{summary}"),
+        None => outln!("{summary}"),
     }
 }
 

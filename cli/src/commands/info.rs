@@ -130,7 +130,7 @@ pub fn run(args: &InfoArgs, json_out: bool) -> Result<()> {
         }
     }
     if json_out {
-        println!("{}", serde_json::to_string_pretty(&reports)?);
+        outln!("{}", serde_json::to_string_pretty(&reports)?);
     } else {
         for r in &reports {
             let mut fields: Vec<String> = Vec::new();
@@ -139,7 +139,7 @@ pub fn run(args: &InfoArgs, json_out: bool) -> Result<()> {
                     fields.push(format!("{k}={v}"));
                 }
             }
-            println!(
+            outln!(
                 "{}: {}: {}",
                 r["file"].as_str().unwrap_or("?"),
                 r["kind"].as_str().unwrap_or("?"),

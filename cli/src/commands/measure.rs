@@ -101,7 +101,7 @@ pub fn run(args: &MeasureArgs, json_out: bool) -> Result<()> {
         if !json_out {
             let t = &r.topology;
             let volume = r.volume_m3.map_or("open: no volume".to_string(), |v| format!("volume {v:.9e}"));
-            println!(
+            outln!(
                 "{}: {volume}, area {:.6e}, {} faces, {} vertices, watertight {}, boundary edges {}, non-manifold edges {} / vertices {}, components {}, Euler {}",
                 path.display(),
                 r.area_m2,
@@ -115,17 +115,17 @@ pub fn run(args: &MeasureArgs, json_out: bool) -> Result<()> {
                 t.euler_characteristic
             );
             if let Some(h) = &heap {
-                println!(
+                outln!(
                     "  volume above the ground {}: {:.9e} m3",
                     h["ground"],
                     h["volume_above_m3"].as_f64().unwrap_or(f64::NAN)
                 );
             }
             if let Some(d) = &distance {
-                println!("  to the reference: Chamfer {:.6e} m, Hausdorff {:.6e} m", d.chamfer, d.hausdorff);
+                outln!("  to the reference: Chamfer {:.6e} m, Hausdorff {:.6e} m", d.chamfer, d.hausdorff);
             }
             if let Some(c) = &crossings {
-                println!("  self-intersecting face pairs: {} {:?}", c.pairs, c.examples);
+                outln!("  self-intersecting face pairs: {} {:?}", c.pairs, c.examples);
             }
         }
         reports.push(json!({
@@ -133,7 +133,7 @@ pub fn run(args: &MeasureArgs, json_out: bool) -> Result<()> {
         }));
     }
     if json_out {
-        println!("{}", serde_json::to_string_pretty(&reports)?);
+        outln!("{}", serde_json::to_string_pretty(&reports)?);
     }
     Ok(())
 }
