@@ -549,7 +549,7 @@ pub fn print_report(report: &Value) {
                 i["centroid_error_m"].as_f64().map_or("-".to_string(), |e| format!("{:.2}", 1000.0 * e));
             outln!(
                 "  {:>4} {:<12} {:>7} {:>7.3} {:>6.3} {:>6.3} {:>9}",
-                i["id"],
+                i["id"].as_u64().unwrap_or(0),
                 i["class"].as_str().unwrap_or("?"),
                 s["points"].as_u64().unwrap_or(0),
                 c(0),

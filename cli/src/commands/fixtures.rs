@@ -236,7 +236,7 @@ pub fn print_summary(summary: &Value, json: bool) {
                 outln!(
                     "{:<10} {:>10} {:>14.6} {:>14.6} {:>10.4}",
                     m["name"].as_str().unwrap_or("?"),
-                    m["watertight"],
+                    m["watertight"].as_bool().unwrap_or(false),
                     m["volume_m3"].as_f64().unwrap_or(f64::NAN),
                     m["analytic_m3"].as_f64().unwrap_or(f64::NAN),
                     m["error_percent"].as_f64().unwrap_or(f64::NAN)
