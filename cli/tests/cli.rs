@@ -8,6 +8,26 @@ fn heapscan(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_heapscan")).args(args).output().expect("run heapscan")
 }
 
+/// One 160x120 rgbd fixture scene with four items in `dir`.
+fn small_rgbd(dir: &Path) {
+    let out = dir.to_str().expect("utf-8");
+    let args = [
+        "fixtures",
+        "rgbd",
+        "--out",
+        out,
+        "--width",
+        "160",
+        "--height",
+        "120",
+        "--items-min",
+        "4",
+        "--items-max",
+        "4",
+    ];
+    assert!(heapscan(&args).status.success());
+}
+
 fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
     heapscan_fixtures::snapshot(dir).expect("snapshot")
 }
@@ -238,24 +258,7 @@ fn cloud_writes_per_class_files_and_refuses_bad_input_without_touching_outputs()
     let tmp = tempfile::tempdir().expect("tempdir");
     let rgbd = tmp.path().join("rgbd");
     let s = |p: &Path| p.to_str().expect("utf-8").to_string();
-    assert!(
-        heapscan(&[
-            "fixtures",
-            "rgbd",
-            "--out",
-            &s(&rgbd),
-            "--width",
-            "160",
-            "--height",
-            "120",
-            "--items-min",
-            "4",
-            "--items-max",
-            "4"
-        ])
-        .status
-        .success()
-    );
+    small_rgbd(&rgbd);
     let scene = rgbd.join("scene_0001");
     let out = tmp.path().join("out");
     let o = heapscan(&[
@@ -439,21 +442,7 @@ fn cloud_route_masks_registered_and_unregistered_clouds() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let s = |p: &Path| p.to_str().expect("utf-8").to_string();
     let rgbd = tmp.path().join("rgbd");
-    let args = [
-        "fixtures",
-        "rgbd",
-        "--out",
-        &s(&rgbd),
-        "--width",
-        "160",
-        "--height",
-        "120",
-        "--items-min",
-        "4",
-        "--items-max",
-        "4",
-    ];
-    assert!(heapscan(&args).status.success());
+    small_rgbd(&rgbd);
     let scene = rgbd.join("scene_0001");
     let (depth, labels, k) =
         (s(&scene.join("depth.png")), s(&scene.join("labels.png")), s(&scene.join("intrinsics.json")));

@@ -11,44 +11,39 @@ pub fn erode(mask: &Mask, radius_px: u32) -> Mask {
         return mask.clone();
     }
     let (w, h) = (mask.width(), mask.height());
-    let r = radius_px as i64;
-    // Separable: horizontal run test, then vertical.
+    // Separable: a pixel survives a pass when the run of set pixels through it reaches `radius_px` both ways.
     let mut horizontal = Mask::new(w, h);
     for v in 0..h {
-        let mut run = 0i64;
         let row: Vec<bool> = (0..w).map(|u| mask.get(u, v)).collect();
-        // Length of the run of set pixels ending at each column, and starting there.
-        let mut left = vec![0i64; w as usize];
-        for u in 0..w as usize {
-            run = if row[u] { run + 1 } else { 0 };
-            left[u] = run;
-        }
-        run = 0;
-        for u in (0..w as usize).rev() {
-            run = if row[u] { run + 1 } else { 0 };
-            if left[u] > r && run > r {
-                horizontal.set(u as u32, v, true);
-            }
+        for (u, keep) in interior_of_runs(&row, radius_px as usize).into_iter().enumerate() {
+            horizontal.set(u as u32, v, keep);
         }
     }
     let mut out = Mask::new(w, h);
     for u in 0..w {
         let col: Vec<bool> = (0..h).map(|v| horizontal.get(u, v)).collect();
-        let mut up = vec![0i64; h as usize];
-        let mut run = 0i64;
-        for v in 0..h as usize {
-            run = if col[v] { run + 1 } else { 0 };
-            up[v] = run;
-        }
-        run = 0;
-        for v in (0..h as usize).rev() {
-            run = if col[v] { run + 1 } else { 0 };
-            if up[v] > r && run > r {
-                out.set(u, v as u32, true);
-            }
+        for (v, keep) in interior_of_runs(&col, radius_px as usize).into_iter().enumerate() {
+            out.set(u, v as u32, keep);
         }
     }
     out
+}
+
+/// For a line of pixels: whether each set pixel has at least `r` set pixels on both sides in a row.
+fn interior_of_runs(line: &[bool], r: usize) -> Vec<bool> {
+    let mut before = vec![0usize; line.len()];
+    let mut run = 0;
+    for (i, &on) in line.iter().enumerate() {
+        run = if on { run + 1 } else { 0 };
+        before[i] = run;
+    }
+    let mut keep = vec![false; line.len()];
+    run = 0;
+    for i in (0..line.len()).rev() {
+        run = if line[i] { run + 1 } else { 0 };
+        keep[i] = before[i] > r && run > r;
+    }
+    keep
 }
 
 /// Clears the mask pixels whose depth differs from a valid 4-neighbour's by more than
