@@ -144,9 +144,13 @@ fn demo_runs_every_pipeline() {
             "fixtures heap",
             "heap volume (true surface above the fitted ground)",
             "fixtures shapes",
-            "measure (meshes -> volume, watertight)"
+            "measure (meshes -> volume, watertight)",
+            "cloud ops (normals, Poisson disk 1:6)"
         ]
     );
+    let ops = &v["steps"][7]["summary"];
+    assert!(ops["normal_error_mean_deg"].as_f64().is_some_and(|d| d < 5.0), "{ops}");
+    assert_eq!(ops["poisson_disk_kept"].as_u64(), ops["points"].as_u64().map(|n| n / 6));
     let heap = &v["steps"][4]["summary"]["meshes"][0];
     assert!(heap["error_percent"].as_f64().is_some_and(|e| e.abs() < 1e-6), "{heap}");
     assert!(out.join("clouds/clouds.mcap").exists());

@@ -56,6 +56,30 @@ fn heap_volume(dir: &std::path::Path) -> Result<serde_json::Value> {
     }))
 }
 
+/// Normals and Poisson-disk subsampling on the sphere's noisy cloud: the angle of the estimated normals to the
+/// true ones (which the fixture stores) and the kept count.
+fn cloud_ops(dir: &std::path::Path) -> Result<serde_json::Value> {
+    use heapscan_pointcloud::ops::{
+        NormalOptions, NormalOrientation, PoissonDiskOptions, estimate_normals, poisson_disk_subsample,
+    };
+    let cloud = heapscan_pointcloud::PointCloud::read(&dir.join("sphere_cloud.ply"))?;
+    let truth = cloud.normals.clone().unwrap_or_default();
+    let estimated = estimate_normals(
+        &cloud.positions,
+        &NormalOptions { k: 30, orientation: NormalOrientation::SpanningTree },
+    )?;
+    let mean_deg = estimated
+        .iter()
+        .zip(&truth)
+        .map(|(a, b)| a.dot(b).clamp(-1.0, 1.0).acos().to_degrees() as f64)
+        .sum::<f64>()
+        / truth.len().max(1) as f64;
+    let kept = poisson_disk_subsample(&cloud, &PoissonDiskOptions::ratio(cloud.len(), 6))?.len();
+    Ok(
+        json!({ "kind": "cloud_ops", "points": cloud.len(), "normal_error_mean_deg": mean_deg, "poisson_disk_kept": kept }),
+    )
+}
+
 /// Runs `heapscan demo`.
 pub fn run(args: &DemoArgs, json_out: bool) -> Result<()> {
     let tmp;
@@ -108,6 +132,8 @@ pub fn run(args: &DemoArgs, json_out: bool) -> Result<()> {
     let t = Instant::now();
     let measured = measure_shapes(&root.join("shapes"), &shapes_summary)?;
     steps.push(("measure (meshes -> volume, watertight)", measured, t.elapsed()));
+    let t = Instant::now();
+    steps.push(("cloud ops (normals, Poisson disk 1:6)", cloud_ops(&root.join("shapes"))?, t.elapsed()));
 
     if json_out {
         let report: Vec<_> = steps

@@ -223,6 +223,12 @@ pub fn print_summary(summary: &Value, json: bool) {
             if summary["marker"].as_bool() == Some(true) { "yes" } else { "no" }
         ),
         Some("cloud") => super::cloud::print_report(summary),
+        Some("cloud_ops") => outln!(
+            "{} points: spanning-tree normals (k = 30) {:.2} deg from the true normals on average; Poisson disk 1:6 kept {}",
+            summary["points"],
+            summary["normal_error_mean_deg"].as_f64().unwrap_or(f64::NAN),
+            summary["poisson_disk_kept"]
+        ),
         Some("measure") => {
             outln!(
                 "{:<10} {:>10} {:>14} {:>14} {:>10}",
