@@ -20,17 +20,21 @@
 //! assert!((report.volume_m3.unwrap() - 2.0).abs() < 1e-12);
 //! ```
 
+pub mod ball_pivoting;
 pub mod distance;
 pub mod ground;
 pub mod io;
 pub mod measure;
+pub mod poisson;
 pub mod repair;
 pub mod self_intersection;
 pub mod topology;
 
+pub use ball_pivoting::{BallPivotingOptions, BallPivotingResult, ball_pivoting};
 pub use distance::{SurfaceDistances, distances, sample_surface};
 pub use ground::{GroundOptions, Plane, fit_ground, volume_above};
 pub use measure::{MeshReport, measure};
+pub use poisson::{Boundary, PoissonOptions, PoissonResult, poisson};
 pub use repair::{RepairOptions, RepairReport, repair};
 pub use self_intersection::{SelfIntersections, self_intersections};
 pub use topology::{Topology, topology};
@@ -49,6 +53,26 @@ pub enum Error {
         /// The file.
         path: PathBuf,
         /// What is wrong.
+        reason: String,
+    },
+    /// An option out of its range.
+    #[error("option {option}: {reason}")]
+    InvalidOption {
+        /// The option's name.
+        option: &'static str,
+        /// What is wrong.
+        reason: String,
+    },
+    /// Input data that an algorithm cannot work with.
+    #[error("{reason}")]
+    Input {
+        /// What is wrong.
+        reason: String,
+    },
+    /// A linear solve that failed.
+    #[error("solver: {reason}")]
+    Solver {
+        /// What failed.
         reason: String,
     },
 }

@@ -1,0 +1,74 @@
+//! The ball's geometry: where a ball of radius ρ touching three points sits, and how far it turns about an edge.
+
+use heapscan_pointcloud::nalgebra::{Point3, Vector3};
+
+/// The centre of the ball of radius `rho` through `a`, `b`, `c` on the side of the triangle's normal
+/// `(b - a) × (c - a)`, or `None` when the triangle is degenerate or its circumradius exceeds `rho`.
+pub(crate) fn ball_centre(a: &Point3<f64>, b: &Point3<f64>, c: &Point3<f64>, rho: f64) -> Option<Point3<f64>> {
+    let (ab, ac) = (b - a, c - a);
+    let normal = ab.cross(&ac);
+    let n2 = normal.norm_squared();
+    let scale = ab.norm_squared().max(ac.norm_squared());
+    if !(n2 > 1e-20 * scale * scale) {
+        return None;
+    }
+    // Circumcentre: a + (|ac|² (n × ab) + |ab|² (ac × n)) / (2 |n|²).
+    let offset = (normal.cross(&ab) * ac.norm_squared() + ac.cross(&normal) * ab.norm_squared()) / (2.0 * n2);
+    let circumcentre = a + offset;
+    let h2 = rho * rho - offset.norm_squared();
+    if h2 < 0.0 {
+        return None;
+    }
+    Some(circumcentre + normal / n2.sqrt() * h2.sqrt())
+}
+
+/// The angle in `[0, 2π)` by which the ball centre turns from `from` to `to` about the edge through `m` with unit
+/// axis `axis`, turning in the direction whose first motion is along `forward`.
+pub(crate) fn pivot_angle(
+    m: &Point3<f64>,
+    axis: &Vector3<f64>,
+    forward: &Vector3<f64>,
+    from: &Point3<f64>,
+    to: &Point3<f64>,
+) -> f64 {
+    let (u, v) = (from - m, to - m);
+    let mut sign = axis.dot(&u.cross(&v));
+    // Positive rotation about `axis` moves `from` along axis × u; flip if that is backwards.
+    if axis.cross(&u).dot(forward) < 0.0 {
+        sign = -sign;
+    }
+    let angle = sign.atan2(u.dot(&v));
+    if angle < 0.0 { angle + std::f64::consts::TAU } else { angle }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_ball_sits_on_the_normal_side_at_the_right_height() {
+        // An equilateral triangle of circumradius 1 in z = 0; a ball of radius √2 sits at height 1.
+        let r = 1.0f64;
+        let p = |t: f64| Point3::new(r * t.cos(), r * t.sin(), 0.0);
+        let (a, b, c) = (p(0.0), p(2.0 * std::f64::consts::PI / 3.0), p(4.0 * std::f64::consts::PI / 3.0));
+        let centre = ball_centre(&a, &b, &c, 2f64.sqrt()).expect("ball fits");
+        assert!((centre - Point3::new(0.0, 0.0, 1.0)).norm() < 1e-12, "{centre}");
+        let below = ball_centre(&a, &c, &b, 2f64.sqrt()).expect("ball fits");
+        assert!((below - Point3::new(0.0, 0.0, -1.0)).norm() < 1e-12);
+        assert!(ball_centre(&a, &b, &c, 0.99).is_none());
+        assert!(ball_centre(&a, &a, &c, 2.0).is_none());
+    }
+
+    #[test]
+    fn pivot_angles_turn_forward() {
+        let m = Point3::origin();
+        let axis = Vector3::x();
+        let from = Point3::new(0.0, 0.0, 1.0);
+        // Forward is +y: a quarter turn reaches (0, 1, 0), three quarters reach (0, -1, 0).
+        let fwd = Vector3::y();
+        let a1 = pivot_angle(&m, &axis, &fwd, &from, &Point3::new(0.0, 1.0, 0.0));
+        let a2 = pivot_angle(&m, &axis, &fwd, &from, &Point3::new(0.0, -1.0, 0.0));
+        assert!((a1 - std::f64::consts::FRAC_PI_2).abs() < 1e-12, "{a1}");
+        assert!((a2 - 3.0 * std::f64::consts::FRAC_PI_2).abs() < 1e-12, "{a2}");
+    }
+}

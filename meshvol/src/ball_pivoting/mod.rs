@@ -1,0 +1,154 @@
+//! Ball pivoting (Bernardini et al. 1999), our own.
+//!
+//! A ball of radius ρ rests on three samples without holding any other (a seed triangle) and pivots about each
+//! edge of the front until it touches a new sample: the touched sample and the edge make the next triangle.
+//! Edges where the ball touches nothing become boundary; with several radii, each larger ball pivots again over
+//! the boundary edges of the smaller ones and seeds the samples still unused. Normals decide the ball's side
+//! and orient the triangles, so the mesh faces the way the normals point.
+//!
+//! The neighbourhoods (every sample within 2ρ of each sample: all that a pivot or an emptiness test can
+//! touch) are found on a k-d tree in parallel, once per radius; the front itself is sequential.
+
+mod front;
+mod geometry;
+
+use heapscan_pointcloud::TriangleMesh;
+use heapscan_pointcloud::nalgebra::{Point3, Vector3};
+use heapscan_pointcloud::ops::KnnIndex;
+use rayon::prelude::*;
+
+use crate::{Error, Result};
+
+/// Options of [`ball_pivoting`].
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct BallPivotingOptions {
+    /// Ball radii (m), used in increasing order; empty (the default) chooses them from the mean
+    /// nearest-neighbour spacing `s` as `auto_radius_factors × s`.
+    pub radii: Vec<f64>,
+    /// Multiples of the mean spacing used when `radii` is empty (default 1.5, 3 and 6).
+    pub auto_radius_factors: Vec<f64>,
+    /// A triangle is refused when its normal and a corner's sample normal are further apart than this
+    /// (degrees, default 90: they only have to face the same way).
+    pub max_normal_angle_deg: f64,
+}
+
+impl Default for BallPivotingOptions {
+    fn default() -> Self {
+        Self { radii: Vec::new(), auto_radius_factors: vec![1.5, 3.0, 6.0], max_normal_angle_deg: 90.0 }
+    }
+}
+
+impl BallPivotingOptions {
+    /// Checks the options.
+    ///
+    /// # Errors
+    /// [`Error::InvalidOption`] for a radius or factor that is not positive and finite, none at all, or an
+    /// angle outside (0, 180].
+    pub fn validate(&self) -> Result<()> {
+        let positive = |v: &[f64]| v.iter().all(|r| *r > 0.0 && r.is_finite());
+        if !positive(&self.radii) {
+            return Err(Error::InvalidOption { option: "radii", reason: format!("{:?} must be positive", self.radii) });
+        }
+        if self.radii.is_empty() && (self.auto_radius_factors.is_empty() || !positive(&self.auto_radius_factors)) {
+            return Err(Error::InvalidOption {
+                option: "auto_radius_factors",
+                reason: format!("{:?} must be positive and not empty", self.auto_radius_factors),
+            });
+        }
+        if !(self.max_normal_angle_deg > 0.0 && self.max_normal_angle_deg <= 180.0) {
+            return Err(Error::InvalidOption {
+                option: "max_normal_angle_deg",
+                reason: format!("{} is outside (0, 180]", self.max_normal_angle_deg),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// One radius's share of the work.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct RadiusReport {
+    /// Ball radius (m).
+    pub radius: f64,
+    /// Seed triangles found.
+    pub seeds: usize,
+    /// Triangles added with this radius.
+    pub faces: usize,
+}
+
+/// What [`ball_pivoting`] returns.
+#[derive(Debug, Clone)]
+pub struct BallPivotingResult {
+    /// The mesh over the input samples (every sample is a vertex; unused ones are isolated).
+    pub mesh: TriangleMesh,
+    /// The mean nearest-neighbour spacing (m).
+    pub mean_spacing: f64,
+    /// Per radius, in the order used.
+    pub radii: Vec<RadiusReport>,
+    /// Samples that no triangle uses.
+    pub unused_points: usize,
+    /// Front edges no ball could close.
+    pub boundary_edges: usize,
+}
+
+/// Meshes oriented samples by ball pivoting.
+///
+/// # Errors
+/// [`Error::InvalidOption`] for bad options; [`Error::Input`] for fewer than 3 samples, a normal per sample
+/// missing, or zero / non-finite normals.
+pub fn ball_pivoting(
+    points: &[Point3<f32>],
+    normals: &[Vector3<f32>],
+    options: &BallPivotingOptions,
+) -> Result<BallPivotingResult> {
+    options.validate()?;
+    let input = |reason: String| Err(Error::Input { reason });
+    if points.len() < 3 {
+        return input(format!("{} points; ball pivoting needs at least 3", points.len()));
+    }
+    if normals.len() != points.len() {
+        return input(format!("{} points but {} normals", points.len(), normals.len()));
+    }
+    if let Some(i) = normals.iter().position(|n| !(n.norm() > 1e-12) || n.iter().any(|c| !c.is_finite())) {
+        return input(format!("normal {i} is zero or not finite"));
+    }
+    let index = KnnIndex::new(points)?;
+    let spacings: Vec<f64> = points
+        .par_iter()
+        .map(|p| index.nearest(p, 2).get(1).map_or(0.0, |n| f64::from(n.dist2).sqrt()))
+        .collect();
+    let mean_spacing = spacings.iter().sum::<f64>() / spacings.len() as f64;
+    let mut radii: Vec<f64> = if options.radii.is_empty() {
+        options.auto_radius_factors.iter().map(|f| f * mean_spacing).collect()
+    } else {
+        options.radii.clone()
+    };
+    radii.sort_by(f64::total_cmp);
+    radii.dedup();
+    if !(radii.first().is_some_and(|r| *r > 0.0)) {
+        return input("the samples have no spacing (all at one position?)".into());
+    }
+
+    let positions: Vec<Point3<f64>> = points.iter().map(|p| p.cast::<f64>()).collect();
+    let unit_normals: Vec<Vector3<f64>> = normals.iter().map(|n| n.cast::<f64>().normalize()).collect();
+    let mut mesher = front::Mesher::new(&positions, &unit_normals, options.max_normal_angle_deg.to_radians().cos());
+    let mut reports = Vec::with_capacity(radii.len());
+    for &rho in &radii {
+        if !mesher.has_work() {
+            reports.push(RadiusReport { radius: rho, seeds: 0, faces: 0 });
+            continue;
+        }
+        let neighbourhoods = front::Neighbourhoods::new(&index, points, 2.0 * rho);
+        let before = mesher.face_count();
+        let seeds = mesher.run(rho, &neighbourhoods);
+        reports.push(RadiusReport { radius: rho, seeds, faces: mesher.face_count() - before });
+    }
+    let (faces, unused_points, boundary_edges) = mesher.finish();
+    Ok(BallPivotingResult {
+        mesh: TriangleMesh { vertices: positions, faces },
+        mean_spacing,
+        radii: reports,
+        unused_points,
+        boundary_edges,
+    })
+}

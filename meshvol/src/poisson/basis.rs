@@ -1,0 +1,91 @@
+//! The finite-element basis: trilinear "hat" B-splines (degree 1) centred on the lattice vertices of each depth.
+//!
+//! The hat of vertex `v` at depth `d` is `B(x) = Π_a max(0, 1 - |x_a 2^d - v_a|)`; the hats of one depth span the
+//! piecewise-trilinear functions on its lattice, and the hats of depth `d` are exact combinations of those of
+//! depth `d + 1`, so a coarse solution is represented exactly on a finer lattice by its values at the vertices.
+
+/// Local corner `l` of a cell (bits x = 1, y = 2, z = 4) as a lattice offset.
+pub(crate) fn corner_offset(l: usize) -> [u32; 3] {
+    [(l & 1) as u32, ((l >> 1) & 1) as u32, ((l >> 2) & 1) as u32]
+}
+
+/// The slot of a neighbour offset in {-1, 0, 1}³ within a 27-point stencil (centre = 13).
+pub(crate) fn stencil_slot(offset: [i32; 3]) -> usize {
+    ((offset[0] + 1) + 3 * (offset[1] + 1) + 9 * (offset[2] + 1)) as usize
+}
+
+/// The neighbour offset of stencil slot `s`.
+pub(crate) fn slot_offset(s: usize) -> [i32; 3] {
+    let s = s as i32;
+    [s % 3 - 1, (s / 3) % 3 - 1, s / 9 - 1]
+}
+
+/// Values and gradients (per unit of cell size) of the 8 corner hats at local position `t` in a cell.
+pub(crate) fn cell_hats(t: &[f64; 3]) -> ([f64; 8], [[f64; 3]; 8]) {
+    let mut value = [0.0; 8];
+    let mut grad = [[0.0; 3]; 8];
+    for (l, (v, g)) in value.iter_mut().zip(grad.iter_mut()).enumerate() {
+        let o = corner_offset(l);
+        let w: [f64; 3] = std::array::from_fn(|a| if o[a] == 1 { t[a] } else { 1.0 - t[a] });
+        let dw: [f64; 3] = std::array::from_fn(|a| if o[a] == 1 { 1.0 } else { -1.0 });
+        *v = w[0] * w[1] * w[2];
+        *g = [dw[0] * w[1] * w[2], w[0] * dw[1] * w[2], w[0] * w[1] * dw[2]];
+    }
+    (value, grad)
+}
+
+/// `∫ ∇N_a · ∇N_b` over the unit cell for its 8 corner hats: the element stiffness of a cell of size `h` is
+/// this matrix times `h`.
+pub(crate) fn unit_cell_stiffness() -> [[f64; 8]; 8] {
+    // 1-D integrals over [0, 1]: mass ∫ N_i N_j and stiffness ∫ N_i' N_j'.
+    let mass = |a: u32, b: u32| if a == b { 1.0 / 3.0 } else { 1.0 / 6.0 };
+    let stiff = |a: u32, b: u32| if a == b { 1.0 } else { -1.0 };
+    let mut k = [[0.0; 8]; 8];
+    for (a, row) in k.iter_mut().enumerate() {
+        for (b, entry) in row.iter_mut().enumerate() {
+            let (oa, ob) = (corner_offset(a), corner_offset(b));
+            let m: [f64; 3] = std::array::from_fn(|i| mass(oa[i], ob[i]));
+            let s: [f64; 3] = std::array::from_fn(|i| stiff(oa[i], ob[i]));
+            *entry = s[0] * m[1] * m[2] + m[0] * s[1] * m[2] + m[0] * m[1] * s[2];
+        }
+    }
+    k
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hats_are_a_partition_of_unity_with_zero_gradient_sum() {
+        let (v, g) = cell_hats(&[0.2, 0.7, 0.45]);
+        assert!((v.iter().sum::<f64>() - 1.0).abs() < 1e-15);
+        for a in 0..3 {
+            assert!(g.iter().map(|g| g[a]).sum::<f64>().abs() < 1e-15);
+        }
+        // Corner 0 at t: (0.8)(0.3)(0.55).
+        assert!((v[0] - 0.8 * 0.3 * 0.55).abs() < 1e-15);
+    }
+
+    #[test]
+    fn unit_stiffness_matches_known_entries() {
+        let k = unit_cell_stiffness();
+        // Diagonal 1/3, face-diagonal... the trilinear hexahedron: K_00 = 1/3, K_01 = 0, K_03 = -1/12, K_07 = -1/12.
+        assert!((k[0][0] - 1.0 / 3.0).abs() < 1e-15);
+        assert!(k[0][1].abs() < 1e-15);
+        assert!((k[0][3] + 1.0 / 12.0).abs() < 1e-15);
+        assert!((k[0][7] + 1.0 / 12.0).abs() < 1e-15);
+        // Constants are in the kernel.
+        for row in &k {
+            assert!(row.iter().sum::<f64>().abs() < 1e-15);
+        }
+    }
+
+    #[test]
+    fn slots_round_trip() {
+        for s in 0..27 {
+            assert_eq!(stencil_slot(slot_offset(s)), s);
+        }
+        assert_eq!(stencil_slot([0, 0, 0]), 13);
+    }
+}

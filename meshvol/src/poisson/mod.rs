@@ -1,0 +1,251 @@
+//! Screened Poisson surface reconstruction (Kazhdan & Hoppe 2013), our own.
+//!
+//! From oriented points (positions with outward normals) it finds the indicator function `χ` (1 inside, 0 outside)
+//! whose gradient best matches the normal field, screened toward ½ at the samples, and returns the iso-surface
+//! `χ = mean of χ at the samples` as a triangle mesh.
+//!
+//! Stages, one file each: the adaptive octree ([`octree`](self) — a cell is split while it holds more than
+//! `samples_per_node` points, to `depth`), the trilinear B-spline basis on the octree's lattice vertices
+//! (`basis`), one Galerkin system per depth from `base_depth` to `depth`, each solving for the correction to the
+//! coarser depths (`solve`: faer's sparse Cholesky where small, Jacobi-preconditioned conjugate gradients
+//! otherwise: a cascadic multigrid), marching tetrahedra on the finest lattice following the surface (`iso`:
+//! crack-free and manifold by construction), and trimming by sample density (`trim`).
+//!
+//! Each sample stands for the surface area `π r_k² / k` around it (`r_k`: distance to its `k`-th neighbour), so
+//! uneven sampling does not bias the surface. The degree-1 basis is coarser than PoissonRecon's degree-2 default;
+//! the options keep PoissonRecon's names and defaults otherwise.
+
+mod basis;
+mod iso;
+mod octree;
+mod solve;
+mod trim;
+
+use heapscan_pointcloud::nalgebra::{Point3, Vector3};
+use heapscan_pointcloud::TriangleMesh;
+use heapscan_pointcloud::ops::KnnIndex;
+use rayon::prelude::*;
+
+pub use solve::LevelReport;
+
+use crate::{Error, Result};
+
+/// What the indicator function is held to on the faces of the reconstruction cube.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+pub enum Boundary {
+    /// Zero normal derivative (PoissonRecon `--bType 3`, its default): surfaces may reach the cube's faces.
+    #[default]
+    Neumann,
+    /// `χ = 0` on the faces (PoissonRecon `--bType 2`): every surface closes inside the cube.
+    Dirichlet,
+}
+
+/// Options of [`poisson`], named after PoissonRecon's.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct PoissonOptions {
+    /// Maximum octree depth (`--depth`, default 8): the finest lattice has `2^depth` cells along the cube's side.
+    pub depth: u32,
+    /// Depths up to this one are complete grids (`--fullDepth`, default 5).
+    pub full_depth: u32,
+    /// The coarsest depth solved, directly (`--baseDepth`, default 3).
+    pub base_depth: u32,
+    /// Side of the reconstruction cube over the samples' bounding-box diagonal... over their largest extent
+    /// (`--scale`, default 1.1).
+    pub scale: f64,
+    /// A cell is split only while it holds more than this many samples (`--samplesPerNode`, default 1.5).
+    pub samples_per_node: f64,
+    /// Screening weight α (`--pointWeight`, default 4 as in the screened-Poisson paper); 0 gives plain Poisson.
+    pub point_weight: f64,
+    /// Boundary condition on the cube's faces (`--bType`, default Neumann).
+    pub boundary: Boundary,
+    /// Most conjugate-gradient iterations per depth (`--iters`; default 200, as a cap on a tolerance-driven solve).
+    pub max_iterations: usize,
+    /// Conjugate gradients stop at this relative residual (default 1e-6).
+    pub tolerance: f64,
+    /// Neighbours that define each sample's area weight (default 10).
+    pub area_neighbours: usize,
+    /// Remove the triangles touching vertices whose sample density is below this quantile of all the vertices'
+    /// densities (0 ≤ q < 1; `None`, the default, keeps everything). Trims the surface Poisson invents where there
+    /// are no samples, such as under a heap.
+    pub trim_quantile: Option<f64>,
+}
+
+impl Default for PoissonOptions {
+    fn default() -> Self {
+        Self {
+            depth: 8,
+            full_depth: 5,
+            base_depth: 3,
+            scale: 1.1,
+            samples_per_node: 1.5,
+            point_weight: 4.0,
+            boundary: Boundary::Neumann,
+            max_iterations: 200,
+            tolerance: 1e-6,
+            area_neighbours: 10,
+            trim_quantile: None,
+        }
+    }
+}
+
+impl PoissonOptions {
+    /// Checks the options.
+    ///
+    /// # Errors
+    /// [`Error::InvalidOption`] naming the first option out of range.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |option: &'static str, reason: String| Err(Error::InvalidOption { option, reason });
+        if !(1..=12).contains(&self.depth) {
+            return bad("depth", format!("{} is outside 1..=12", self.depth));
+        }
+        if self.full_depth > self.depth || self.base_depth > self.full_depth {
+            return bad(
+                "full_depth",
+                format!(
+                    "need base_depth ≤ full_depth ≤ depth, got {} ≤ {} ≤ {}",
+                    self.base_depth, self.full_depth, self.depth
+                ),
+            );
+        }
+        if !(self.scale >= 1.0 && self.scale.is_finite()) {
+            return bad("scale", format!("{} must be at least 1", self.scale));
+        }
+        if !(self.samples_per_node > 0.0 && self.samples_per_node.is_finite()) {
+            return bad("samples_per_node", format!("{} must be positive", self.samples_per_node));
+        }
+        if !(self.point_weight >= 0.0 && self.point_weight.is_finite()) {
+            return bad("point_weight", format!("{} must be ≥ 0", self.point_weight));
+        }
+        if self.max_iterations == 0 || !(self.tolerance > 0.0) {
+            return bad("max_iterations", "iterations and tolerance must be positive".into());
+        }
+        if self.area_neighbours < 2 {
+            return bad("area_neighbours", format!("{} must be at least 2", self.area_neighbours));
+        }
+        if let Some(q) = self.trim_quantile
+            && !(0.0..1.0).contains(&q)
+        {
+            return bad("trim_quantile", format!("{q} is outside [0, 1)"));
+        }
+        Ok(())
+    }
+}
+
+/// What [`poisson`] returns.
+#[derive(Debug, Clone)]
+pub struct PoissonResult {
+    /// The surface, in the samples' frame; outward-facing triangles.
+    pub mesh: TriangleMesh,
+    /// Sample density at each vertex: samples within two finest cells of it.
+    pub densities: Vec<f32>,
+    /// The iso-value (area-weighted mean of χ at the samples).
+    pub iso_value: f64,
+    /// How each depth was solved.
+    pub levels: Vec<LevelReport>,
+    /// Triangles removed by trimming.
+    pub trimmed_faces: usize,
+}
+
+/// Reconstructs a surface from oriented points.
+///
+/// # Errors
+/// [`Error::InvalidOption`] for bad options; [`Error::Input`] for fewer than 4 points, a normal per point
+/// missing, non-finite values, zero normals or all points in one spot; [`Error::Solver`] if a factorisation fails.
+pub fn poisson(points: &[Point3<f32>], normals: &[Vector3<f32>], options: &PoissonOptions) -> Result<PoissonResult> {
+    options.validate()?;
+    let input = |reason: String| Err(Error::Input { reason });
+    if points.len() < 4 {
+        return input(format!("{} points; Poisson reconstruction needs at least 4", points.len()));
+    }
+    if normals.len() != points.len() {
+        return input(format!("{} points but {} normals", points.len(), normals.len()));
+    }
+    if let Some(i) = normals.iter().position(|n| !(n.norm() > 1e-12) || n.iter().any(|c| !c.is_finite())) {
+        return input(format!("normal {i} is zero or not finite"));
+    }
+    let index = KnnIndex::new(points)?;
+    let (mut lo, mut hi) = (Vector3::repeat(f64::INFINITY), Vector3::repeat(f64::NEG_INFINITY));
+    for p in points {
+        let p = p.coords.cast::<f64>();
+        lo = lo.inf(&p);
+        hi = hi.sup(&p);
+    }
+    let extent = (hi - lo).max();
+    if !(extent > 0.0) {
+        return input("all points are at the same position".into());
+    }
+    let side = extent * options.scale;
+    let centre = (lo + hi) / 2.0;
+    let to_unit = |p: &Point3<f32>| -> [f64; 3] {
+        std::array::from_fn(|a| (f64::from(p[a]) - centre[a]) / side + 0.5)
+    };
+    let k = options.area_neighbours.min(points.len() - 1);
+    let area: Vec<f64> = points
+        .par_iter()
+        .map(|p| {
+            let nn = index.nearest(p, k + 1);
+            let r2 = nn.last().map_or(0.0, |n| f64::from(n.dist2));
+            std::f64::consts::PI * r2 / k as f64 / (side * side)
+        })
+        .collect();
+    let samples = solve::Samples {
+        unit: points.iter().map(to_unit).collect(),
+        normal: normals
+            .iter()
+            .map(|n| {
+                let n = n.cast::<f64>().normalize();
+                [n.x, n.y, n.z]
+            })
+            .collect(),
+        area,
+    };
+
+    let tree = octree::Octree::build(&samples.unit, options.depth, options.full_depth, options.samples_per_node);
+    let mut hierarchy = solve::Hierarchy::new(options.base_depth);
+    let mut levels = Vec::new();
+    for d in options.base_depth..=options.depth {
+        let settings = solve::LevelSettings {
+            depth: d,
+            point_weight: options.point_weight,
+            dirichlet: options.boundary == Boundary::Dirichlet,
+            max_iterations: options.max_iterations,
+            tolerance: options.tolerance,
+        };
+        levels.push(solve::solve_level(tree.vertices(d), &samples, &mut hierarchy, &settings)?);
+    }
+
+    let d = options.depth;
+    let (weighted, total) = samples
+        .unit
+        .iter()
+        .zip(&samples.area)
+        .map(|(u, a)| (a * hierarchy.at_point(d, u), *a))
+        .fold((0.0, 0.0), |acc, x| (acc.0 + x.0, acc.1 + x.1));
+    let iso_value = if total > 0.0 { weighted / total } else { 0.5 };
+    let mut seeds: Vec<u64> = samples
+        .unit
+        .iter()
+        .map(|u| {
+            let (c, _) = octree::locate(u, d);
+            octree::pack(c[0], c[1], c[2])
+        })
+        .collect();
+    seeds.sort_unstable();
+    seeds.dedup();
+    let surface = iso::extract(d, &seeds, |v| hierarchy.value(d, v), iso_value);
+    let mut mesh = TriangleMesh {
+        vertices: surface
+            .vertices
+            .iter()
+            .map(|u| Point3::from(Vector3::from_fn(|a, _| (u[a] - 0.5) * side + centre[a])))
+            .collect(),
+        faces: surface.faces,
+    };
+    let radius = (2.0 * side / f64::from(1u32 << d)) as f32;
+    let mut densities = trim::vertex_densities(&mesh, &index, radius);
+    let trimmed_faces = match options.trim_quantile {
+        Some(q) => trim::trim(&mut mesh, &mut densities, q),
+        None => 0,
+    };
+    Ok(PoissonResult { mesh, densities, iso_value, levels, trimmed_faces })
+}

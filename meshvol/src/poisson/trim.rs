@@ -1,0 +1,45 @@
+//! Density trimming: the surface Poisson closes across regions without samples (under a heap, across a hole)
+//! lies far from every sample; vertices with few samples near them mark it.
+
+use heapscan_pointcloud::nalgebra::Point3;
+use heapscan_pointcloud::TriangleMesh;
+use heapscan_pointcloud::ops::KnnIndex;
+use rayon::prelude::*;
+
+/// The number of samples within `radius` of each vertex.
+pub(crate) fn vertex_densities(mesh: &TriangleMesh, index: &KnnIndex, radius: f32) -> Vec<f32> {
+    mesh.vertices
+        .par_iter()
+        .map(|v| index.within(&Point3::new(v.x as f32, v.y as f32, v.z as f32), radius).len() as f32)
+        .collect()
+}
+
+/// Removes the faces with a vertex below the `quantile` of the densities, and the vertices left unused;
+/// returns the number of faces removed.
+pub(crate) fn trim(mesh: &mut TriangleMesh, densities: &mut Vec<f32>, quantile: f64) -> usize {
+    if densities.is_empty() {
+        return 0;
+    }
+    let mut sorted = densities.clone();
+    sorted.sort_by(f32::total_cmp);
+    let at = ((sorted.len() - 1) as f64 * quantile).round() as usize;
+    let threshold = sorted[at.min(sorted.len() - 1)];
+    let before = mesh.faces.len();
+    mesh.faces.retain(|f| f.iter().all(|&v| densities[v as usize] >= threshold));
+    let mut remap = vec![u32::MAX; mesh.vertices.len()];
+    let mut vertices = Vec::new();
+    let mut kept = Vec::new();
+    for face in &mut mesh.faces {
+        for v in face.iter_mut() {
+            if remap[*v as usize] == u32::MAX {
+                remap[*v as usize] = vertices.len() as u32;
+                vertices.push(mesh.vertices[*v as usize]);
+                kept.push(densities[*v as usize]);
+            }
+            *v = remap[*v as usize];
+        }
+    }
+    mesh.vertices = vertices;
+    *densities = kept;
+    before - mesh.faces.len()
+}
