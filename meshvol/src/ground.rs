@@ -68,6 +68,21 @@ pub fn fit_ground(mesh: &TriangleMesh, options: &GroundOptions) -> Result<Plane>
     let foot: Vec<Point3<f64>> =
         mesh.vertices.iter().zip(&on_boundary).filter(|(_, b)| **b).map(|(p, _)| *p).collect();
     let v: &[Point3<f64>] = if foot.len() >= 3 { &foot } else { &mesh.vertices };
+    ransac_plane(v, &mesh.vertices, options)
+}
+
+/// Fits the ground plane to a cloud that shows the ground around the heap (the samples a surface was made from):
+/// RANSAC takes the plane with the most samples on it, then least squares refines it; the normal is oriented so
+/// that the samples lie above on average.
+///
+/// # Errors
+/// [`Error::PointCloud`] (inconsistent input) for fewer than 3 points or when no plane is found.
+pub fn fit_ground_to_points(points: &[Point3<f64>], options: &GroundOptions) -> Result<Plane> {
+    ransac_plane(points, points, options)
+}
+
+/// RANSAC and least-squares plane through `v`, oriented so that `above` lies on its positive side on average.
+fn ransac_plane(v: &[Point3<f64>], above: &[Point3<f64>], options: &GroundOptions) -> Result<Plane> {
     let bad = |why: &str| Error::PointCloud(heapscan_pointcloud::Error::inconsistent("ground plane", why));
     if v.len() < 3 {
         return Err(bad("fewer than 3 vertices"));
@@ -98,8 +113,8 @@ pub fn fit_ground(mesh: &TriangleMesh, options: &GroundOptions) -> Result<Plane>
         offset = m.dot(&centroid.coords);
     }
     // Up is where the mesh is.
-    let above = mesh.vertices.iter().map(|p| normal.dot(&p.coords) - offset).sum::<f64>();
-    if above < 0.0 {
+    let side = above.iter().map(|p| normal.dot(&p.coords) - offset).sum::<f64>();
+    if side < 0.0 {
         normal = -normal;
         offset = -offset;
     }

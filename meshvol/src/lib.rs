@@ -32,7 +32,7 @@ pub mod topology;
 
 pub use ball_pivoting::{BallPivotingOptions, BallPivotingResult, ball_pivoting};
 pub use distance::{SurfaceDistances, distances, sample_surface};
-pub use ground::{GroundOptions, Plane, fit_ground, volume_above};
+pub use ground::{GroundOptions, Plane, fit_ground, fit_ground_to_points, volume_above};
 pub use measure::{MeshReport, measure};
 pub use poisson::{Boundary, PoissonOptions, PoissonResult, poisson};
 pub use repair::{RepairOptions, RepairReport, repair};

@@ -318,6 +318,22 @@ fn keep_largest(mesh: &mut TriangleMesh) -> usize {
     before - mesh.faces.len()
 }
 
+/// Removes the components (over manifold edges) with fewer faces than `min_fraction` of the largest one's, and
+/// the vertices left unused; returns the number of faces removed.
+pub(crate) fn drop_small_components(mesh: &mut TriangleMesh, min_fraction: f64) -> usize {
+    let comps = components(&adjacency(mesh).0);
+    let largest = comps.iter().map(Vec::len).max().unwrap_or(0);
+    let mut keep = vec![false; mesh.faces.len()];
+    for c in comps.iter().filter(|c| c.len() as f64 >= min_fraction * largest as f64) {
+        c.iter().for_each(|&f| keep[f as usize] = true);
+    }
+    let before = mesh.faces.len();
+    let mut k = keep.into_iter();
+    mesh.faces.retain(|_| k.next().unwrap_or(false));
+    compact(mesh);
+    before - mesh.faces.len()
+}
+
 /// Drops unreferenced vertices, renumbering faces; returns how many went.
 fn compact(mesh: &mut TriangleMesh) -> usize {
     let mut new_index = vec![u32::MAX; mesh.vertices.len()];

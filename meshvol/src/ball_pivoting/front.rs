@@ -138,8 +138,12 @@ impl<'a> Mesher<'a> {
 
     fn seed(&mut self, v: u32, rho: f64, nbh: &Neighbourhoods) -> bool {
         let around = nbh.of(v);
-        let close: Vec<u32> =
-            around.iter().copied().filter(|&j| j != v && !self.used[j as usize]).take(SEED_NEIGHBOURS).collect();
+        let close: Vec<u32> = around
+            .iter()
+            .copied()
+            .filter(|&j| j != v && !self.used[j as usize])
+            .take(SEED_NEIGHBOURS)
+            .collect();
         for (x, &j) in close.iter().enumerate() {
             for &k in &close[x + 1..] {
                 let (p, q, r) = (self.points[v as usize], self.points[j as usize], self.points[k as usize]);
@@ -197,7 +201,9 @@ impl<'a> Mesher<'a> {
             })
             .collect();
         candidates.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
-        let (_, k, _) = candidates.into_iter().find(|(_, k, centre)| self.ball_is_empty(centre, rho, around, [a, b, *k]))?;
+        let (_, k, _) = candidates
+            .into_iter()
+            .find(|(_, k, centre)| self.ball_is_empty(centre, rho, around, [a, b, *k]))?;
         self.can_join([b, a, k]).then_some(k)
     }
 

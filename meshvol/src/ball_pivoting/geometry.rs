@@ -4,7 +4,12 @@ use heapscan_pointcloud::nalgebra::{Point3, Vector3};
 
 /// The centre of the ball of radius `rho` through `a`, `b`, `c` on the side of the triangle's normal
 /// `(b - a) × (c - a)`, or `None` when the triangle is degenerate or its circumradius exceeds `rho`.
-pub(crate) fn ball_centre(a: &Point3<f64>, b: &Point3<f64>, c: &Point3<f64>, rho: f64) -> Option<Point3<f64>> {
+pub(crate) fn ball_centre(
+    a: &Point3<f64>,
+    b: &Point3<f64>,
+    c: &Point3<f64>,
+    rho: f64,
+) -> Option<Point3<f64>> {
     let (ab, ac) = (b - a, c - a);
     let normal = ab.cross(&ac);
     let n2 = normal.norm_squared();

@@ -25,7 +25,7 @@ pub struct BallPivotingOptions {
     /// Ball radii (m), used in increasing order; empty (the default) chooses them from the mean
     /// nearest-neighbour spacing `s` as `auto_radius_factors × s`.
     pub radii: Vec<f64>,
-    /// Multiples of the mean spacing used when `radii` is empty (default 1.5, 3 and 6).
+    /// Multiples of the mean spacing used when `radii` is empty (default 3 and 6: a first ball smaller than the gaps of a noisy cloud leaves holes that larger balls cannot close).
     pub auto_radius_factors: Vec<f64>,
     /// A triangle is refused when its normal and a corner's sample normal are further apart than this
     /// (degrees, default 90: they only have to face the same way).
@@ -34,7 +34,7 @@ pub struct BallPivotingOptions {
 
 impl Default for BallPivotingOptions {
     fn default() -> Self {
-        Self { radii: Vec::new(), auto_radius_factors: vec![1.5, 3.0, 6.0], max_normal_angle_deg: 90.0 }
+        Self { radii: Vec::new(), auto_radius_factors: vec![3.0, 6.0], max_normal_angle_deg: 90.0 }
     }
 }
 
@@ -47,9 +47,14 @@ impl BallPivotingOptions {
     pub fn validate(&self) -> Result<()> {
         let positive = |v: &[f64]| v.iter().all(|r| *r > 0.0 && r.is_finite());
         if !positive(&self.radii) {
-            return Err(Error::InvalidOption { option: "radii", reason: format!("{:?} must be positive", self.radii) });
+            return Err(Error::InvalidOption {
+                option: "radii",
+                reason: format!("{:?} must be positive", self.radii),
+            });
         }
-        if self.radii.is_empty() && (self.auto_radius_factors.is_empty() || !positive(&self.auto_radius_factors)) {
+        if self.radii.is_empty()
+            && (self.auto_radius_factors.is_empty() || !positive(&self.auto_radius_factors))
+        {
             return Err(Error::InvalidOption {
                 option: "auto_radius_factors",
                 reason: format!("{:?} must be positive and not empty", self.auto_radius_factors),
@@ -131,7 +136,8 @@ pub fn ball_pivoting(
 
     let positions: Vec<Point3<f64>> = points.iter().map(|p| p.cast::<f64>()).collect();
     let unit_normals: Vec<Vector3<f64>> = normals.iter().map(|n| n.cast::<f64>().normalize()).collect();
-    let mut mesher = front::Mesher::new(&positions, &unit_normals, options.max_normal_angle_deg.to_radians().cos());
+    let mut mesher =
+        front::Mesher::new(&positions, &unit_normals, options.max_normal_angle_deg.to_radians().cos());
     let mut reports = Vec::with_capacity(radii.len());
     for &rho in &radii {
         if !mesher.has_work() {

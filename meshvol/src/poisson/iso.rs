@@ -94,7 +94,10 @@ fn polygonise(
         return;
     }
     let mut vertex = |a: usize, b: usize| -> u32 {
-        let (ka, kb) = (pack(corners[a][0], corners[a][1], corners[a][2]), pack(corners[b][0], corners[b][1], corners[b][2]));
+        let (ka, kb) = (
+            pack(corners[a][0], corners[a][1], corners[a][2]),
+            pack(corners[b][0], corners[b][1], corners[b][2]),
+        );
         let key = if ka < kb { (ka, kb) } else { (kb, ka) };
         *edge_vertex.entry(key).or_insert_with(|| {
             // Kept off the lattice vertices so that no two edges give the same point.
@@ -109,7 +112,12 @@ fn polygonise(
     let polygon: Vec<u32> = match (ins.len(), outs.len()) {
         (1, 3) => outs.iter().map(|&o| vertex(ins[0], o)).collect(),
         (3, 1) => ins.iter().map(|&i| vertex(i, outs[0])).collect(),
-        _ => vec![vertex(ins[0], outs[0]), vertex(ins[0], outs[1]), vertex(ins[1], outs[1]), vertex(ins[1], outs[0])],
+        _ => vec![
+            vertex(ins[0], outs[0]),
+            vertex(ins[0], outs[1]),
+            vertex(ins[1], outs[1]),
+            vertex(ins[1], outs[0]),
+        ],
     };
     // Orient each triangle so that its normal points from the inside corners to the outside ones.
     let centre = |set: &[usize]| -> [f64; 3] {

@@ -21,8 +21,8 @@ mod octree;
 mod solve;
 mod trim;
 
-use heapscan_pointcloud::nalgebra::{Point3, Vector3};
 use heapscan_pointcloud::TriangleMesh;
+use heapscan_pointcloud::nalgebra::{Point3, Vector3};
 use heapscan_pointcloud::ops::KnnIndex;
 use rayon::prelude::*;
 
@@ -64,10 +64,14 @@ pub struct PoissonOptions {
     pub tolerance: f64,
     /// Neighbours that define each sample's area weight (default 10).
     pub area_neighbours: usize,
-    /// Remove the triangles touching vertices whose sample density is below this quantile of all the vertices'
-    /// densities (0 ≤ q < 1; `None`, the default, keeps everything). Trims the surface Poisson invents where there
-    /// are no samples, such as under a heap.
-    pub trim_quantile: Option<f64>,
+    /// Remove the connected pieces of the surface with fewer triangles than this fraction of the largest
+    /// piece's (default 0.01: the small closed bubbles that noise makes near the surface); 0 keeps all.
+    pub min_component_fraction: f64,
+    /// Remove the triangles touching a vertex with fewer samples than this within the density radius (two
+    /// finest cells or three mean sample spacings, whichever is larger), and the vertices left unused (PoissonRecon's
+    /// SurfaceTrimmer does the same on its own density scale). Trims the surface Poisson invents where there are no
+    /// samples, such as under a heap or across the reconstruction cube. `None` (the default) keeps everything.
+    pub trim_min_density: Option<f32>,
 }
 
 impl Default for PoissonOptions {
@@ -83,7 +87,8 @@ impl Default for PoissonOptions {
             max_iterations: 200,
             tolerance: 1e-6,
             area_neighbours: 10,
-            trim_quantile: None,
+            min_component_fraction: 0.01,
+            trim_min_density: None,
         }
     }
 }
@@ -122,10 +127,16 @@ impl PoissonOptions {
         if self.area_neighbours < 2 {
             return bad("area_neighbours", format!("{} must be at least 2", self.area_neighbours));
         }
-        if let Some(q) = self.trim_quantile
-            && !(0.0..1.0).contains(&q)
+        if !(0.0..=1.0).contains(&self.min_component_fraction) {
+            return bad(
+                "min_component_fraction",
+                format!("{} is outside [0, 1]", self.min_component_fraction),
+            );
+        }
+        if let Some(t) = self.trim_min_density
+            && !(t >= 0.0 && t.is_finite())
         {
-            return bad("trim_quantile", format!("{q} is outside [0, 1)"));
+            return bad("trim_min_density", format!("{t} must be ≥ 0"));
         }
         Ok(())
     }
@@ -136,12 +147,14 @@ impl PoissonOptions {
 pub struct PoissonResult {
     /// The surface, in the samples' frame; outward-facing triangles.
     pub mesh: TriangleMesh,
-    /// Sample density at each vertex: samples within two finest cells of it.
+    /// Sample density at each vertex: samples within the density radius of it (see `trim_min_density`).
     pub densities: Vec<f32>,
     /// The iso-value (area-weighted mean of χ at the samples).
     pub iso_value: f64,
     /// How each depth was solved.
     pub levels: Vec<LevelReport>,
+    /// Triangles removed with the small pieces (`min_component_fraction`).
+    pub small_component_faces: usize,
     /// Triangles removed by trimming.
     pub trimmed_faces: usize,
 }
@@ -151,7 +164,11 @@ pub struct PoissonResult {
 /// # Errors
 /// [`Error::InvalidOption`] for bad options; [`Error::Input`] for fewer than 4 points, a normal per point
 /// missing, non-finite values, zero normals or all points in one spot; [`Error::Solver`] if a factorisation fails.
-pub fn poisson(points: &[Point3<f32>], normals: &[Vector3<f32>], options: &PoissonOptions) -> Result<PoissonResult> {
+pub fn poisson(
+    points: &[Point3<f32>],
+    normals: &[Vector3<f32>],
+    options: &PoissonOptions,
+) -> Result<PoissonResult> {
     options.validate()?;
     let input = |reason: String| Err(Error::Input { reason });
     if points.len() < 4 {
@@ -176,9 +193,8 @@ pub fn poisson(points: &[Point3<f32>], normals: &[Vector3<f32>], options: &Poiss
     }
     let side = extent * options.scale;
     let centre = (lo + hi) / 2.0;
-    let to_unit = |p: &Point3<f32>| -> [f64; 3] {
-        std::array::from_fn(|a| (f64::from(p[a]) - centre[a]) / side + 0.5)
-    };
+    let to_unit =
+        |p: &Point3<f32>| -> [f64; 3] { std::array::from_fn(|a| (f64::from(p[a]) - centre[a]) / side + 0.5) };
     let k = options.area_neighbours.min(points.len() - 1);
     let area: Vec<f64> = points
         .par_iter()
@@ -200,7 +216,8 @@ pub fn poisson(points: &[Point3<f32>], normals: &[Vector3<f32>], options: &Poiss
         area,
     };
 
-    let tree = octree::Octree::build(&samples.unit, options.depth, options.full_depth, options.samples_per_node);
+    let tree =
+        octree::Octree::build(&samples.unit, options.depth, options.full_depth, options.samples_per_node);
     let mut hierarchy = solve::Hierarchy::new(options.base_depth);
     let mut levels = Vec::new();
     for d in options.base_depth..=options.depth {
@@ -241,11 +258,17 @@ pub fn poisson(points: &[Point3<f32>], normals: &[Vector3<f32>], options: &Poiss
             .collect(),
         faces: surface.faces,
     };
-    let radius = (2.0 * side / f64::from(1u32 << d)) as f32;
+    let small_component_faces = if options.min_component_fraction > 0.0 {
+        crate::repair::drop_small_components(&mut mesh, options.min_component_fraction)
+    } else {
+        0
+    };
+    let mean_spacing = samples.area.iter().map(|a| a.sqrt()).sum::<f64>() / samples.area.len() as f64 * side;
+    let radius = (2.0 * side / f64::from(1u32 << d)).max(3.0 * mean_spacing) as f32;
     let mut densities = trim::vertex_densities(&mesh, &index, radius);
-    let trimmed_faces = match options.trim_quantile {
-        Some(q) => trim::trim(&mut mesh, &mut densities, q),
+    let trimmed_faces = match options.trim_min_density {
+        Some(t) => trim::trim(&mut mesh, &mut densities, t),
         None => 0,
     };
-    Ok(PoissonResult { mesh, densities, iso_value, levels, trimmed_faces })
+    Ok(PoissonResult { mesh, densities, iso_value, levels, small_component_faces, trimmed_faces })
 }

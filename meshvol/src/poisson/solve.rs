@@ -143,9 +143,7 @@ pub(crate) fn solve_level(
         .map(|&k| {
             let v = unpack(k);
             std::array::from_fn(|s| {
-                neighbour_key(v, s)
-                    .and_then(|w| index.get(&pack(w[0], w[1], w[2])).copied())
-                    .unwrap_or(NONE)
+                neighbour_key(v, s).and_then(|w| index.get(&pack(w[0], w[1], w[2])).copied()).unwrap_or(NONE)
             })
         })
         .collect();
@@ -184,7 +182,9 @@ pub(crate) fn solve_level(
         let normal = samples.normal[p];
         for la in 0..8 {
             let oa = corner_offset(la);
-            let Some(&i) = index.get(&pack(cell[0] + oa[0], cell[1] + oa[1], cell[2] + oa[2])) else { continue };
+            let Some(&i) = index.get(&pack(cell[0] + oa[0], cell[1] + oa[1], cell[2] + oa[2])) else {
+                continue;
+            };
             let i = i as usize;
             // Gradients per unit cell; per unit length they are n times larger.
             let div = -(normal[0] * grads[la][0] + normal[1] * grads[la][1] + normal[2] * grads[la][2])
@@ -236,7 +236,13 @@ pub(crate) fn solve_level(
     let relative_residual = if report.2 { system.relative_residual(&x, &rhs) } else { report.1 };
     let values: FxHashMap<u64, f64> = keys.iter().enumerate().map(|(i, &k)| (k, coarse[i] + x[i])).collect();
     hierarchy.levels.push(values);
-    Ok(LevelReport { depth: d, unknowns: keys.len(), iterations: report.0, relative_residual, direct: report.2 })
+    Ok(LevelReport {
+        depth: d,
+        unknowns: keys.len(),
+        iterations: report.0,
+        relative_residual,
+        direct: report.2,
+    })
 }
 
 /// A symmetric system stored as 27-point stencil rows.
@@ -293,7 +299,12 @@ impl System<'_> {
     }
 
     /// Jacobi-preconditioned conjugate gradients from zero; returns the solution, iterations and relative residual.
-    fn conjugate_gradients(&self, b: &[f64], max_iterations: usize, tolerance: f64) -> (Vec<f64>, usize, f64) {
+    fn conjugate_gradients(
+        &self,
+        b: &[f64],
+        max_iterations: usize,
+        tolerance: f64,
+    ) -> (Vec<f64>, usize, f64) {
         let n = b.len();
         let dot = |a: &[f64], b: &[f64]| -> f64 { a.par_iter().zip(b).map(|(x, y)| x * y).sum() };
         let inv_diag: Vec<f64> =

@@ -1,8 +1,8 @@
 //! Density trimming: the surface Poisson closes across regions without samples (under a heap, across a hole)
 //! lies far from every sample; vertices with few samples near them mark it.
 
-use heapscan_pointcloud::nalgebra::Point3;
 use heapscan_pointcloud::TriangleMesh;
+use heapscan_pointcloud::nalgebra::Point3;
 use heapscan_pointcloud::ops::KnnIndex;
 use rayon::prelude::*;
 
@@ -14,16 +14,9 @@ pub(crate) fn vertex_densities(mesh: &TriangleMesh, index: &KnnIndex, radius: f3
         .collect()
 }
 
-/// Removes the faces with a vertex below the `quantile` of the densities, and the vertices left unused;
-/// returns the number of faces removed.
-pub(crate) fn trim(mesh: &mut TriangleMesh, densities: &mut Vec<f32>, quantile: f64) -> usize {
-    if densities.is_empty() {
-        return 0;
-    }
-    let mut sorted = densities.clone();
-    sorted.sort_by(f32::total_cmp);
-    let at = ((sorted.len() - 1) as f64 * quantile).round() as usize;
-    let threshold = sorted[at.min(sorted.len() - 1)];
+/// Removes the faces with a vertex of density below `threshold`, and the vertices left unused; returns the
+/// number of faces removed.
+pub(crate) fn trim(mesh: &mut TriangleMesh, densities: &mut Vec<f32>, threshold: f32) -> usize {
     let before = mesh.faces.len();
     mesh.faces.retain(|f| f.iter().all(|&v| densities[v as usize] >= threshold));
     let mut remap = vec![u32::MAX; mesh.vertices.len()];
