@@ -45,6 +45,8 @@ enum Command {
     Normals(commands::cloud_ops::NormalsArgs),
     /// Downsample a point cloud: statistical outliers, voxel grid, Poisson disk.
     Downsample(commands::cloud_ops::DownsampleArgs),
+    /// Surface from an oriented point cloud: screened Poisson or ball pivoting.
+    Mesh(Box<commands::mesh::MeshArgs>),
     /// Volume, area and topology of meshes (PLY, OBJ, STL, OFF), optionally repaired.
     Measure(commands::measure::MeasureArgs),
     /// Convert a point cloud between PLY and PCD, ASCII and binary.
@@ -60,6 +62,7 @@ fn main() -> ExitCode {
         Command::Cloud(args) => commands::cloud::run(args, cli.json),
         Command::Demo(args) => commands::demo::run(args, cli.json),
         Command::Convert(args) => commands::convert::run(args, cli.json),
+        Command::Mesh(args) => commands::mesh::run(args, cli.json),
         Command::Measure(args) => commands::measure::run(args, cli.json),
         Command::Normals(args) => commands::cloud_ops::normals(args, cli.json),
         Command::Downsample(args) => commands::cloud_ops::downsample(args, cli.json),

@@ -7,7 +7,11 @@
 //! divergence theorem, area).
 //!
 //! Heap volume: an open surface closed against a given or RANSAC-fitted ground plane ([`ground`]).
-//! Surface reconstruction (screened Poisson, ball pivoting) is not here yet.
+//!
+//! Surface reconstruction from oriented points, our own: screened Poisson ([`poisson`]: adaptive octree,
+//! trilinear B-splines, cascadic solve with faer and conjugate gradients, crack-free marching tetrahedra, density
+//! trimming) and ball pivoting ([`ball_pivoting`]: several radii from the sample spacing, on a k-d tree).
+//! [`render`] draws a mesh to an RGB picture.
 //!
 //! ```
 //! use heapscan_meshvol::{MeshReport, measure};
@@ -26,6 +30,7 @@ pub mod ground;
 pub mod io;
 pub mod measure;
 pub mod poisson;
+pub mod render;
 pub mod repair;
 pub mod self_intersection;
 pub mod topology;
@@ -35,7 +40,8 @@ pub use distance::{SurfaceDistances, distances, sample_surface};
 pub use ground::{GroundOptions, Plane, fit_ground, fit_ground_to_points, volume_above};
 pub use measure::{MeshReport, measure};
 pub use poisson::{Boundary, PoissonOptions, PoissonResult, poisson};
-pub use repair::{RepairOptions, RepairReport, repair};
+pub use render::{RenderOptions, Rendering, render};
+pub use repair::{RepairOptions, RepairReport, remove_unused_vertices, repair};
 pub use self_intersection::{SelfIntersections, self_intersections};
 pub use topology::{Topology, topology};
 

@@ -336,6 +336,14 @@ pub(crate) fn drop_small_components(mesh: &mut TriangleMesh, min_fraction: f64) 
 
 /// Drops unreferenced vertices, renumbering faces; returns how many went.
 fn compact(mesh: &mut TriangleMesh) -> usize {
+    let before = mesh.vertices.len();
+    remove_unused_vertices(mesh);
+    before - mesh.vertices.len()
+}
+
+/// Drops the vertices no face uses, renumbering the faces; returns each old vertex's new index (`u32::MAX` for
+/// the removed ones), for carrying per-vertex data along.
+pub fn remove_unused_vertices(mesh: &mut TriangleMesh) -> Vec<u32> {
     let mut new_index = vec![u32::MAX; mesh.vertices.len()];
     let mut vertices = Vec::with_capacity(mesh.vertices.len());
     for f in mesh.faces.iter_mut() {
@@ -347,9 +355,8 @@ fn compact(mesh: &mut TriangleMesh) -> usize {
             *i = new_index[*i as usize];
         }
     }
-    let removed = mesh.vertices.len() - vertices.len();
     mesh.vertices = vertices;
-    removed
+    new_index
 }
 
 #[cfg(test)]

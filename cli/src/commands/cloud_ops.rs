@@ -49,7 +49,7 @@ pub struct DownsampleArgs {
     outliers: Option<f32>,
 }
 
-fn read_dense(path: &Path) -> Result<PointCloud> {
+pub(crate) fn read_dense(path: &Path) -> Result<PointCloud> {
     let cloud = PointCloud::read(path)?;
     let dense = cloud.dense();
     if dense.is_empty() {

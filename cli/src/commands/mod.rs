@@ -7,3 +7,4 @@ pub mod demo;
 pub mod fixtures;
 pub mod info;
 pub mod measure;
+pub mod mesh;

@@ -152,7 +152,7 @@ mod tests {
             radius - d2.sqrt()
         };
         // One seed cell on the sphere; the extraction follows the surface from there.
-        let seed = pack(((0.5 + radius) * n) as u32 - 1, (n / 2.0) as u32, (n / 2.0) as u32);
+        let seed = pack(((0.5 + radius) * n) as u32, (n / 2.0) as u32, (n / 2.0) as u32);
         extract(depth, &[seed], f, 0.0)
     }
 

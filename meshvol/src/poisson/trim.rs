@@ -19,20 +19,13 @@ pub(crate) fn vertex_densities(mesh: &TriangleMesh, index: &KnnIndex, radius: f3
 pub(crate) fn trim(mesh: &mut TriangleMesh, densities: &mut Vec<f32>, threshold: f32) -> usize {
     let before = mesh.faces.len();
     mesh.faces.retain(|f| f.iter().all(|&v| densities[v as usize] >= threshold));
-    let mut remap = vec![u32::MAX; mesh.vertices.len()];
-    let mut vertices = Vec::new();
-    let mut kept = Vec::new();
-    for face in &mut mesh.faces {
-        for v in face.iter_mut() {
-            if remap[*v as usize] == u32::MAX {
-                remap[*v as usize] = vertices.len() as u32;
-                vertices.push(mesh.vertices[*v as usize]);
-                kept.push(densities[*v as usize]);
-            }
-            *v = remap[*v as usize];
+    let new_index = crate::repair::remove_unused_vertices(mesh);
+    let mut kept = vec![0.0; mesh.vertices.len()];
+    for (old, &new) in new_index.iter().enumerate() {
+        if new != u32::MAX {
+            kept[new as usize] = densities[old];
         }
     }
-    mesh.vertices = vertices;
     *densities = kept;
     before - mesh.faces.len()
 }
