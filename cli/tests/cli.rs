@@ -145,9 +145,17 @@ fn demo_runs_every_pipeline() {
             "heap volume (true surface above the fitted ground)",
             "fixtures shapes",
             "measure (meshes -> volume, watertight)",
-            "cloud ops (normals, Poisson disk 1:6)"
+            "cloud ops (normals, Poisson disk 1:6)",
+            "mesh (screened Poisson and ball pivoting of the noisy clouds)"
         ]
     );
+    // Quick demo: Poisson at depth 6 on 2000 noisy points per shape; the box's edges round the most.
+    let surfaces = v["steps"][8]["summary"]["meshes"].as_array().expect("surfaces");
+    assert_eq!(surfaces.len(), 8);
+    for m in surfaces.iter().filter(|m| m["method"] == "poisson") {
+        assert!(m["watertight"] == true && m["error_percent"].as_f64().is_some_and(|e| e.abs() < 3.0), "{m}");
+    }
+    assert!(out.join("shapes/torus_poisson.ply").exists() && out.join("shapes/torus_bpa.png").exists());
     let ops = &v["steps"][7]["summary"];
     assert!(ops["normal_error_mean_deg"].as_f64().is_some_and(|d| d < 5.0), "{ops}");
     assert_eq!(ops["poisson_disk_kept"].as_u64(), ops["points"].as_u64().map(|n| n / 6));
@@ -560,4 +568,58 @@ fn cloud_route_masks_registered_and_unregistered_clouds() {
         "{}",
         String::from_utf8_lossy(&o.stderr)
     );
+}
+
+#[test]
+fn mesh_reconstructs_clouds_and_refuses_clouds_without_normals() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let shapes = tmp.path().join("shapes");
+    let s = |p: &Path| p.to_str().expect("utf-8").to_string();
+    assert!(heapscan(&["fixtures", "shapes", "--out", &s(&shapes), "--points", "3000"]).status.success());
+    let cloud = s(&shapes.join("sphere_cloud.ply"));
+    let (poisson, png) = (tmp.path().join("sphere.obj"), tmp.path().join("sphere.png"));
+    let o = heapscan(&[
+        "--json",
+        "mesh",
+        "--cloud",
+        &cloud,
+        "--method",
+        "poisson",
+        "--depth",
+        "6",
+        "--out",
+        &s(&poisson),
+        "--render",
+        &s(&png),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    assert_eq!(v["report"]["topology"]["watertight"], true, "{v}");
+    let volume = v["report"]["volume_m3"].as_f64().expect("volume");
+    let exact = 4.0 / 3.0 * std::f64::consts::PI * 0.125;
+    assert!((volume / exact - 1.0).abs() < 0.01, "{volume} vs {exact}");
+    // The file holds what was reported, and the picture is a PNG.
+    let o = heapscan(&["--json", "measure", "--mesh", &s(&poisson)]);
+    let m: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    assert!((m[0]["report"]["volume_m3"].as_f64().expect("volume") / volume - 1.0).abs() < 1e-6);
+    assert_eq!(&std::fs::read(&png).expect("png")[1..4], b"PNG");
+    let bpa = tmp.path().join("sphere_bpa.ply");
+    let o = heapscan(&["--json", "mesh", "--cloud", &cloud, "--method", "bpa", "--out", &s(&bpa)]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    assert!(v["report"]["topology"]["faces"].as_u64().expect("faces") > 4000, "{v}");
+    // A cloud without normals (the mesh's own vertices) is refused, and nothing is written.
+    let bare = tmp.path().join("bare.ply");
+    let o = heapscan(&["convert", &s(&shapes.join("sphere.ply")), &s(&bare)]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let never = tmp.path().join("never.ply");
+    let o = heapscan(&["mesh", "--cloud", &s(&bare), "--out", &s(&never)]);
+    assert!(!o.status.success() && !never.exists());
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("no normals"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let o = heapscan(&["mesh", "--cloud", &cloud, "--depth", "0", "--out", &s(&never)]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("depth"));
 }

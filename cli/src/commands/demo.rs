@@ -80,6 +80,65 @@ fn cloud_ops(dir: &std::path::Path) -> Result<serde_json::Value> {
     )
 }
 
+/// Surfaces from the shapes' noisy clouds by screened Poisson and ball pivoting, measured against the analytic
+/// volumes; the meshes and their pictures are written beside the clouds.
+fn reconstruct_shapes(
+    dir: &std::path::Path,
+    summary: &serde_json::Value,
+    depth: u32,
+) -> Result<serde_json::Value> {
+    use heapscan_meshvol::{
+        BallPivotingOptions, PoissonOptions, RenderOptions, ball_pivoting, poisson, render,
+    };
+    let mut rows = Vec::new();
+    for s in summary["shapes"].as_array().map(Vec::as_slice).unwrap_or_default() {
+        let name = s["name"].as_str().unwrap_or("?");
+        let cloud = heapscan_pointcloud::PointCloud::read(&dir.join(format!("{name}_cloud.ply")))?;
+        let normals = cloud.normals.clone().unwrap_or_default();
+        let analytic = s["volume_m3"].as_f64().unwrap_or(f64::NAN);
+        for method in ["poisson", "bpa+fill"] {
+            let t = Instant::now();
+            let mut mesh = if method == "poisson" {
+                poisson(&cloud.positions, &normals, &PoissonOptions { depth, ..PoissonOptions::default() })?
+                    .mesh
+            } else {
+                // The small holes a noisy cloud leaves are closed, as the volume needs a closed surface.
+                let mut mesh =
+                    ball_pivoting(&cloud.positions, &normals, &BallPivotingOptions::default())?.mesh;
+                let fill = heapscan_meshvol::RepairOptions { fill_holes_max_edges: 40, ..Default::default() };
+                heapscan_meshvol::repair(&mut mesh, &fill);
+                mesh
+            };
+            let seconds = t.elapsed().as_secs_f64();
+            heapscan_meshvol::remove_unused_vertices(&mut mesh);
+            let r = heapscan_meshvol::measure(&mesh);
+            let stem = if method == "poisson" { "poisson" } else { "bpa" };
+            let file = dir.join(format!("{name}_{stem}.ply"));
+            heapscan_meshvol::io::write_mesh(&file, &mesh)?;
+            let picture =
+                render(&mesh, &RenderOptions { width: 400, height: 300, ..RenderOptions::default() });
+            heapscan_pointcloud::io::png::write_rgb8(
+                &dir.join(format!("{name}_{stem}.png")),
+                picture.width,
+                picture.height,
+                &picture.rgb,
+            )?;
+            rows.push(json!({
+                "name": name,
+                "method": method,
+                "faces": r.topology.faces,
+                "seconds": seconds,
+                "boundary_edges": r.topology.boundary_edges,
+                "watertight": r.topology.watertight,
+                "volume_m3": r.volume_m3,
+                "analytic_m3": analytic,
+                "error_percent": r.volume_m3.map(|v| 100.0 * (v / analytic - 1.0)),
+            }));
+        }
+    }
+    Ok(json!({ "kind": "mesh", "meshes": rows }))
+}
+
 /// Runs `heapscan demo`.
 pub fn run(args: &DemoArgs, json_out: bool) -> Result<()> {
     let tmp;
@@ -134,6 +193,10 @@ pub fn run(args: &DemoArgs, json_out: bool) -> Result<()> {
     steps.push(("measure (meshes -> volume, watertight)", measured, t.elapsed()));
     let t = Instant::now();
     steps.push(("cloud ops (normals, Poisson disk 1:6)", cloud_ops(&root.join("shapes"))?, t.elapsed()));
+    let t = Instant::now();
+    let depth = if args.quick { 6 } else { 8 };
+    let meshes = reconstruct_shapes(&root.join("shapes"), &shapes_summary, depth)?;
+    steps.push(("mesh (screened Poisson and ball pivoting of the noisy clouds)", meshes, t.elapsed()));
 
     if json_out {
         let report: Vec<_> = steps

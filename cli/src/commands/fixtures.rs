@@ -249,6 +249,36 @@ pub fn print_summary(summary: &Value, json: bool) {
                 );
             }
         }
+        Some("mesh") => {
+            outln!(
+                "{:<10} {:<8} {:>8} {:>8} {:>10} {:>9} {:>12} {:>12} {:>9}",
+                "shape",
+                "method",
+                "faces",
+                "seconds",
+                "watertight",
+                "boundary",
+                "volume m3",
+                "analytic m3",
+                "error %"
+            );
+            for m in summary["meshes"].as_array().map(Vec::as_slice).unwrap_or_default() {
+                let volume = m["volume_m3"].as_f64().map_or("open".to_string(), |v| format!("{v:.6}"));
+                let error = m["error_percent"].as_f64().map_or("-".to_string(), |v| format!("{v:.3}"));
+                outln!(
+                    "{:<10} {:<8} {:>8} {:>8.2} {:>10} {:>9} {:>12} {:>12.6} {:>9}",
+                    m["name"].as_str().unwrap_or("?"),
+                    m["method"].as_str().unwrap_or("?"),
+                    m["faces"].as_u64().unwrap_or(0),
+                    m["seconds"].as_f64().unwrap_or(f64::NAN),
+                    m["watertight"].as_bool().unwrap_or(false),
+                    m["boundary_edges"].as_u64().unwrap_or(0),
+                    volume,
+                    m["analytic_m3"].as_f64().unwrap_or(f64::NAN),
+                    error
+                );
+            }
+        }
         Some(kind) => outln!(
             "{kind}: {} scenes in {}, {} items, {} visible",
             summary["scenes"],
