@@ -49,7 +49,7 @@ pub fn render(mesh: &TriangleMesh, options: &RenderOptions) -> Rendering {
     }
     let (az, el) = (options.azimuth_deg.to_radians(), options.elevation_deg.to_radians());
     let mut up = Vector3::from(options.up);
-    if !(up.norm() > 0.0) {
+    if up.iter().any(|c| !c.is_finite()) || up.norm() <= 0.0 {
         up = Vector3::z();
     }
     let up = up.normalize();

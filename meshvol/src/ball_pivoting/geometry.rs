@@ -14,7 +14,7 @@ pub(crate) fn ball_centre(
     let normal = ab.cross(&ac);
     let n2 = normal.norm_squared();
     let scale = ab.norm_squared().max(ac.norm_squared());
-    if !(n2 > 1e-20 * scale * scale) {
+    if n2.is_nan() || n2 <= 1e-20 * scale * scale {
         return None;
     }
     // Circumcentre: a + (|ac|² (n × ab) + |ab|² (ac × n)) / (2 |n|²).

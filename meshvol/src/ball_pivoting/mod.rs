@@ -114,7 +114,7 @@ pub fn ball_pivoting(
     if normals.len() != points.len() {
         return input(format!("{} points but {} normals", points.len(), normals.len()));
     }
-    if let Some(i) = normals.iter().position(|n| !(n.norm() > 1e-12) || n.iter().any(|c| !c.is_finite())) {
+    if let Some(i) = normals.iter().position(|n| n.iter().any(|c| !c.is_finite()) || n.norm() <= 1e-12) {
         return input(format!("normal {i} is zero or not finite"));
     }
     let index = KnnIndex::new(points)?;

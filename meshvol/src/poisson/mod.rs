@@ -121,7 +121,7 @@ impl PoissonOptions {
         if !(self.point_weight >= 0.0 && self.point_weight.is_finite()) {
             return bad("point_weight", format!("{} must be ≥ 0", self.point_weight));
         }
-        if self.max_iterations == 0 || !(self.tolerance > 0.0) {
+        if self.max_iterations == 0 || self.tolerance.is_nan() || self.tolerance <= 0.0 {
             return bad("max_iterations", "iterations and tolerance must be positive".into());
         }
         if self.area_neighbours < 2 {
@@ -177,7 +177,7 @@ pub fn poisson(
     if normals.len() != points.len() {
         return input(format!("{} points but {} normals", points.len(), normals.len()));
     }
-    if let Some(i) = normals.iter().position(|n| !(n.norm() > 1e-12) || n.iter().any(|c| !c.is_finite())) {
+    if let Some(i) = normals.iter().position(|n| n.iter().any(|c| !c.is_finite()) || n.norm() <= 1e-12) {
         return input(format!("normal {i} is zero or not finite"));
     }
     let index = KnnIndex::new(points)?;
@@ -188,7 +188,7 @@ pub fn poisson(
         hi = hi.sup(&p);
     }
     let extent = (hi - lo).max();
-    if !(extent > 0.0) {
+    if extent.is_nan() || extent <= 0.0 {
         return input("all points are at the same position".into());
     }
     let side = extent * options.scale;

@@ -83,7 +83,7 @@ impl Hierarchy {
         }
         // Interpolate from the depth above: the vertex is a coarse vertex, edge midpoint, face or cell centre.
         let choices: [[u32; 2]; 3] = std::array::from_fn(|a| [v[a] / 2, v[a].div_ceil(2)]);
-        let counts: [usize; 3] = std::array::from_fn(|a| if v[a] % 2 == 0 { 1 } else { 2 });
+        let counts: [usize; 3] = std::array::from_fn(|a| if v[a].is_multiple_of(2) { 1 } else { 2 });
         let mut sum = 0.0;
         for k in 0..counts[2] {
             for j in 0..counts[1] {
@@ -155,17 +155,17 @@ pub(crate) fn solve_level(
         .map(|&k| {
             let v = unpack(k);
             let mut row = [0.0; 27];
-            for local in 0..8 {
+            for (local, unit_row) in unit.iter().enumerate() {
                 let o = corner_offset(local);
                 // The cell where this vertex is corner `local`.
                 let inside = (0..3).all(|a| v[a] >= o[a] && v[a] - o[a] < n);
                 if !inside {
                     continue;
                 }
-                for other in 0..8 {
+                for (other, entry) in unit_row.iter().enumerate() {
                     let p = corner_offset(other);
                     let offset: [i32; 3] = std::array::from_fn(|a| p[a] as i32 - o[a] as i32);
-                    row[stencil_slot(offset)] += h * unit[local][other];
+                    row[stencil_slot(offset)] += h * entry;
                 }
             }
             row
