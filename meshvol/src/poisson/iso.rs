@@ -1,10 +1,12 @@
-//! Iso-surface extraction: marching tetrahedra on the lattice of the finest depth, following the surface from
-//! the cells that hold samples.
+//! Iso-surface extraction: marching cubes on the lattice of one depth, following the surface from the
+//! cells that hold samples.
 //!
-//! Every cube is split into the same six tetrahedra around its main diagonal (corner 0 to corner 7), so the
-//! triangulations of neighbouring cubes meet on shared faces: the surface has no cracks, and it is a
-//! 2-manifold that is closed except where it leaves the unit cube. The function is evaluated on the finest
-//! lattice wherever the surface goes, also where the octree is coarser, so coarse regions leave no holes.
+//! Each cube's polygons are traced rather than looked up: on every face the crossings of the iso-value are joined
+//! by segments that keep the inside on their left (seen from outside the cube), an ambiguous face (a saddle) is
+//! decided by its centre value, and the segments of the six faces close into loops. Both cubes on a face make the
+//! same decision from the same four values, so the surface has no cracks, and every polygon edge is shared by
+//! exactly two polygons: a 2-manifold, closed except where it leaves the unit cube. The function is evaluated on
+//! that lattice wherever the surface goes, also where the octree is coarser, so coarse regions leave no holes.
 
 use std::collections::VecDeque;
 
@@ -19,18 +21,15 @@ pub(crate) struct IsoSurface {
     pub faces: Vec<[u32; 3]>,
 }
 
-/// The six tetrahedra of a cube, as local corners (bits x = 1, y = 2, z = 4), all around the diagonal 0–7.
-const TETRAHEDRA: [[usize; 4]; 6] =
-    [[0, 1, 3, 7], [0, 1, 5, 7], [0, 2, 3, 7], [0, 2, 6, 7], [0, 4, 5, 7], [0, 4, 6, 7]];
-
-/// The four corners of each cube face, with the offset of the cell across it.
+/// The corners of each cube face (bits x = 1, y = 2, z = 4) counter-clockwise seen from outside, with the offset
+/// of the cell across the face.
 const FACES: [([usize; 4], [i32; 3]); 6] = [
-    ([0, 2, 4, 6], [-1, 0, 0]),
-    ([1, 3, 5, 7], [1, 0, 0]),
-    ([0, 1, 4, 5], [0, -1, 0]),
-    ([2, 3, 6, 7], [0, 1, 0]),
-    ([0, 1, 2, 3], [0, 0, -1]),
-    ([4, 5, 6, 7], [0, 0, 1]),
+    ([0, 4, 6, 2], [-1, 0, 0]),
+    ([1, 3, 7, 5], [1, 0, 0]),
+    ([0, 1, 5, 4], [0, -1, 0]),
+    ([2, 6, 7, 3], [0, 1, 0]),
+    ([0, 2, 3, 1], [0, 0, -1]),
+    ([4, 5, 7, 6], [0, 0, 1]),
 ];
 
 /// Extracts `{x : f(x) = iso}` on the lattice of depth `depth`, starting at the `seeds` (cell keys), with `f` given
@@ -57,9 +56,7 @@ pub(crate) fn extract(depth: u32, seeds: &[u64], f: impl Fn([u32; 3]) -> f64, is
         if inside.iter().all(|&b| b) || inside.iter().all(|&b| !b) {
             continue;
         }
-        for tet in &TETRAHEDRA {
-            polygonise(tet, &corners, &values, &inside, iso, scale, &mut edge_vertex, &mut out);
-        }
+        polygonise(&corners, &values, &inside, iso, scale, &mut edge_vertex, &mut out);
         for (face, offset) in &FACES {
             let mixed = face.iter().any(|&l| inside[l]) && face.iter().any(|&l| !inside[l]);
             if !mixed {
@@ -77,9 +74,9 @@ pub(crate) fn extract(depth: u32, seeds: &[u64], f: impl Fn([u32; 3]) -> f64, is
     out
 }
 
-#[allow(clippy::too_many_arguments)]
+/// The loops of one cube: segments on each face from an inside-to-outside crossing to an outside-to-inside one,
+/// chained, then triangulated with the faces' normals pointing outside.
 fn polygonise(
-    tet: &[usize; 4],
     corners: &[[u32; 3]; 8],
     values: &[f64; 8],
     inside: &[bool; 8],
@@ -88,11 +85,6 @@ fn polygonise(
     edge_vertex: &mut FxHashMap<(u64, u64), u32>,
     out: &mut IsoSurface,
 ) {
-    let ins: Vec<usize> = tet.iter().copied().filter(|&l| inside[l]).collect();
-    let outs: Vec<usize> = tet.iter().copied().filter(|&l| !inside[l]).collect();
-    if ins.is_empty() || outs.is_empty() {
-        return;
-    }
     let mut vertex = |a: usize, b: usize| -> u32 {
         let (ka, kb) = (
             pack(corners[a][0], corners[a][1], corners[a][2]),
@@ -109,33 +101,88 @@ fn polygonise(
             (out.vertices.len() - 1) as u32
         })
     };
-    let polygon: Vec<u32> = match (ins.len(), outs.len()) {
-        (1, 3) => outs.iter().map(|&o| vertex(ins[0], o)).collect(),
-        (3, 1) => ins.iter().map(|&i| vertex(i, outs[0])).collect(),
-        _ => vec![
-            vertex(ins[0], outs[0]),
-            vertex(ins[0], outs[1]),
-            vertex(ins[1], outs[1]),
-            vertex(ins[1], outs[0]),
-        ],
-    };
-    // Orient each triangle so that its normal points from the inside corners to the outside ones.
-    let centre = |set: &[usize]| -> [f64; 3] {
-        std::array::from_fn(|i| set.iter().map(|&l| f64::from(corners[l][i])).sum::<f64>() / set.len() as f64)
-    };
-    let (ci, co) = (centre(&ins), centre(&outs));
-    let outward: [f64; 3] = std::array::from_fn(|i| co[i] - ci[i]);
-    let mut emit = |a: u32, b: u32, c: u32| {
-        let (pa, pb, pc) = (out.vertices[a as usize], out.vertices[b as usize], out.vertices[c as usize]);
-        let u: [f64; 3] = std::array::from_fn(|i| pb[i] - pa[i]);
-        let v: [f64; 3] = std::array::from_fn(|i| pc[i] - pa[i]);
-        let normal = [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]];
-        let dot: f64 = (0..3).map(|i| normal[i] * outward[i]).sum();
-        out.faces.push(if dot >= 0.0 { [a, b, c] } else { [a, c, b] });
-    };
-    emit(polygon[0], polygon[1], polygon[2]);
-    if polygon.len() == 4 {
-        emit(polygon[0], polygon[2], polygon[3]);
+    // next[s] = e for each segment s → e; at most 12 crossings per cube.
+    let mut next: Vec<(u32, u32)> = Vec::with_capacity(12);
+    for (face, _) in &FACES {
+        let mut starts = [None; 4];
+        let mut ends = [None; 4];
+        for i in 0..4 {
+            let (a, b) = (face[i], face[(i + 1) % 4]);
+            if inside[a] && !inside[b] {
+                starts[i] = Some(vertex(a, b));
+            } else if !inside[a] && inside[b] {
+                ends[i] = Some(vertex(a, b));
+            }
+        }
+        let crossings = starts.iter().flatten().count();
+        let connected = crossings == 2 && {
+            let centre: f64 = face.iter().map(|&l| values[l]).sum::<f64>() / 4.0;
+            centre >= iso
+        };
+        for i in 0..4 {
+            let Some(s) = starts[i] else { continue };
+            // One crossing pair: its only end. A saddle: the next edge's end when the inside is connected
+            // through the face centre, the previous edge's otherwise.
+            let e = if crossings == 1 {
+                ends.iter().flatten().next().copied()
+            } else if connected {
+                ends[(i + 1) % 4]
+            } else {
+                ends[(i + 3) % 4]
+            };
+            if let Some(e) = e {
+                next.push((s, e));
+            }
+        }
+    }
+    let mut used = vec![false; next.len()];
+    for first in 0..next.len() {
+        if used[first] {
+            continue;
+        }
+        let mut ring = Vec::with_capacity(next.len());
+        let mut at = first;
+        loop {
+            used[at] = true;
+            ring.push(next[at].0);
+            let target = next[at].1;
+            match next.iter().position(|&(s, _)| s == target) {
+                Some(k) if !used[k] => at = k,
+                _ => break,
+            }
+        }
+        emit_loop(&ring, out);
+    }
+}
+
+/// Triangulates one loop. The segments keep the inside on their left, so the loop runs clockwise seen from
+/// outside the surface: the triangles take it backwards. Four corners split along the shorter diagonal; more
+/// get a fan around their centroid.
+fn emit_loop(ring: &[u32], out: &mut IsoSurface) {
+    let p = |v: u32| out.vertices[v as usize];
+    let d2 = |a: [f64; 3], b: [f64; 3]| (0..3).map(|i| (a[i] - b[i]).powi(2)).sum::<f64>();
+    match ring.len() {
+        0..=2 => {}
+        3 => out.faces.push([ring[0], ring[2], ring[1]]),
+        4 => {
+            let [a, b, c, d] = [ring[0], ring[1], ring[2], ring[3]];
+            if d2(p(a), p(c)) <= d2(p(b), p(d)) {
+                out.faces.push([a, c, b]);
+                out.faces.push([a, d, c]);
+            } else {
+                out.faces.push([b, d, c]);
+                out.faces.push([b, a, d]);
+            }
+        }
+        n => {
+            let centre: [f64; 3] =
+                std::array::from_fn(|i| ring.iter().map(|&v| p(v)[i]).sum::<f64>() / n as f64);
+            out.vertices.push(centre);
+            let c = (out.vertices.len() - 1) as u32;
+            for i in 0..n {
+                out.faces.push([c, ring[(i + 1) % n], ring[i]]);
+            }
+        }
     }
 }
 

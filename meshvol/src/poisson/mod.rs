@@ -8,8 +8,9 @@
 //! `samples_per_node` points, to `depth`), the trilinear B-spline basis on the octree's lattice vertices
 //! (`basis`), one Galerkin system per depth from `base_depth` to `depth`, each solving for the correction to the
 //! coarser depths (`solve`: faer's sparse Cholesky where small, Jacobi-preconditioned conjugate gradients
-//! otherwise: a cascadic multigrid), marching tetrahedra on the finest lattice following the surface (`iso`:
-//! crack-free and manifold by construction), and trimming by sample density (`trim`).
+//! otherwise: a cascadic multigrid), marching cubes that trace each cube's loops, following the surface on the
+//! lattice of the deepest depth that half of the samples reach, with every depth's correction evaluated there
+//! (`iso`: crack-free and manifold by construction), and trimming by sample density (`trim`).
 //!
 //! Each sample stands for the surface area `π r_k² / k` around it (`r_k`: distance to its `k`-th neighbour), so
 //! uneven sampling does not bias the surface. The degree-1 basis is coarser than PoissonRecon's degree-2 default;
@@ -147,6 +148,8 @@ impl PoissonOptions {
 pub struct PoissonResult {
     /// The surface, in the samples' frame; outward-facing triangles.
     pub mesh: TriangleMesh,
+    /// The depth whose lattice the surface was extracted on: the deepest that half of the samples reach.
+    pub extraction_depth: u32,
     /// Sample density at each vertex: samples within the density radius of it (see `trim_min_density`).
     pub densities: Vec<f32>,
     /// The iso-value (area-weighted mean of χ at the samples).
@@ -231,7 +234,10 @@ pub fn poisson(
         levels.push(solve::solve_level(tree.vertices(d), &samples, &mut hierarchy, &settings)?);
     }
 
+    // The indicator with every depth's correction, at the lattice of the depth the surface is extracted on.
     let d = options.depth;
+    let e = tree.effective_depth().max(options.base_depth);
+    let indicator = |v: [u32; 3]| hierarchy.value(d, v.map(|c| c << (d - e)));
     let (weighted, total) = samples
         .unit
         .iter()
@@ -243,13 +249,13 @@ pub fn poisson(
         .unit
         .iter()
         .map(|u| {
-            let (c, _) = octree::locate(u, d);
+            let (c, _) = octree::locate(u, e);
             octree::pack(c[0], c[1], c[2])
         })
         .collect();
     seeds.sort_unstable();
     seeds.dedup();
-    let surface = iso::extract(d, &seeds, |v| hierarchy.value(d, v), iso_value);
+    let surface = iso::extract(e, &seeds, indicator, iso_value);
     let mut mesh = TriangleMesh {
         vertices: surface
             .vertices
@@ -264,11 +270,19 @@ pub fn poisson(
         0
     };
     let mean_spacing = samples.area.iter().map(|a| a.sqrt()).sum::<f64>() / samples.area.len() as f64 * side;
-    let radius = (2.0 * side / f64::from(1u32 << d)).max(3.0 * mean_spacing) as f32;
+    let radius = (2.0 * side / f64::from(1u32 << e)).max(3.0 * mean_spacing) as f32;
     let mut densities = trim::vertex_densities(&mesh, &index, radius);
     let trimmed_faces = match options.trim_min_density {
         Some(t) => trim::trim(&mut mesh, &mut densities, t),
         None => 0,
     };
-    Ok(PoissonResult { mesh, densities, iso_value, levels, small_component_faces, trimmed_faces })
+    Ok(PoissonResult {
+        mesh,
+        extraction_depth: e,
+        densities,
+        iso_value,
+        levels,
+        small_component_faces,
+        trimmed_faces,
+    })
 }

@@ -44,6 +44,8 @@ pub(crate) struct Octree {
     pub full_depth: u32,
     /// Sorted keys of the active cells at each depth past `full_depth` (empty vectors for the full depths).
     pub cells: Vec<Vec<u64>>,
+    /// How many points lie in cells that exist at each depth (the octree reaches them).
+    pub reached: Vec<usize>,
 }
 
 impl Octree {
@@ -52,9 +54,11 @@ impl Octree {
     /// those that hold points, dilated by one ring so that the functions around the points have full support.
     pub(crate) fn build(points: &[[f64; 3]], depth: u32, full_depth: u32, samples_per_node: f64) -> Self {
         let mut cells = vec![Vec::new(); depth as usize + 1];
+        let mut reached = vec![0; depth as usize + 1];
         // Points still inside a split cell at the current depth.
         let mut live: Vec<usize> = (0..points.len()).collect();
         for d in 0..=depth {
+            reached[d as usize] = live.len();
             let mut counts: FxHashMap<u64, u32> = FxHashMap::default();
             for &i in &live {
                 let (c, _) = locate(&points[i], d);
@@ -70,7 +74,14 @@ impl Octree {
                 d < full_depth || f64::from(count) > samples_per_node
             });
         }
-        Self { full_depth, cells }
+        Self { full_depth, cells, reached }
+    }
+
+    /// The deepest depth that at least half of the points reach: finer cells exist only around denser clusters,
+    /// so a surface extracted there would have more triangles, not more detail.
+    pub(crate) fn effective_depth(&self) -> u32 {
+        let total = self.reached.first().copied().unwrap_or(0);
+        self.reached.iter().rposition(|&r| 2 * r >= total).unwrap_or(0) as u32
     }
 
     /// Whether every cell exists at depth `d`.
@@ -163,5 +174,7 @@ mod tests {
         // Two points: a cell with one point is not split when samples_per_node = 1.5.
         let tree = Octree::build(&[[0.1, 0.1, 0.1], [0.9, 0.9, 0.9]], 5, 1, 1.5);
         assert!(tree.cells[2].is_empty() && tree.cells[5].is_empty());
+        assert_eq!(tree.reached, [2, 2, 0, 0, 0, 0]);
+        assert_eq!(tree.effective_depth(), 1);
     }
 }
