@@ -158,6 +158,7 @@ pub fn run(args: &DemoArgs, json_out: bool) -> Result<()> {
         items_min: 2,
         items_max: 30,
         fill_holes: false,
+        classes: Vec::new(),
     };
     let mut steps = Vec::new();
     let t = Instant::now();

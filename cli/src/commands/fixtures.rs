@@ -6,6 +6,7 @@ use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use heapscan_fixtures::bin::{BinOptions, write_bin};
 use heapscan_fixtures::heap::{HeapOptions, write_heap};
+use heapscan_fixtures::items::ItemClass;
 use heapscan_fixtures::rgbd::write_rgbd;
 use heapscan_fixtures::shapes::{ShapesOptions, write_shapes};
 use serde_json::{Value, json};
@@ -53,6 +54,16 @@ pub struct BinArgs {
     /// Fill the sensor's missing pixels from their neighbours (as many drivers do).
     #[arg(long)]
     pub fill_holes: bool,
+    /// Draw the items from these classes only (carrot, taro, chicken, fried_food; repeatable).
+    #[arg(long = "class", value_parser = parse_class)]
+    pub classes: Vec<ItemClass>,
+}
+
+fn parse_class(name: &str) -> std::result::Result<ItemClass, String> {
+    ItemClass::from_name(name).ok_or_else(|| {
+        let names: Vec<&str> = ItemClass::ALL.iter().map(|c| c.name()).collect();
+        format!("unknown class {name:?}; one of {}", names.join(", "))
+    })
 }
 
 impl BinArgs {
@@ -62,6 +73,7 @@ impl BinArgs {
             height: self.height,
             items_min: self.items_min,
             items_max: self.items_max,
+            classes: self.classes.clone(),
             ..BinOptions::default()
         };
         o.sensor.fill_holes = self.fill_holes;
