@@ -39,6 +39,8 @@ enum Command {
     Fixtures(commands::fixtures::FixturesArgs),
     /// Instance masks → per-class point clouds with centroids and grasp data (PLY, PCD, MCAP).
     Cloud(Box<commands::cloud::CloudArgs>),
+    /// Few-shot instance segmentation of convex items in depth images (train, segment, eval).
+    Geodesic(commands::geodesic::GeodesicArgs),
     /// Make one scene of each kind and run every pipeline on it end to end.
     Demo(commands::demo::DemoArgs),
     /// Estimate normals of a point cloud (PCA over k neighbours; viewpoint or spanning-tree orientation).
@@ -60,6 +62,7 @@ fn main() -> ExitCode {
     let result = match &cli.command {
         Command::Fixtures(args) => commands::fixtures::run(args, cli.json),
         Command::Cloud(args) => commands::cloud::run(args, cli.json),
+        Command::Geodesic(args) => commands::geodesic::run(args, cli.json),
         Command::Demo(args) => commands::demo::run(args, cli.json),
         Command::Convert(args) => commands::convert::run(args, cli.json),
         Command::Mesh(args) => commands::mesh::run(args, cli.json),

@@ -4,8 +4,8 @@
 //! triangle clipped exactly at the plane (the parts below it do not count).
 
 use heapscan_pointcloud::TriangleMesh;
-use heapscan_pointcloud::nalgebra::{Point3, Unit, Vector3};
-use heapscan_pointcloud::ops::plane_fit;
+use heapscan_pointcloud::nalgebra::{Point3, Vector3};
+use heapscan_pointcloud::ops::ransac_plane as ransac_plane_fit;
 use serde::Serialize;
 
 use crate::topology::{edge_groups, edge_uses};
@@ -44,15 +44,6 @@ impl Default for GroundOptions {
     }
 }
 
-/// SplitMix64: a seeded stream of indices without pulling a generator crate into the volume code.
-fn next(state: &mut u64) -> u64 {
-    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    let mut z = *state;
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
 /// Fits the ground plane to the mesh's boundary vertices (all vertices when it has fewer than 3); the normal is
 /// oriented so that the mesh lies above.
 ///
@@ -89,29 +80,9 @@ fn ransac_plane(v: &[Point3<f64>], above: &[Point3<f64>], options: &GroundOption
     }
     let (lo, hi) = v.iter().fold((v[0], v[0]), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
     let threshold = options.threshold_rel * (hi - lo).norm();
-    let mut state = options.seed;
-    let mut best: Option<(usize, Unit<Vector3<f64>>, f64)> = None;
-    for _ in 0..options.iterations {
-        let [a, b, c] = [0, 1, 2].map(|_| v[(next(&mut state) % v.len() as u64) as usize]);
-        let n = (b - a).cross(&(c - a));
-        if n.norm() < 1e-12 * (hi - lo).norm_squared() {
-            continue;
-        }
-        let n = Unit::new_normalize(n);
-        let d = n.dot(&a.coords);
-        let inliers = v.iter().filter(|p| (n.dot(&p.coords) - d).abs() <= threshold).count();
-        if best.as_ref().is_none_or(|b| inliers > b.0) {
-            best = Some((inliers, n, d));
-        }
-    }
-    let (_, n, d) = best.ok_or_else(|| bad("all vertex triples are collinear"))?;
-    // Least squares on the inliers.
-    let inliers = v.iter().copied().filter(|p| (n.dot(&p.coords) - d).abs() <= threshold);
-    let (mut normal, mut offset) = (n.into_inner(), d);
-    if let Some((m, centroid, _)) = plane_fit(inliers) {
-        normal = m;
-        offset = m.dot(&centroid.coords);
-    }
+    let fit = ransac_plane_fit(v, threshold, options.iterations, options.seed)
+        .ok_or_else(|| bad("all vertex triples are collinear"))?;
+    let (mut normal, mut offset) = (fit.normal, fit.offset);
     // Up is where the mesh is.
     let side = above.iter().map(|p| normal.dot(&p.coords) - offset).sum::<f64>();
     if side < 0.0 {

@@ -4,10 +4,12 @@ pub mod knn;
 pub mod normals;
 pub mod outliers;
 pub mod poisson_disk;
+pub mod ransac_plane;
 pub mod voxel;
 
 pub use knn::{KnnIndex, Neighbour};
 pub use normals::{NormalOptions, NormalOrientation, estimate_normals, plane_fit, plane_normal};
 pub use outliers::{OutlierOptions, remove_statistical_outliers, statistical_outlier_indices};
 pub use poisson_disk::{PoissonDiskOptions, poisson_disk_indices, poisson_disk_subsample};
+pub use ransac_plane::{PlaneFit, ransac_plane};
 pub use voxel::voxel_downsample;

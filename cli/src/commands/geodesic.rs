@@ -1,0 +1,372 @@
+//! `heapscan geodesic train|segment|eval`: few-shot instance segmentation of convex items in depth images.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand, ValueEnum};
+use heapscan_geodesic::{
+    AnnotatedDepth, EndpointSampler, FeatureOptions, GeodesicNet, Method, Normalisation, PairOptions,
+    SegmentOptions, TrainOptions, evaluate, segment, train,
+};
+use heapscan_pointcloud::io::png::write_rgb8;
+use heapscan_pointcloud::io::write_atomic;
+use heapscan_pointcloud::{CameraIntrinsics, DepthImage, DepthPngOptions, LabelImage, Mask};
+use serde_json::json;
+
+use crate::progress::bar;
+
+/// `heapscan geodesic` subcommands.
+#[derive(Subcommand)]
+pub enum GeodesicCommand {
+    /// Train the geodesic classifier on a few annotated depth images (depth.png + labels.png folders).
+    Train(TrainArgs),
+    /// Segment the pickable items of a depth image, tallest first.
+    Segment(SegmentArgs),
+    /// Evaluate on annotated depth images: the paper's mean IoU, matched IoU, time; baselines alongside.
+    Eval(EvalArgs),
+}
+
+/// Arguments of `heapscan geodesic`.
+#[derive(Args)]
+pub struct GeodesicArgs {
+    #[command(subcommand)]
+    command: GeodesicCommand,
+}
+
+/// Endpoint samplers.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum SamplerArg {
+    /// Uniformly random in the pick disc (`--endpoints`).
+    Random,
+    /// `--beta` circles every `--zeta` degrees.
+    Systematic,
+}
+
+/// Inference options shared by `segment` and `eval`.
+#[derive(Args, Clone)]
+pub struct InferenceArgs {
+    /// Endpoint sampler.
+    #[arg(long, value_enum, default_value = "random")]
+    sampler: SamplerArg,
+    /// Random endpoints per seed.
+    #[arg(long, default_value_t = 1000)]
+    endpoints: usize,
+    /// Systematic sampler: circles (β).
+    #[arg(long, default_value_t = 15)]
+    beta: usize,
+    /// Systematic sampler: angular step in degrees (ζ).
+    #[arg(long, default_value_t = 2.0)]
+    zeta: f32,
+    /// Most instances per image.
+    #[arg(long, default_value_t = 5)]
+    max_instances: usize,
+}
+
+impl InferenceArgs {
+    fn options(&self) -> SegmentOptions {
+        let sampler = match self.sampler {
+            SamplerArg::Random => EndpointSampler::Random { count: self.endpoints },
+            SamplerArg::Systematic => EndpointSampler::Systematic { radii: self.beta, step_deg: self.zeta },
+        };
+        SegmentOptions { sampler, max_instances: self.max_instances, ..SegmentOptions::default() }
+    }
+}
+
+/// Arguments of `heapscan geodesic train`.
+#[derive(Args)]
+pub struct TrainArgs {
+    /// Annotated scene folders (depth.png, labels.png, optional intrinsics.json), or folders of them.
+    #[arg(long, required = true, num_args = 1..)]
+    scenes: Vec<PathBuf>,
+    /// Use only the first N scenes found (the paper trains on 3).
+    #[arg(long)]
+    images: Option<usize>,
+    /// Annotated scenes for early stopping (default: 10 % of the training geodesics held out).
+    #[arg(long, num_args = 1..)]
+    validation: Vec<PathBuf>,
+    /// Output model (.safetensors).
+    #[arg(long)]
+    out: PathBuf,
+    /// Samples per geodesic (m).
+    #[arg(long, default_value_t = 10)]
+    bins: usize,
+    /// Profile normalisation: raw, start or chord.
+    #[arg(long, default_value = "chord")]
+    normalisation: String,
+    /// Most epochs.
+    #[arg(long, default_value_t = 500)]
+    epochs: usize,
+    /// Random pixels per image (M); all their pairs are geodesics.
+    #[arg(long, default_value_t = 200)]
+    pixels: usize,
+    /// Extra seed-anchored geodesics per instance (0: the paper's random pairs only).
+    #[arg(long, default_value_t = 50)]
+    seed_pairs: usize,
+    /// Class name stored in the model.
+    #[arg(long)]
+    class: Option<String>,
+    /// Random seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
+/// Arguments of `heapscan geodesic segment`.
+#[derive(Args)]
+pub struct SegmentArgs {
+    /// Model file from `heapscan geodesic train`.
+    #[arg(long)]
+    model: PathBuf,
+    /// Depth image (16-bit PNG, mm).
+    #[arg(long)]
+    depth: PathBuf,
+    /// Intrinsics (ROS YAML or Open3D JSON): metric pick radius, height above the floor, pick points.
+    #[arg(long)]
+    intrinsics: Option<PathBuf>,
+    /// Workspace mask (PNG, non-zero = where items may be picked).
+    #[arg(long)]
+    roi: Option<PathBuf>,
+    /// Output folder: labels.png, instances.json, overlay.png.
+    #[arg(long)]
+    out: PathBuf,
+    #[command(flatten)]
+    inference: InferenceArgs,
+}
+
+/// Methods for `eval`.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum MethodArg {
+    /// The geodesic classifier.
+    Geodesic,
+    /// k-means on 3-D points (k = true instances + 1).
+    Kmeans,
+    /// Gaussian mixture on 3-D points (k = true instances + 1).
+    Gmm,
+    /// All three.
+    All,
+}
+
+/// Arguments of `heapscan geodesic eval`.
+#[derive(Args)]
+pub struct EvalArgs {
+    /// Model file (needed for the geodesic method).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Annotated scene folders, or folders of them.
+    #[arg(long, required = true, num_args = 1..)]
+    scenes: Vec<PathBuf>,
+    /// Method(s).
+    #[arg(long, value_enum, default_value = "all")]
+    method: MethodArg,
+    #[command(flatten)]
+    inference: InferenceArgs,
+}
+
+/// Scene folders under the given paths: a folder with depth.png is one; otherwise its subfolders that have one.
+fn scene_dirs(paths: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    for p in paths {
+        if p.join("depth.png").is_file() {
+            out.push(p.clone());
+            continue;
+        }
+        let mut subs: Vec<PathBuf> = std::fs::read_dir(p)
+            .with_context(|| {
+                format!("{}: not a scene folder (no depth.png) nor a folder of them", p.display())
+            })?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|s| s.join("depth.png").is_file())
+            .collect();
+        if subs.is_empty() {
+            bail!("{}: no depth.png in it or in its subfolders", p.display());
+        }
+        subs.sort();
+        out.extend(subs);
+    }
+    Ok(out)
+}
+
+fn read_intrinsics(path: &Path) -> Result<CameraIntrinsics> {
+    CameraIntrinsics::read(path).with_context(|| format!("reading intrinsics {}", path.display()))
+}
+
+/// Loads one annotated scene; its workspace from roi.png, else from a fixture's scene.json.
+fn load_scene(dir: &Path) -> Result<AnnotatedDepth> {
+    let depth = DepthImage::read_png(&dir.join("depth.png"), &DepthPngOptions::default())?;
+    let labels = LabelImage::read_png(&dir.join("labels.png"))?;
+    let k = dir.join("intrinsics.json");
+    let intrinsics = if k.is_file() { Some(read_intrinsics(&k)?) } else { None };
+    let name =
+        dir.file_name().map_or_else(|| dir.display().to_string(), |n| n.to_string_lossy().into_owned());
+    let scene =
+        AnnotatedDepth::new(name, depth, labels, intrinsics).with_context(|| format!("{}", dir.display()))?;
+    let roi = workspace(dir, intrinsics.as_ref(), scene.depth.width(), scene.depth.height())?;
+    Ok(match roi {
+        Some(r) => scene.with_roi(r).with_context(|| format!("{}", dir.display()))?,
+        None => scene,
+    })
+}
+
+fn workspace(dir: &Path, intrinsics: Option<&CameraIntrinsics>, w: u32, h: u32) -> Result<Option<Mask>> {
+    let roi = dir.join("roi.png");
+    if roi.is_file() {
+        return Ok(Some(Mask::read_png(&roi)?));
+    }
+    let (Some(k), Ok(bytes)) = (intrinsics, std::fs::read(dir.join("scene.json"))) else { return Ok(None) };
+    match heapscan_fixtures::bin::opening_mask_from_scene_json(&bytes, *k) {
+        Some(pixels) => Ok(Some(Mask::from_bools(w, h, &pixels)?)),
+        None => Ok(None),
+    }
+}
+
+fn load_scenes(paths: &[PathBuf], limit: Option<usize>) -> Result<Vec<AnnotatedDepth>> {
+    let mut dirs = scene_dirs(paths)?;
+    if let Some(n) = limit {
+        dirs.truncate(n);
+    }
+    dirs.iter().map(|d| load_scene(d)).collect()
+}
+
+/// Runs `heapscan geodesic`.
+pub fn run(args: &GeodesicArgs, json_out: bool) -> Result<()> {
+    match &args.command {
+        GeodesicCommand::Train(a) => run_train(a, json_out),
+        GeodesicCommand::Segment(a) => run_segment(a, json_out),
+        GeodesicCommand::Eval(a) => run_eval(a, json_out),
+    }
+}
+
+fn run_train(a: &TrainArgs, json_out: bool) -> Result<()> {
+    let images = load_scenes(&a.scenes, a.images)?;
+    let validation = if a.validation.is_empty() { Vec::new() } else { load_scenes(&a.validation, None)? };
+    let options = TrainOptions {
+        features: FeatureOptions { bins: a.bins, normalisation: Normalisation::from_name(&a.normalisation)? },
+        pairs: PairOptions {
+            pixels_per_image: a.pixels,
+            seed_pairs_per_instance: a.seed_pairs,
+            seed: a.seed,
+            ..PairOptions::default()
+        },
+        epochs: a.epochs,
+        seed: a.seed,
+        ..TrainOptions::default()
+    };
+    let pb = bar(a.epochs as u64, "epochs");
+    let t = Instant::now();
+    let (mut net, report) = train(&images, &validation, &options, |e| {
+        pb.set_position(e.epoch as u64);
+        pb.set_message(format!("loss {:.4} val {:.3}", e.loss, e.validation_accuracy));
+    })?;
+    pb.finish_and_clear();
+    let seconds = t.elapsed().as_secs_f64();
+    net.config.class = a.class.clone();
+    net.save(&a.out)?;
+    if json_out {
+        outln!(
+            "{}",
+            serde_json::to_string_pretty(
+                &json!({ "model": a.out, "images": images.len(), "seconds": seconds, "report": report })
+            )?
+        );
+    } else {
+        outln!(
+            "{}: trained on {} images ({} / {} same / cross-item geodesics) in {seconds:.1} s; epoch {} of {} kept, validation accuracy {:.3}; pick radius {:.1} px{}",
+            a.out.display(),
+            images.len(),
+            report.train_pairs.0,
+            report.train_pairs.1,
+            report.best_epoch,
+            report.epochs,
+            report.best_validation_accuracy,
+            report.pick_radius.0,
+            report.pick_radius.1.map_or(String::new(), |m| format!(" / {m:.3} m"))
+        );
+    }
+    Ok(())
+}
+
+fn run_segment(a: &SegmentArgs, json_out: bool) -> Result<()> {
+    let net = GeodesicNet::load(&a.model)?;
+    let depth = DepthImage::read_png(&a.depth, &DepthPngOptions::default())?;
+    let intrinsics = a.intrinsics.as_deref().map(read_intrinsics).transpose()?;
+    let roi = a.roi.as_deref().map(Mask::read_png).transpose()?;
+    let t = Instant::now();
+    let seg = segment(&net, &depth, intrinsics.as_ref(), roi.as_ref(), &a.inference.options())
+        .with_context(|| format!("segmenting {}", a.depth.display()))?;
+    let seconds = t.elapsed().as_secs_f64();
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    LabelImage::from_ids(seg.width, seg.height, seg.labels.clone())?.write_png(&a.out.join("labels.png"))?;
+    let rgb = heapscan_geodesic::overlay::overlay(&depth, &seg);
+    write_rgb8(&a.out.join("overlay.png"), seg.width, seg.height, &rgb)?;
+    let report = json!({ "depth": a.depth, "seconds": seconds, "instances": seg.instances });
+    let text = serde_json::to_string_pretty(&report)?;
+    write_atomic(&a.out.join("instances.json"), |w| w.write_all(text.as_bytes()))?;
+    if json_out {
+        outln!("{text}");
+    } else {
+        outln!(
+            "{}: {} instances in {:.1} ms → {}",
+            a.depth.display(),
+            seg.instances.len(),
+            1e3 * seconds,
+            a.out.display()
+        );
+        outln!("{:>3} {:>10} {:>8} {:>7} {:>6}  pick point (m)", "id", "seed", "depth m", "area", "score");
+        for i in &seg.instances {
+            let pick =
+                i.pick_point_cam.map_or("-".into(), |p| format!("{:.3} {:.3} {:.3}", p[0], p[1], p[2]));
+            outln!(
+                "{:>3} {:>10} {:>8.3} {:>7} {:>6.3}  {pick}",
+                i.id,
+                format!("{},{}", i.seed[0], i.seed[1]),
+                i.seed_depth_m,
+                i.area_px,
+                i.score
+            );
+        }
+    }
+    Ok(())
+}
+
+fn run_eval(a: &EvalArgs, json_out: bool) -> Result<()> {
+    let images = load_scenes(&a.scenes, None)?;
+    let net = a.model.as_deref().map(GeodesicNet::load).transpose()?;
+    let methods: Vec<Method> = match a.method {
+        MethodArg::Geodesic => vec![Method::Geodesic],
+        MethodArg::Kmeans => vec![Method::KMeans],
+        MethodArg::Gmm => vec![Method::Gmm],
+        MethodArg::All if net.is_some() => vec![Method::Geodesic, Method::KMeans, Method::Gmm],
+        MethodArg::All => vec![Method::KMeans, Method::Gmm],
+    };
+    if methods.contains(&Method::Geodesic) && net.is_none() {
+        bail!("the geodesic method needs --model");
+    }
+    let mut reports = Vec::new();
+    for m in methods {
+        reports.push(evaluate(m, net.as_ref(), &images, &a.inference.options())?);
+    }
+    if json_out {
+        outln!("{}", serde_json::to_string_pretty(&reports)?);
+    } else {
+        outln!("{} images", images.len());
+        outln!(
+            "{:<10} {:>10} {:>12} {:>10} {:>12}",
+            "method",
+            "mean IoU",
+            "matched IoU",
+            "instances",
+            "ms/instance"
+        );
+        for r in &reports {
+            outln!(
+                "{:<10} {:>10.3} {:>12.3} {:>10} {:>12.2}",
+                r.method.name(),
+                r.mean_iou,
+                r.matched_iou,
+                r.instances,
+                r.ms_per_instance
+            );
+        }
+    }
+    Ok(())
+}

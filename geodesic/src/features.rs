@@ -1,0 +1,210 @@
+//! Depth geodesics: the depth profile along the straight image line between two pixels, as the network sees it.
+//!
+//! The line from `a` to `b` is sampled at `bins` equally spaced points, both ends included (the orthographic
+//! assumption of the paper: image lines stand for straight lines across the pile). Depth at a sub-pixel point is
+//! bilinear over the four surrounding pixels, with the weights of invalid pixels (holes) dropped and the rest
+//! renormalised; a sample with no valid pixel around it is filled by linear interpolation between its nearest
+//! valid samples along the line (the nearest one at the ends). A profile with fewer than two valid samples is
+//! not a feature.
+
+use heapscan_pointcloud::DepthImage;
+use serde::{Deserialize, Serialize};
+
+use crate::{Error, Result};
+
+/// How a profile is made to show shape rather than absolute height.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Normalisation {
+    /// Depths as measured (m).
+    Raw,
+    /// Depths relative to the start (seed) pixel's.
+    Start,
+    /// Depths relative to the straight chord between the two ends: a convex item bulges toward the camera
+    /// (negative values), a gap between two items dips away from it (the default).
+    #[default]
+    Chord,
+}
+
+impl Normalisation {
+    /// Every normalisation, for ablations.
+    pub const ALL: [Normalisation; 3] = [Normalisation::Raw, Normalisation::Start, Normalisation::Chord];
+
+    /// Name as written in model files and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Normalisation::Raw => "raw",
+            Normalisation::Start => "start",
+            Normalisation::Chord => "chord",
+        }
+    }
+
+    /// The normalisation called `name`.
+    ///
+    /// # Errors
+    /// [`Error::InvalidOption`] for an unknown name.
+    pub fn from_name(name: &str) -> Result<Self> {
+        Self::ALL.into_iter().find(|n| n.name() == name).ok_or_else(|| Error::InvalidOption {
+            option: "normalisation",
+            reason: format!("unknown {name:?}; one of raw, start, chord"),
+        })
+    }
+}
+
+/// What a geodesic feature is made of.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct FeatureOptions {
+    /// Samples along the line, ends included (m in the paper; default 10).
+    pub bins: usize,
+    /// How the profile is normalised (default [`Normalisation::Chord`]).
+    pub normalisation: Normalisation,
+}
+
+impl Default for FeatureOptions {
+    fn default() -> Self {
+        Self { bins: 10, normalisation: Normalisation::Chord }
+    }
+}
+
+impl FeatureOptions {
+    /// Checks the options.
+    ///
+    /// # Errors
+    /// [`Error::InvalidOption`] for fewer than 3 or more than 256 bins.
+    pub fn validate(&self) -> Result<()> {
+        if !(3..=256).contains(&self.bins) {
+            return Err(Error::InvalidOption {
+                option: "bins",
+                reason: format!("{} is outside 3..=256", self.bins),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Depth at a sub-pixel position: bilinear over the valid pixels among the four around it.
+pub fn depth_at(depth: &DepthImage, u: f32, v: f32) -> Option<f32> {
+    let (w, h) = (depth.width() as i64, depth.height() as i64);
+    let (u0, v0) = (u.floor() as i64, v.floor() as i64);
+    let (fu, fv) = (u - u0 as f32, v - v0 as f32);
+    let mut sum = 0.0f32;
+    let mut weight = 0.0f32;
+    for (du, dv, wgt) in
+        [(0, 0, (1.0 - fu) * (1.0 - fv)), (1, 0, fu * (1.0 - fv)), (0, 1, (1.0 - fu) * fv), (1, 1, fu * fv)]
+    {
+        let (x, y) = (u0 + du, v0 + dv);
+        if wgt <= 0.0 || x < 0 || y < 0 || x >= w || y >= h {
+            continue;
+        }
+        if let Some(d) = depth.get(x as u32, y as u32) {
+            sum += wgt * d;
+            weight += wgt;
+        }
+    }
+    (weight > 1e-6).then(|| sum / weight)
+}
+
+/// The normalised profile from pixel `a` to pixel `b` into `out` (`bins` values); `false` when the line has
+/// fewer than two valid samples.
+pub fn profile_into(
+    depth: &DepthImage,
+    a: [f32; 2],
+    b: [f32; 2],
+    options: &FeatureOptions,
+    out: &mut [f32],
+) -> bool {
+    let m = options.bins;
+    debug_assert_eq!(out.len(), m);
+    let mut valid = 0;
+    for (i, o) in out.iter_mut().enumerate() {
+        let t = i as f32 / (m - 1) as f32;
+        match depth_at(depth, a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])) {
+            Some(d) => {
+                *o = d;
+                valid += 1;
+            }
+            None => *o = f32::NAN,
+        }
+    }
+    if valid < 2 {
+        return false;
+    }
+    fill_gaps(out);
+    match options.normalisation {
+        Normalisation::Raw => {}
+        Normalisation::Start => {
+            let d0 = out[0];
+            out.iter_mut().for_each(|d| *d -= d0);
+        }
+        Normalisation::Chord => {
+            let (d0, d1) = (out[0], out[m - 1]);
+            for (i, d) in out.iter_mut().enumerate() {
+                let t = i as f32 / (m - 1) as f32;
+                *d -= d0 + t * (d1 - d0);
+            }
+        }
+    }
+    true
+}
+
+/// Replaces NaN samples by linear interpolation between the nearest valid ones (the nearest at the ends).
+fn fill_gaps(p: &mut [f32]) {
+    let valid: Vec<usize> = (0..p.len()).filter(|&i| p[i].is_finite()).collect();
+    let (Some(&first), Some(&last)) = (valid.first(), valid.last()) else { return };
+    for i in 0..first {
+        p[i] = p[first];
+    }
+    for i in last + 1..p.len() {
+        p[i] = p[last];
+    }
+    for w in valid.windows(2) {
+        let (a, b) = (w[0], w[1]);
+        for i in a + 1..b {
+            let t = (i - a) as f32 / (b - a) as f32;
+            p[i] = p[a] + t * (p[b] - p[a]);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ramp(w: u32, h: u32) -> DepthImage {
+        // depth = 1 + 0.01 u: a plane tilted along u.
+        let d = (0..h).flat_map(|_| (0..w).map(|u| 1.0 + 0.01 * u as f32)).collect();
+        DepthImage::from_metres(w, h, d).expect("depth")
+    }
+
+    #[test]
+    fn bilinear_depth_is_exact_on_a_plane_and_skips_holes() {
+        let mut d = ramp(8, 4).as_slice().to_vec();
+        assert!((depth_at(&ramp(8, 4), 2.25, 1.5).expect("valid") - 1.0225).abs() < 1e-6);
+        d[8 + 3] = f32::NAN; // (3, 1)
+        let holed = DepthImage::from_metres(8, 4, d).expect("depth");
+        // Between u = 2 and 3 at v = 1 only: the hole's weight is dropped.
+        assert!((depth_at(&holed, 2.5, 1.0).expect("valid") - 1.02).abs() < 1e-6);
+        assert!(depth_at(&holed, 3.0, 1.0).is_none());
+    }
+
+    #[test]
+    fn a_plane_has_a_flat_chord_profile_and_a_linear_start_profile() {
+        let depth = ramp(32, 8);
+        let mut out = vec![0.0; 5];
+        let chord = FeatureOptions { bins: 5, normalisation: Normalisation::Chord };
+        assert!(profile_into(&depth, [2.0, 3.0], [22.0, 3.0], &chord, &mut out));
+        assert!(out.iter().all(|v| v.abs() < 1e-6), "{out:?}");
+        let start = FeatureOptions { bins: 5, normalisation: Normalisation::Start };
+        assert!(profile_into(&depth, [2.0, 3.0], [22.0, 3.0], &start, &mut out));
+        for (i, v) in out.iter().enumerate() {
+            assert!((v - 0.05 * i as f32).abs() < 1e-5, "{out:?}");
+        }
+    }
+
+    #[test]
+    fn gaps_are_filled_along_the_line() {
+        let mut p = [f32::NAN, 1.0, f32::NAN, f32::NAN, 4.0, f32::NAN];
+        fill_gaps(&mut p);
+        assert_eq!(p, [1.0, 1.0, 2.0, 3.0, 4.0, 4.0]);
+    }
+}

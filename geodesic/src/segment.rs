@@ -1,0 +1,452 @@
+//! Inference: seeded, one pickable item after another.
+//!
+//! The seed is the tallest point of the image that is broad enough to pick (the least "opened" depth: a pixel
+//! counts only as tall as the farthest valid depth within `top_radius_frac` pick radii of it, so thin rims such
+//! as a bin's walls do not win); endpoints are drawn within the pick radius around it; each seed → endpoint
+//! geodesic is classified; the endpoints classified inside, cut per angular sector at the first outside one
+//! (a robust hull: a stray "inside" beyond an outside endpoint does not stretch it), give the convex hull that is
+//! the instance's mask. The next seed is the tallest point outside the squares of side 2r around the earlier
+//! seeds and outside the earlier masks, up to `max_instances`, or until the tallest point left lies on the
+//! workspace's plane. With intrinsics, "tall" is the height above the workspace's dominant plane (fitted by
+//! RANSAC), so that a tilted camera does not favour the near side of the floor; without, it is the depth.
+
+use heapscan_pointcloud::nalgebra::Point3;
+use heapscan_pointcloud::ops::ransac_plane;
+use heapscan_pointcloud::{CameraIntrinsics, DepthImage, Mask};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use serde::Serialize;
+
+use crate::dataset::radius_px;
+use crate::features::profile_into;
+use crate::hull::{convex_hull, rasterise};
+use crate::model::GeodesicNet;
+use crate::{Error, Result};
+
+/// Points the workspace's plane is fitted on.
+const PLANE_POINTS: usize = 5_000;
+/// Inlier distance of the plane fit (m).
+const PLANE_THRESHOLD_M: f64 = 0.004;
+/// RANSAC tries of the plane fit.
+const PLANE_ITERATIONS: usize = 300;
+
+/// How endpoints are placed around a seed.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub enum EndpointSampler {
+    /// Uniformly at random in the pick disc (the paper: 1000).
+    Random {
+        /// Endpoints per seed.
+        count: usize,
+    },
+    /// On `radii` circles (β) evenly spaced out to the pick radius, every `step_deg` degrees (ζ); the paper
+    /// settles on β = 15, ζ = 2.
+    Systematic {
+        /// Circles (β).
+        radii: usize,
+        /// Angular step (degrees, ζ).
+        step_deg: f32,
+    },
+}
+
+/// Options of [`segment`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SegmentOptions {
+    /// Endpoint placement (default 1000 random endpoints).
+    pub sampler: EndpointSampler,
+    /// Most instances per image (default 5).
+    pub max_instances: usize,
+    /// Probability above which a geodesic is "inside" (default 0.5).
+    pub threshold: f32,
+    /// Radius of the pickable-top test as a share of the pick radius (default 0.25).
+    pub top_radius_frac: f32,
+    /// Angular sectors of the robust hull (default 36).
+    pub sectors: usize,
+    /// Instances with fewer mask pixels than this are dropped and their seed skipped (default 20).
+    pub min_area_px: usize,
+    /// With intrinsics: the search stops when the tallest seed left is less than this far above the workspace's
+    /// plane (m, default 0.005): only the floor is left.
+    pub min_height_m: f32,
+    /// Seed of the random sampler.
+    pub seed: u64,
+}
+
+impl Default for SegmentOptions {
+    fn default() -> Self {
+        Self {
+            sampler: EndpointSampler::Random { count: 1000 },
+            max_instances: 5,
+            threshold: 0.5,
+            top_radius_frac: 0.25,
+            sectors: 36,
+            min_area_px: 20,
+            min_height_m: 0.005,
+            seed: 1,
+        }
+    }
+}
+
+impl SegmentOptions {
+    /// Checks the options.
+    ///
+    /// # Errors
+    /// [`Error::InvalidOption`] for an empty sampler, a threshold outside (0, 1) or no instances.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |option: &'static str, reason: String| Err(Error::InvalidOption { option, reason });
+        match self.sampler {
+            EndpointSampler::Random { count: 0 } => {
+                return bad("endpoints", "zero endpoints".into());
+            }
+            EndpointSampler::Systematic { radii, step_deg }
+                if radii == 0 || !(step_deg > 0.0 && step_deg <= 180.0) =>
+            {
+                return bad("sampler", format!("{radii} radii every {step_deg} degrees"));
+            }
+            _ => {}
+        }
+        if !(self.threshold > 0.0 && self.threshold < 1.0) {
+            return bad("threshold", format!("{} is outside (0, 1)", self.threshold));
+        }
+        if self.max_instances == 0 || self.sectors < 3 {
+            return bad("max_instances", "need at least one instance and three sectors".into());
+        }
+        Ok(())
+    }
+}
+
+/// One segmented instance.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Instance {
+    /// Instance id in the label image (1, 2, … in the order found).
+    pub id: u16,
+    /// Seed pixel (u, v): the tallest pickable point.
+    pub seed: [u32; 2],
+    /// Depth at the seed (m).
+    pub seed_depth_m: f32,
+    /// Pick radius used (px).
+    pub radius_px: f32,
+    /// Mask pixels.
+    pub area_px: usize,
+    /// Mean inside probability of the endpoints that made the hull.
+    pub score: f32,
+    /// The seed in camera coordinates (m), when intrinsics are given: where to pick.
+    pub pick_point_cam: Option<[f64; 3]>,
+    /// Hull corners (u, v).
+    pub hull: Vec<[f32; 2]>,
+    /// Endpoints (u, v) and whether each was classified inside (for the overlay).
+    #[serde(skip)]
+    pub endpoints: Vec<([f32; 2], bool)>,
+}
+
+/// What [`segment`] returns.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Segmentation {
+    /// Instance id per pixel (0 = none), row-major.
+    pub labels: Vec<u16>,
+    /// The instances in the order found.
+    pub instances: Vec<Instance>,
+    /// Width of the image.
+    pub width: u32,
+    /// Height of the image.
+    pub height: u32,
+}
+
+/// Segments up to `max_instances` items, tallest first.
+///
+/// # Errors
+/// [`Error::InvalidOption`] for bad options; [`Error::Input`] when the depth has no valid pixel or the model
+/// needs intrinsics that are not given; [`Error::Model`] for tensor errors.
+pub fn segment(
+    net: &GeodesicNet,
+    depth: &DepthImage,
+    intrinsics: Option<&CameraIntrinsics>,
+    roi: Option<&Mask>,
+    options: &SegmentOptions,
+) -> Result<Segmentation> {
+    options.validate()?;
+    let (w, h) = (depth.width(), depth.height());
+    if depth.valid_count() == 0 {
+        return Err(Error::Input { what: "depth".into(), reason: "no valid pixel".into() });
+    }
+    if let Some(k) = intrinsics {
+        k.check_image_size(w, h, "depth")?;
+    }
+    if let Some(r) = roi {
+        r.check_size(w, h, "workspace mask")?;
+    }
+    let in_roi = |i: usize| roi.is_none_or(|r| r.get(i as u32 % w, i as u32 / w));
+    let cfg = &net.config;
+    let m = cfg.features.bins;
+    let d = depth.as_slice();
+    // The radius of the pickable-top test, at the typical depth.
+    let typical = {
+        let mut v: Vec<f32> = d.iter().copied().filter(|x| x.is_finite()).collect();
+        v.sort_by(f32::total_cmp);
+        v[v.len() / 2]
+    };
+    let top_r = (options.top_radius_frac
+        * radius_px(cfg.pick_radius_px, cfg.pick_radius_m, intrinsics, typical))
+    .round()
+    .max(1.0) as i64;
+    let (tallness, above_plane) = lowness(depth, intrinsics, roi, options.seed);
+    let opened = opened(&tallness, w, h, top_r);
+    let mut excluded: Vec<bool> = (0..d.len()).map(|i| !in_roi(i)).collect();
+    let mut labels = vec![0u16; d.len()];
+    let mut instances = Vec::new();
+    let mut rng = StdRng::seed_from_u64(options.seed);
+    let mut feats = Vec::new();
+    let mut buf = vec![0.0f32; m];
+    while instances.len() < options.max_instances {
+        let Some(seed) = (0..d.len()).filter(|&i| !excluded[i] && opened[i].is_finite()).min_by(|&a, &b| {
+            opened[a].total_cmp(&opened[b]).then(tallness[a].total_cmp(&tallness[b])).then(a.cmp(&b))
+        }) else {
+            break;
+        };
+        // A seed on the workspace's plane is the floor: no item is left to pick.
+        if above_plane && -tallness[seed] < options.min_height_m {
+            break;
+        }
+        let (su, sv) = (seed as u32 % w, seed as u32 / w);
+        let sd = d[seed];
+        let r = radius_px(cfg.pick_radius_px, cfg.pick_radius_m, intrinsics, sd);
+        // Exclude the square of side 2r around the seed from later seeds, whatever this one gives.
+        let ri = r.ceil() as i64;
+        for v in (i64::from(sv) - ri).max(0)..=(i64::from(sv) + ri).min(i64::from(h) - 1) {
+            for u in (i64::from(su) - ri).max(0)..=(i64::from(su) + ri).min(i64::from(w) - 1) {
+                excluded[(v * i64::from(w) + u) as usize] = true;
+            }
+        }
+        let endpoints = draw_endpoints(&options.sampler, [su as f32, sv as f32], r, w, h, &mut rng);
+        feats.clear();
+        let mut kept = Vec::with_capacity(endpoints.len());
+        for e in &endpoints {
+            if profile_into(depth, [su as f32, sv as f32], *e, &cfg.features, &mut buf) {
+                feats.extend_from_slice(&buf);
+                kept.push(*e);
+            }
+        }
+        let probs = net.inside_probability(&feats)?;
+        let classified: Vec<([f32; 2], f32)> = kept.into_iter().zip(probs).collect();
+        let (hull_points, score) = robust_inside(&classified, [su as f32, sv as f32], options);
+        let mut hull_points = hull_points;
+        hull_points.push([su as f32, sv as f32]);
+        let hull = convex_hull(&hull_points);
+        let mask = rasterise(&hull, w, h);
+        let area = mask.iter().enumerate().filter(|&(i, m)| *m && labels[i] == 0 && in_roi(i)).count();
+        if area < options.min_area_px {
+            continue;
+        }
+        let id = instances.len() as u16 + 1;
+        for (i, &inside) in mask.iter().enumerate() {
+            if inside && labels[i] == 0 && in_roi(i) {
+                labels[i] = id;
+                excluded[i] = true;
+            }
+        }
+        instances.push(Instance {
+            id,
+            seed: [su, sv],
+            seed_depth_m: sd,
+            radius_px: r,
+            area_px: area,
+            score,
+            pick_point_cam: intrinsics.map(|k| {
+                let p = k.unproject(f64::from(su), f64::from(sv), f64::from(sd));
+                [p.x, p.y, p.z]
+            }),
+            hull,
+            endpoints: classified.iter().map(|(e, p)| (*e, *p >= options.threshold)).collect(),
+        });
+    }
+    Ok(Segmentation { labels, instances, width: w, height: h })
+}
+
+/// How low each pixel is (smaller = taller), NaN where invalid. With intrinsics, minus the height above the
+/// dominant plane of the workspace (RANSAC: the bin floor or table), so that a tilted camera does not make the
+/// near side of the floor look taller than the items on the far side; without, the depth itself (the paper's
+/// orthographic view).
+fn lowness(
+    depth: &DepthImage,
+    intrinsics: Option<&CameraIntrinsics>,
+    roi: Option<&Mask>,
+    seed: u64,
+) -> (Vec<f32>, bool) {
+    let d = depth.as_slice();
+    let Some(k) = intrinsics else { return (d.to_vec(), false) };
+    let w = depth.width() as usize;
+    let point = |i: usize| {
+        let p = k.unproject((i % w) as f64, (i / w) as f64, f64::from(d[i]));
+        Point3::new(p.x, p.y, p.z)
+    };
+    let pool: Vec<usize> = (0..d.len())
+        .filter(|&i| d[i].is_finite() && roi.is_none_or(|r| r.get((i % w) as u32, (i / w) as u32)))
+        .collect();
+    let step = (pool.len() / PLANE_POINTS).max(1);
+    let sample: Vec<Point3<f64>> = pool.iter().step_by(step).map(|&i| point(i)).collect();
+    let Some(fit) = ransac_plane(&sample, PLANE_THRESHOLD_M, PLANE_ITERATIONS, seed) else {
+        return (d.to_vec(), false);
+    };
+    // Toward the camera (the origin) is up.
+    let (n, off) = if fit.offset > 0.0 { (-fit.normal, -fit.offset) } else { (fit.normal, fit.offset) };
+    let low = (0..d.len())
+        .map(|i| if d[i].is_finite() { -((n.dot(&point(i).coords) - off) as f32) } else { f32::NAN })
+        .collect();
+    (low, true)
+}
+
+/// Each pixel's value "opened" over a `(2r+1)²` window: the largest valid value in it (NaN when fewer than
+/// half the window's pixels are valid, or the pixel itself is invalid), so that a pixel is only as tall as its
+/// surroundings.
+fn opened(d: &[f32], w: u32, h: u32, r: i64) -> Vec<f32> {
+    let (w, h) = (i64::from(w), i64::from(h));
+    // Separable: rows then columns, counting valid pixels alongside.
+    let mut row_max = vec![f32::NAN; d.len()];
+    let mut row_valid = vec![0u32; d.len()];
+    for v in 0..h {
+        for u in 0..w {
+            let (mut mx, mut n) = (f32::NEG_INFINITY, 0);
+            for x in (u - r).max(0)..=(u + r).min(w - 1) {
+                let z = d[(v * w + x) as usize];
+                if z.is_finite() {
+                    mx = mx.max(z);
+                    n += 1;
+                }
+            }
+            row_max[(v * w + u) as usize] = if n > 0 { mx } else { f32::NAN };
+            row_valid[(v * w + u) as usize] = n;
+        }
+    }
+    let mut out = vec![f32::NAN; d.len()];
+    let window = ((2 * r + 1) * (2 * r + 1)) as u32;
+    for v in 0..h {
+        for u in 0..w {
+            let i = (v * w + u) as usize;
+            if !d[i].is_finite() {
+                continue;
+            }
+            let (mut mx, mut n) = (f32::NEG_INFINITY, 0);
+            for y in (v - r).max(0)..=(v + r).min(h - 1) {
+                let j = (y * w + u) as usize;
+                if row_max[j].is_finite() {
+                    mx = mx.max(row_max[j]);
+                }
+                n += row_valid[j];
+            }
+            if 2 * n >= window {
+                out[i] = mx;
+            }
+        }
+    }
+    out
+}
+
+fn draw_endpoints(
+    sampler: &EndpointSampler,
+    c: [f32; 2],
+    r: f32,
+    w: u32,
+    h: u32,
+    rng: &mut StdRng,
+) -> Vec<[f32; 2]> {
+    let inside =
+        |p: &[f32; 2]| p[0] >= 0.0 && p[1] >= 0.0 && p[0] <= (w - 1) as f32 && p[1] <= (h - 1) as f32;
+    let mut out = Vec::new();
+    match *sampler {
+        EndpointSampler::Random { count } => {
+            for _ in 0..count {
+                let rho = r * rng.random::<f32>().sqrt();
+                let phi = rng.random::<f32>() * std::f32::consts::TAU;
+                out.push([c[0] + rho * phi.cos(), c[1] + rho * phi.sin()]);
+            }
+        }
+        EndpointSampler::Systematic { radii, step_deg } => {
+            let angles = (360.0 / step_deg).round().max(1.0) as usize;
+            for j in 1..=radii {
+                let rho = r * j as f32 / radii as f32;
+                for k in 0..angles {
+                    let phi = (k as f32 * step_deg).to_radians();
+                    out.push([c[0] + rho * phi.cos(), c[1] + rho * phi.sin()]);
+                }
+            }
+        }
+    }
+    out.retain(inside);
+    out
+}
+
+/// The inside endpoints that make the hull, cut per angular sector at the nearest outside endpoint, and their mean
+/// probability.
+fn robust_inside(
+    classified: &[([f32; 2], f32)],
+    c: [f32; 2],
+    options: &SegmentOptions,
+) -> (Vec<[f32; 2]>, f32) {
+    let sectors = options.sectors;
+    let sector = |p: &[f32; 2]| {
+        let a = (p[1] - c[1]).atan2(p[0] - c[0]).rem_euclid(std::f32::consts::TAU);
+        ((a / std::f32::consts::TAU * sectors as f32) as usize).min(sectors - 1)
+    };
+    let dist = |p: &[f32; 2]| ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2)).sqrt();
+    let mut nearest_out = vec![f32::INFINITY; sectors];
+    for (p, prob) in classified {
+        if *prob < options.threshold {
+            let s = sector(p);
+            nearest_out[s] = nearest_out[s].min(dist(p));
+        }
+    }
+    let kept: Vec<([f32; 2], f32)> = classified
+        .iter()
+        .filter(|(p, prob)| *prob >= options.threshold && dist(p) < nearest_out[sector(p)])
+        .copied()
+        .collect();
+    let score = if kept.is_empty() { 0.0 } else { kept.iter().map(|k| k.1).sum::<f32>() / kept.len() as f32 };
+    (kept.into_iter().map(|k| k.0).collect(), score)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn opening_hides_thin_rims() {
+        // A floor at 1 m with a one-pixel rim at 0.8 m and a broad top at 0.9 m.
+        let (w, h) = (20u32, 10u32);
+        let mut d = vec![1.0f32; (w * h) as usize];
+        for v in 0..h {
+            d[(v * w + 2) as usize] = 0.8;
+        }
+        for v in 3..8 {
+            for u in 10..16 {
+                d[(v * w + u) as usize] = 0.9;
+            }
+        }
+        let o = opened(&d, w, h, 1);
+        let best =
+            (0..o.len()).filter(|&i| o[i].is_finite()).min_by(|&a, &b| o[a].total_cmp(&o[b])).expect("one");
+        let (u, v) = (best as u32 % w, best as u32 / w);
+        assert!((11..15).contains(&u) && (4..7).contains(&v), "the broad top wins: ({u}, {v})");
+    }
+
+    #[test]
+    fn the_robust_hull_stops_at_the_first_outside_endpoint() {
+        let c = [50.0, 50.0];
+        let along = |r: f32, p: f32| ([50.0 + r, 50.0], p);
+        let classified = [along(5.0, 0.9), along(10.0, 0.2), along(15.0, 0.9)];
+        let (kept, score) = robust_inside(&classified, c, &SegmentOptions::default());
+        assert_eq!(kept, vec![[55.0, 50.0]]);
+        assert!((score - 0.9).abs() < 1e-6);
+    }
+
+    #[test]
+    fn systematic_endpoints_are_beta_times_angles() {
+        let mut rng = StdRng::seed_from_u64(0);
+        let e = draw_endpoints(
+            &EndpointSampler::Systematic { radii: 15, step_deg: 2.0 },
+            [100.0, 100.0],
+            20.0,
+            400,
+            400,
+            &mut rng,
+        );
+        assert_eq!(e.len(), 15 * 180);
+    }
+}
