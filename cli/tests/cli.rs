@@ -146,11 +146,17 @@ fn demo_runs_every_pipeline() {
             "fixtures shapes",
             "measure (meshes -> volume, watertight)",
             "cloud ops (normals, Poisson disk 1:6)",
+            "geodesic (train on 3 depth images, segment held-out ones)",
             "mesh (screened Poisson and ball pivoting of the noisy clouds)"
         ]
     );
+    // Few-shot segmentation: the geodesic method above both baselines, its overlay written.
+    let geo = &v["steps"][8]["summary"]["methods"];
+    let iou = |i: usize| geo[i]["mean_iou"].as_f64().expect("mean IoU");
+    assert!(iou(0) > 0.75 && iou(0) > iou(1) && iou(0) > iou(2), "{geo}");
+    assert!(out.join("geodesic/overlay.png").exists());
     // Quick demo: Poisson at depth 6 on 2000 noisy points per shape; the box's edges round the most.
-    let surfaces = v["steps"][8]["summary"]["meshes"].as_array().expect("surfaces");
+    let surfaces = v["steps"][9]["summary"]["meshes"].as_array().expect("surfaces");
     assert_eq!(surfaces.len(), 8);
     for m in surfaces.iter().filter(|m| m["method"] == "poisson") {
         assert!(m["watertight"] == true && m["error_percent"].as_f64().is_some_and(|e| e.abs() < 3.0), "{m}");

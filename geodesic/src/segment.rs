@@ -19,16 +19,16 @@ use serde::Serialize;
 
 use crate::dataset::radius_px;
 use crate::features::profile_into;
-use crate::hull::{convex_hull, rasterise};
+use crate::hull::{contains, convex_hull};
 use crate::model::GeodesicNet;
 use crate::{Error, Result};
 
 /// Points the workspace's plane is fitted on.
-const PLANE_POINTS: usize = 5_000;
+const PLANE_POINTS: usize = 2_000;
 /// Inlier distance of the plane fit (m).
 const PLANE_THRESHOLD_M: f64 = 0.004;
 /// RANSAC tries of the plane fit.
-const PLANE_ITERATIONS: usize = 300;
+const PLANE_ITERATIONS: usize = 200;
 
 /// How endpoints are placed around a seed.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -180,8 +180,8 @@ pub fn segment(
     // The radius of the pickable-top test, at the typical depth.
     let typical = {
         let mut v: Vec<f32> = d.iter().copied().filter(|x| x.is_finite()).collect();
-        v.sort_by(f32::total_cmp);
-        v[v.len() / 2]
+        let mid = v.len() / 2;
+        *v.select_nth_unstable_by(mid, f32::total_cmp).1
     };
     let top_r = (options.top_radius_frac
         * radius_px(cfg.pick_radius_px, cfg.pick_radius_m, intrinsics, typical))
@@ -230,17 +230,15 @@ pub fn segment(
         let mut hull_points = hull_points;
         hull_points.push([su as f32, sv as f32]);
         let hull = convex_hull(&hull_points);
-        let mask = rasterise(&hull, w, h);
-        let area = mask.iter().enumerate().filter(|&(i, m)| *m && labels[i] == 0 && in_roi(i)).count();
+        let pixels: Vec<usize> = hull_pixels(&hull, w, h).filter(|&i| labels[i] == 0 && in_roi(i)).collect();
+        let area = pixels.len();
         if area < options.min_area_px {
             continue;
         }
         let id = instances.len() as u16 + 1;
-        for (i, &inside) in mask.iter().enumerate() {
-            if inside && labels[i] == 0 && in_roi(i) {
-                labels[i] = id;
-                excluded[i] = true;
-            }
+        for &i in &pixels {
+            labels[i] = id;
+            excluded[i] = true;
         }
         instances.push(Instance {
             id,
@@ -293,50 +291,142 @@ fn lowness(
     (low, true)
 }
 
+/// The pixels (row-major indices) inside a convex hull, visiting only its bounding box.
+fn hull_pixels(hull: &[[f32; 2]], w: u32, h: u32) -> impl Iterator<Item = usize> + '_ {
+    let (mut lo, mut hi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
+    for p in hull {
+        for a in 0..2 {
+            lo[a] = lo[a].min(p[a]);
+            hi[a] = hi[a].max(p[a]);
+        }
+    }
+    let empty = hull.len() < 3;
+    let u0 = lo[0].floor().max(0.0) as u32;
+    let v0 = lo[1].floor().max(0.0) as u32;
+    let u1 = if empty { 0 } else { (hi[0].ceil().max(0.0) as u32).min(w - 1) + 1 };
+    let v1 = if empty { 0 } else { (hi[1].ceil().max(0.0) as u32).min(h - 1) + 1 };
+    (v0.min(v1)..v1)
+        .flat_map(move |v| (u0.min(u1)..u1).map(move |u| (u, v)))
+        .filter(move |&(u, v)| contains(hull, u as f32, v as f32))
+        .map(move |(u, v)| (v * w + u) as usize)
+}
+
 /// Each pixel's value "opened" over a `(2r+1)²` window: the largest valid value in it (NaN when fewer than
 /// half the window's pixels are valid, or the pixel itself is invalid), so that a pixel is only as tall as its
 /// surroundings.
 fn opened(d: &[f32], w: u32, h: u32, r: i64) -> Vec<f32> {
-    let (w, h) = (i64::from(w), i64::from(h));
-    // Separable: rows then columns, counting valid pixels alongside.
-    let mut row_max = vec![f32::NAN; d.len()];
-    let mut row_valid = vec![0u32; d.len()];
-    for v in 0..h {
-        for u in 0..w {
-            let (mut mx, mut n) = (f32::NEG_INFINITY, 0);
-            for x in (u - r).max(0)..=(u + r).min(w - 1) {
-                let z = d[(v * w + x) as usize];
-                if z.is_finite() {
-                    mx = mx.max(z);
-                    n += 1;
-                }
-            }
-            row_max[(v * w + u) as usize] = if n > 0 { mx } else { f32::NAN };
-            row_valid[(v * w + u) as usize] = n;
-        }
-    }
-    let mut out = vec![f32::NAN; d.len()];
+    let (w, h) = (w as usize, h as usize);
+    let r = r.max(0) as usize;
+    // Separable: window maxima along rows, then along columns (on the transposed image, so that both passes
+    // read memory in order), with valid-pixel counts from prefix sums alongside.
+    let values: Vec<f32> = d.iter().map(|&z| if z.is_finite() { z } else { f32::NEG_INFINITY }).collect();
+    let valid: Vec<u32> = d.iter().map(|z| u32::from(z.is_finite())).collect();
+    let (row_max, row_count) = window_rows(&values, &valid, w, h, r);
+    let (col_max, col_count) = window_cols(&row_max, &row_count, w, h, r);
     let window = ((2 * r + 1) * (2 * r + 1)) as u32;
-    for v in 0..h {
-        for u in 0..w {
-            let i = (v * w + u) as usize;
-            if !d[i].is_finite() {
-                continue;
+    (0..d.len())
+        .map(|i| {
+            if d[i].is_finite() && 2 * col_count[i] >= window && col_max[i] > f32::NEG_INFINITY {
+                col_max[i]
+            } else {
+                f32::NAN
             }
-            let (mut mx, mut n) = (f32::NEG_INFINITY, 0);
-            for y in (v - r).max(0)..=(v + r).min(h - 1) {
-                let j = (y * w + u) as usize;
-                if row_max[j].is_finite() {
-                    mx = mx.max(row_max[j]);
-                }
-                n += row_valid[j];
+        })
+        .collect()
+}
+
+/// The column pass of [`window_rows`], done a whole row at a time so that memory is read in order.
+fn window_cols(x: &[f32], count: &[u32], w: usize, h: usize, r: usize) -> (Vec<f32>, Vec<u32>) {
+    let k = 2 * r + 1;
+    let len = (h + 2 * r).div_ceil(k) * k;
+    let row =
+        |p: usize| -> Option<&[f32]> { (p >= r && p < r + h).then(|| &x[(p - r) * w..(p - r + 1) * w]) };
+    let mut fwd = vec![f32::NEG_INFINITY; len * w];
+    let mut bwd = vec![f32::NEG_INFINITY; len * w];
+    for b in (0..len).step_by(k) {
+        for p in b..b + k {
+            let (done, rest) = fwd.split_at_mut(p * w);
+            let cur = &mut rest[..w];
+            if let Some(src) = row(p) {
+                cur.copy_from_slice(src);
             }
-            if 2 * n >= window {
-                out[i] = mx;
+            if p > b {
+                let prev = &done[(p - 1) * w..p * w];
+                cur.iter_mut().zip(prev).for_each(|(c, q)| *c = c.max(*q));
+            }
+        }
+        for p in (b..b + k).rev() {
+            let (head, tail) = bwd.split_at_mut((p + 1) * w);
+            let cur = &mut head[p * w..];
+            if let Some(src) = row(p) {
+                cur.copy_from_slice(src);
+            }
+            if p + 1 < b + k {
+                let next = &tail[..w];
+                cur.iter_mut().zip(next).for_each(|(c, q)| *c = c.max(*q));
             }
         }
     }
-    out
+    let mut max = vec![f32::NEG_INFINITY; x.len()];
+    for v in 0..h {
+        let out = &mut max[v * w..(v + 1) * w];
+        let (a, b) = (&bwd[v * w..(v + 1) * w], &fwd[(v + 2 * r) * w..(v + 2 * r + 1) * w]);
+        out.iter_mut().zip(a.iter().zip(b)).for_each(|(o, (p, q))| *o = p.max(*q));
+    }
+    // Column sums of the counts over the window, from running row sums.
+    let mut prefix = vec![0u32; (h + 1) * w];
+    for v in 0..h {
+        for u in 0..w {
+            prefix[(v + 1) * w + u] = prefix[v * w + u] + count[v * w + u];
+        }
+    }
+    let mut sum = vec![0u32; x.len()];
+    for v in 0..h {
+        let (a, b) = (v.saturating_sub(r), (v + r + 1).min(h));
+        for u in 0..w {
+            sum[v * w + u] = prefix[b * w + u] - prefix[a * w + u];
+        }
+    }
+    (max, sum)
+}
+
+/// For each row of a `w × h` image: the maximum within `r` of each position (van Herk / Gil–Werman: block
+/// prefix and suffix maxima, three comparisons per pixel) and the sum of `count` over the same window.
+fn window_rows(x: &[f32], count: &[u32], w: usize, h: usize, r: usize) -> (Vec<f32>, Vec<u32>) {
+    let k = 2 * r + 1;
+    let mut max = vec![f32::NEG_INFINITY; x.len()];
+    let mut sum = vec![0u32; x.len()];
+    // Padded line: r on each side, rounded up to whole blocks.
+    let len = (w + 2 * r).div_ceil(k) * k;
+    let (mut line, mut fwd, mut bwd) = (vec![f32::NEG_INFINITY; len], vec![0.0f32; len], vec![0.0f32; len]);
+    let mut prefix = vec![0u32; w + 1];
+    for v in 0..h {
+        let row = &x[v * w..(v + 1) * w];
+        line.fill(f32::NEG_INFINITY);
+        line[r..r + w].copy_from_slice(row);
+        for b in (0..len).step_by(k) {
+            fwd[b] = line[b];
+            for i in b + 1..b + k {
+                fwd[i] = fwd[i - 1].max(line[i]);
+            }
+            bwd[b + k - 1] = line[b + k - 1];
+            for i in (b..b + k - 1).rev() {
+                bwd[i] = bwd[i + 1].max(line[i]);
+            }
+        }
+        // Window of output u in padded coordinates: [u, u + 2r].
+        for u in 0..w {
+            max[v * w + u] = bwd[u].max(fwd[u + 2 * r]);
+        }
+        for u in 0..w {
+            prefix[u + 1] = prefix[u] + count[v * w + u];
+        }
+        for u in 0..w {
+            let (a, b) = (u.saturating_sub(r), (u + r + 1).min(w));
+            sum[v * w + u] = prefix[b] - prefix[a];
+        }
+    }
+    (max, sum)
 }
 
 fn draw_endpoints(
@@ -424,6 +514,23 @@ mod tests {
             (0..o.len()).filter(|&i| o[i].is_finite()).min_by(|&a, &b| o[a].total_cmp(&o[b])).expect("one");
         let (u, v) = (best as u32 % w, best as u32 / w);
         assert!((11..15).contains(&u) && (4..7).contains(&v), "the broad top wins: ({u}, {v})");
+    }
+
+    #[test]
+    fn window_maxima_match_brute_force() {
+        let x = [1.0, f32::NEG_INFINITY, 3.0, 2.0, f32::NEG_INFINITY, f32::NEG_INFINITY, 0.5, 4.0, 1.0];
+        let count: Vec<u32> = x.iter().map(|v| u32::from(v.is_finite())).collect();
+        for r in 0..4 {
+            let (m, c) = window_rows(&x, &count, x.len(), 1, r);
+            for i in 0..x.len() {
+                let window = &x[i.saturating_sub(r)..(i + r + 1).min(x.len())];
+                assert_eq!(c[i] as usize, window.iter().filter(|v| v.is_finite()).count());
+                assert_eq!(m[i], window.iter().copied().fold(f32::NEG_INFINITY, f32::max), "r {r} at {i}");
+            }
+            // Down a column, the same answers.
+            let (m2, c2) = window_cols(&x, &count, 1, x.len(), r);
+            assert_eq!((m2, c2), window_rows(&x, &count, x.len(), 1, r));
+        }
     }
 
     #[test]

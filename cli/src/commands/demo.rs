@@ -139,6 +139,56 @@ fn reconstruct_shapes(
     Ok(json!({ "kind": "mesh", "meshes": rows }))
 }
 
+/// Few-shot segmentation: trains the geodesic classifier on three single-class `bin` scenes (a fourth for early
+/// stopping), segments held-out scenes, writes one overlay and compares the paper's mean IoU with the baselines.
+fn geodesic_step(root: &std::path::Path, seed: u64, quick: bool) -> Result<serde_json::Value> {
+    use heapscan_fixtures::items::ItemClass;
+    use heapscan_geodesic::{Method, SegmentOptions, TrainOptions, evaluate, segment, train};
+    let class = ItemClass::Taro;
+    let make = |name: &str, seed: u64, count: u64| -> Result<Vec<heapscan_geodesic::AnnotatedDepth>> {
+        let dir = root.join("geodesic").join(name);
+        let args = BinArgs {
+            common: Common { out: dir.clone(), seed },
+            count,
+            width: 320,
+            height: 240,
+            items_min: 8,
+            items_max: 15,
+            fill_holes: false,
+            classes: vec![class],
+        };
+        bin(&args, false)?;
+        super::geodesic::load_scenes(&[dir], None)
+    };
+    let train_set = make("train", seed, 4)?;
+    let test = make("test", seed + 1, if quick { 4 } else { 10 })?;
+    let t = Instant::now();
+    let (net, report) = train(&train_set[..3], &train_set[3..], &TrainOptions::default(), |_| {})?;
+    let train_seconds = t.elapsed().as_secs_f64();
+    let options = SegmentOptions::default();
+    let mut rows = Vec::new();
+    for method in [Method::Geodesic, Method::KMeans, Method::Gmm] {
+        let r = evaluate(method, Some(&net), &test, &options)?;
+        rows.push(json!({
+            "method": method.name(), "mean_iou": r.mean_iou, "matched_iou": r.matched_iou,
+            "instances": r.instances, "ms_per_instance": r.ms_per_instance,
+        }));
+    }
+    let first = &test[0];
+    let seg = segment(&net, &first.depth, first.intrinsics.as_ref(), first.roi.as_ref(), &options)?;
+    let overlay = root.join("geodesic/overlay.png");
+    heapscan_pointcloud::io::png::write_rgb8(
+        &overlay,
+        seg.width,
+        seg.height,
+        &heapscan_geodesic::overlay::overlay(&first.depth, &seg),
+    )?;
+    Ok(json!({
+        "kind": "geodesic", "class": class.name(), "train_images": 3, "test_images": test.len(),
+        "train_seconds": train_seconds, "best_epoch": report.best_epoch, "methods": rows, "overlay": overlay,
+    }))
+}
+
 /// Runs `heapscan demo`.
 pub fn run(args: &DemoArgs, json_out: bool) -> Result<()> {
     let tmp;
@@ -194,6 +244,12 @@ pub fn run(args: &DemoArgs, json_out: bool) -> Result<()> {
     steps.push(("measure (meshes -> volume, watertight)", measured, t.elapsed()));
     let t = Instant::now();
     steps.push(("cloud ops (normals, Poisson disk 1:6)", cloud_ops(&root.join("shapes"))?, t.elapsed()));
+    let t = Instant::now();
+    steps.push((
+        "geodesic (train on 3 depth images, segment held-out ones)",
+        geodesic_step(&root, args.seed, args.quick)?,
+        t.elapsed(),
+    ));
     let t = Instant::now();
     let depth = if args.quick { 6 } else { 8 };
     let meshes = reconstruct_shapes(&root.join("shapes"), &shapes_summary, depth)?;

@@ -261,6 +261,35 @@ pub fn print_summary(summary: &Value, json: bool) {
                 );
             }
         }
+        Some("geodesic") => {
+            outln!(
+                "{}: trained on {} images in {:.1} s (epoch {} kept), {} held-out scenes; overlay {}",
+                summary["class"].as_str().unwrap_or("?"),
+                summary["train_images"],
+                summary["train_seconds"].as_f64().unwrap_or(f64::NAN),
+                summary["best_epoch"],
+                summary["test_images"],
+                summary["overlay"].as_str().unwrap_or("?")
+            );
+            outln!(
+                "{:<10} {:>10} {:>12} {:>10} {:>12}",
+                "method",
+                "mean IoU",
+                "matched IoU",
+                "instances",
+                "ms/instance"
+            );
+            for m in summary["methods"].as_array().map(Vec::as_slice).unwrap_or_default() {
+                outln!(
+                    "{:<10} {:>10.3} {:>12.3} {:>10} {:>12.2}",
+                    m["method"].as_str().unwrap_or("?"),
+                    m["mean_iou"].as_f64().unwrap_or(f64::NAN),
+                    m["matched_iou"].as_f64().unwrap_or(f64::NAN),
+                    m["instances"].as_u64().unwrap_or(0),
+                    m["ms_per_instance"].as_f64().unwrap_or(f64::NAN)
+                );
+            }
+        }
         Some("mesh") => {
             outln!(
                 "{:<10} {:<8} {:>8} {:>8} {:>10} {:>9} {:>12} {:>12} {:>9}",

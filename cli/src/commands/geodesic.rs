@@ -219,7 +219,7 @@ fn workspace(dir: &Path, intrinsics: Option<&CameraIntrinsics>, w: u32, h: u32) 
     }
 }
 
-fn load_scenes(paths: &[PathBuf], limit: Option<usize>) -> Result<Vec<AnnotatedDepth>> {
+pub(crate) fn load_scenes(paths: &[PathBuf], limit: Option<usize>) -> Result<Vec<AnnotatedDepth>> {
     let mut dirs = scene_dirs(paths)?;
     if let Some(n) = limit {
         dirs.truncate(n);
