@@ -629,3 +629,102 @@ fn mesh_reconstructs_clouds_and_refuses_clouds_without_normals() {
     let o = heapscan(&["mesh", "--cloud", &cloud, "--depth", "0", "--out", &s(&never)]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("depth"));
 }
+
+#[test]
+fn geodesic_trains_segments_evaluates_and_names_bad_files() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let s = |p: &Path| p.to_str().expect("utf-8").to_string();
+    let scenes = tmp.path().join("taro");
+    let args = [
+        "fixtures",
+        "bin",
+        "--out",
+        &s(&scenes),
+        "--class",
+        "taro",
+        "--count",
+        "3",
+        "--width",
+        "320",
+        "--height",
+        "240",
+        "--items-min",
+        "8",
+        "--items-max",
+        "12",
+    ];
+    assert!(heapscan(&args).status.success());
+    let model = tmp.path().join("taro.safetensors");
+    let o = heapscan(&[
+        "--json",
+        "geodesic",
+        "train",
+        "--scenes",
+        &s(&scenes),
+        "--images",
+        "2",
+        "--epochs",
+        "40",
+        "--out",
+        &s(&model),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    assert_eq!(v["images"], 2);
+    let scene = scenes.join("scene_0003");
+    let out = tmp.path().join("seg");
+    let o = heapscan(&[
+        "--json",
+        "geodesic",
+        "segment",
+        "--model",
+        &s(&model),
+        "--depth",
+        &s(&scene.join("depth.png")),
+        "--intrinsics",
+        &s(&scene.join("intrinsics.json")),
+        "--out",
+        &s(&out),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    let instances = v["instances"].as_array().expect("instances");
+    assert!(!instances.is_empty() && instances[0]["pick_point_cam"].is_array(), "{v}");
+    for f in ["labels.png", "instances.json", "overlay.png"] {
+        assert!(out.join(f).exists(), "{f}");
+    }
+    let o = heapscan(&["--json", "geodesic", "eval", "--model", &s(&model), "--scenes", &s(&scene)]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    let methods: Vec<&str> =
+        v.as_array().expect("reports").iter().filter_map(|r| r["method"].as_str()).collect();
+    assert_eq!(methods, ["geodesic", "kmeans", "gmm"]);
+    // A model file that is not one, and labels of another size: errors that name the file.
+    let junk = tmp.path().join("junk.safetensors");
+    std::fs::write(&junk, b"junk").expect("write");
+    let o = heapscan(&[
+        "geodesic",
+        "segment",
+        "--model",
+        &s(&junk),
+        "--depth",
+        &s(&scene.join("depth.png")),
+        "--out",
+        &s(&out),
+    ]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("junk.safetensors"));
+    let small = tmp.path().join("small");
+    small_rgbd(&small);
+    let bad = scenes.join("scene_0001");
+    std::fs::copy(small.join("scene_0001/labels.png"), bad.join("labels.png")).expect("copy");
+    let o = heapscan(&[
+        "geodesic",
+        "train",
+        "--scenes",
+        &s(&bad),
+        "--out",
+        &s(&tmp.path().join("x.safetensors")),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("scene_0001") && err.contains("160x120"), "{err}");
+}

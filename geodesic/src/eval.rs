@@ -19,6 +19,7 @@ pub enum Method {
     /// The geodesic classifier (needs a model).
     Geodesic,
     /// k-means on 3-D points with the true instance count + 1.
+    #[serde(rename = "kmeans")]
     KMeans,
     /// Gaussian mixture on 3-D points with the true instance count + 1.
     Gmm,
