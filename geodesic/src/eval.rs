@@ -11,6 +11,7 @@ use crate::baselines::{Clustering, cluster};
 use crate::dataset::AnnotatedDepth;
 use crate::model::GeodesicNet;
 use crate::segment::{SegmentOptions, Segmentation, segment};
+use heapscan_pointcloud::coco_eval::{AveragePrecision, ImageMatches, average_precision};
 
 /// A segmentation method under evaluation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -62,6 +63,9 @@ pub struct EvalReport {
     pub mean_iou: f64,
     /// Mean one-to-one matched IoU over the images.
     pub matched_iou: f64,
+    /// COCO mask AP (one category, all sizes) of the instances against every true instance: it also counts the
+    /// instances a method leaves unfound, which the paper's protocol does not.
+    pub mask_ap: AveragePrecision,
     /// Milliseconds per segmented instance.
     pub ms_per_instance: f64,
     /// Per image.
@@ -100,6 +104,11 @@ fn iou_matrix(pred: &[u16], n_pred: usize, truth: &[u16], truth_ids: &[u16]) -> 
 
 /// Scores one segmentation against one image's labels.
 pub fn score(image: &AnnotatedDepth, seg: &Segmentation, seconds: f64) -> ImageScore {
+    score_and_matches(image, seg, seconds).0
+}
+
+/// [`score`], with the detections' IoUs and scores for COCO AP.
+fn score_and_matches(image: &AnnotatedDepth, seg: &Segmentation, seconds: f64) -> (ImageScore, ImageMatches) {
     let truth = image.labels.as_slice();
     let ids = image.labels.instance_ids();
     let m = iou_matrix(&seg.labels, seg.instances.len(), truth, &ids);
@@ -132,7 +141,12 @@ pub fn score(image: &AnnotatedDepth, seg: &Segmentation, seconds: f64) -> ImageS
         }
     }
     let matched_iou = if m.is_empty() { 0.0 } else { total / m.len() as f64 };
-    ImageScore { name: image.name.clone(), seed_ious, matched_iou, seconds }
+    let matches = ImageMatches {
+        scores: seg.instances.iter().map(|i| f64::from(i.score)).collect(),
+        ious: m,
+        ground_truth: ids.len(),
+    };
+    (ImageScore { name: image.name.clone(), seed_ious, matched_iou, seconds }, matches)
 }
 
 /// Evaluates a method on annotated images (`net` is needed for [`Method::Geodesic`]).
@@ -146,6 +160,7 @@ pub fn evaluate(
     options: &SegmentOptions,
 ) -> Result<EvalReport> {
     let mut per_image = Vec::with_capacity(images.len());
+    let mut matches = Vec::with_capacity(images.len());
     for image in images {
         let t = Instant::now();
         let seg = match method {
@@ -170,7 +185,9 @@ pub fn evaluate(
                 )
             }
         };
-        per_image.push(score(image, &seg, t.elapsed().as_secs_f64()));
+        let (s, m) = score_and_matches(image, &seg, t.elapsed().as_secs_f64());
+        per_image.push(s);
+        matches.push(m);
     }
     let ious: Vec<f64> = per_image.iter().flat_map(|s| s.seed_ious.iter().copied()).collect();
     let instances = ious.len();
@@ -181,6 +198,7 @@ pub fn evaluate(
         instances,
         mean_iou: if instances == 0 { 0.0 } else { ious.iter().sum::<f64>() / instances as f64 },
         matched_iou: per_image.iter().map(|s| s.matched_iou).sum::<f64>() / per_image.len().max(1) as f64,
+        mask_ap: average_precision(&matches),
         ms_per_instance: if instances == 0 { 0.0 } else { 1e3 * seconds / instances as f64 },
         per_image,
     })

@@ -58,6 +58,13 @@ fn taro_from_three_images_beats_the_paper_and_the_baselines() {
             baseline.mean_iou,
             geodesic.mean_iou
         );
+        // COCO mask AP also counts the instances left unfound (five are sought of 8-15): lower, same order.
+        assert!(
+            baseline.mask_ap.ap < geodesic.mask_ap.ap,
+            "{method:?}: {:?} vs {:?}",
+            baseline.mask_ap,
+            geodesic.mask_ap
+        );
     }
     let systematic = SegmentOptions {
         sampler: EndpointSampler::Systematic { radii: 15, step_deg: 2.0 },

@@ -31,6 +31,7 @@ pub mod camera;
 pub mod camera_io;
 pub mod cloud;
 pub mod coco;
+pub mod coco_eval;
 pub mod colmap;
 pub mod color;
 pub mod depth;

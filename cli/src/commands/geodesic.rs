@@ -23,7 +23,7 @@ pub enum GeodesicCommand {
     Train(TrainArgs),
     /// Segment the pickable items of a depth image, tallest first.
     Segment(SegmentArgs),
-    /// Evaluate on annotated depth images: the paper's mean IoU, matched IoU, time; baselines alongside.
+    /// Evaluate on annotated depth images: the paper's mean IoU, matched IoU, mask AP, time; baselines alongside.
     Eval(EvalArgs),
 }
 
@@ -350,19 +350,23 @@ fn run_eval(a: &EvalArgs, json_out: bool) -> Result<()> {
     } else {
         outln!("{} images", images.len());
         outln!(
-            "{:<10} {:>10} {:>12} {:>10} {:>12}",
+            "{:<10} {:>10} {:>12} {:>8} {:>8} {:>10} {:>12}",
             "method",
             "mean IoU",
             "matched IoU",
+            "mask AP",
+            "AP50",
             "instances",
             "ms/instance"
         );
         for r in &reports {
             outln!(
-                "{:<10} {:>10.3} {:>12.3} {:>10} {:>12.2}",
+                "{:<10} {:>10.3} {:>12.3} {:>8.3} {:>8.3} {:>10} {:>12.2}",
                 r.method.name(),
                 r.mean_iou,
                 r.matched_iou,
+                r.mask_ap.ap,
+                r.mask_ap.ap50,
                 r.instances,
                 r.ms_per_instance
             );
