@@ -5,7 +5,8 @@
 //! as a bin's walls do not win); endpoints are drawn within the pick radius around it; each seed → endpoint
 //! geodesic is classified; the endpoints classified inside, cut per angular sector at the first outside one
 //! (a robust hull: a stray "inside" beyond an outside endpoint does not stretch it), give the convex hull that is
-//! the instance's mask. The next seed is the tallest point outside the squares of side 2r around the earlier
+//! the instance's mask; `recentre` more rounds classify again from the centre of the inside endpoints found so
+//! far (the tallest point of a tilted item lies near its rim; 0 rounds is the paper's procedure). The next seed is the tallest point outside the squares of side 2r around the earlier
 //! seeds and outside the earlier masks, up to `max_instances`, or until the tallest point left lies on the
 //! workspace's plane. With intrinsics, "tall" is the height above the workspace's dominant plane (fitted by
 //! RANSAC), so that a tilted camera does not favour the near side of the floor; without, it is the depth.
@@ -61,6 +62,9 @@ pub struct SegmentOptions {
     pub top_radius_frac: f32,
     /// Angular sectors of the robust hull (default 36).
     pub sectors: usize,
+    /// Extra rounds that classify again from the centre of the inside endpoints found so far, for items whose
+    /// tallest point lies near their rim (default 2; 0 is the paper's single round from the seed).
+    pub recentre: usize,
     /// Instances with fewer mask pixels than this are dropped and their seed skipped (default 20).
     pub min_area_px: usize,
     /// With intrinsics: the search stops when the tallest seed left is less than this far above the workspace's
@@ -78,6 +82,7 @@ impl Default for SegmentOptions {
             threshold: 0.5,
             top_radius_frac: 0.25,
             sectors: 36,
+            recentre: 2,
             min_area_px: 20,
             min_height_m: 0.005,
             seed: 1,
@@ -215,20 +220,27 @@ pub fn segment(
                 excluded[(v * i64::from(w) + u) as usize] = true;
             }
         }
-        let endpoints = draw_endpoints(&options.sampler, [su as f32, sv as f32], r, w, h, &mut rng);
-        feats.clear();
-        let mut kept = Vec::with_capacity(endpoints.len());
-        for e in &endpoints {
-            if profile_into(depth, [su as f32, sv as f32], *e, &cfg.features, &mut buf) {
-                feats.extend_from_slice(&buf);
-                kept.push(*e);
+        let seed_px = [su as f32, sv as f32];
+        let (mut classified, mut hull_points, mut score) =
+            classify_around(net, depth, seed_px, r, w, h, options, &mut rng, &mut feats, &mut buf)?;
+        // The tallest point of a tilted item lies near its rim: look again from the middle of what was found.
+        for _ in 0..options.recentre {
+            if hull_points.is_empty() {
+                break;
             }
+            let n = hull_points.len() as f32;
+            let c = [
+                hull_points.iter().map(|p| p[0]).sum::<f32>() / n,
+                hull_points.iter().map(|p| p[1]).sum::<f32>() / n,
+            ];
+            let (more, more_points, more_score) =
+                classify_around(net, depth, c, r, w, h, options, &mut rng, &mut feats, &mut buf)?;
+            let total = (hull_points.len() + more_points.len()).max(1) as f32;
+            score = (score * hull_points.len() as f32 + more_score * more_points.len() as f32) / total;
+            classified.extend(more);
+            hull_points.extend(more_points);
         }
-        let probs = net.inside_probability(&feats)?;
-        let classified: Vec<([f32; 2], f32)> = kept.into_iter().zip(probs).collect();
-        let (hull_points, score) = robust_inside(&classified, [su as f32, sv as f32], options);
-        let mut hull_points = hull_points;
-        hull_points.push([su as f32, sv as f32]);
+        hull_points.push(seed_px);
         let hull = convex_hull(&hull_points);
         let pixels: Vec<usize> = hull_pixels(&hull, w, h).filter(|&i| labels[i] == 0 && in_roi(i)).collect();
         let area = pixels.len();
@@ -427,6 +439,36 @@ fn window_rows(x: &[f32], count: &[u32], w: usize, h: usize, r: usize) -> (Vec<f
         }
     }
     (max, sum)
+}
+
+/// Classifies the geodesics from `centre` to endpoints around it; returns them with their probabilities, the
+/// inside ones kept by the robust hull, and those ones' mean probability.
+#[allow(clippy::too_many_arguments)]
+fn classify_around(
+    net: &GeodesicNet,
+    depth: &DepthImage,
+    centre: [f32; 2],
+    r: f32,
+    w: u32,
+    h: u32,
+    options: &SegmentOptions,
+    rng: &mut StdRng,
+    feats: &mut Vec<f32>,
+    buf: &mut [f32],
+) -> Result<(Vec<([f32; 2], f32)>, Vec<[f32; 2]>, f32)> {
+    let endpoints = draw_endpoints(&options.sampler, centre, r, w, h, rng);
+    feats.clear();
+    let mut kept = Vec::with_capacity(endpoints.len());
+    for e in &endpoints {
+        if profile_into(depth, centre, *e, &net.config.features, buf) {
+            feats.extend_from_slice(buf);
+            kept.push(*e);
+        }
+    }
+    let probs = net.inside_probability(feats)?;
+    let classified: Vec<([f32; 2], f32)> = kept.into_iter().zip(probs).collect();
+    let (inside, score) = robust_inside(&classified, centre, options);
+    Ok((classified, inside, score))
 }
 
 fn draw_endpoints(

@@ -12,7 +12,8 @@ use heapscan_pointcloud::{DepthImage, LabelImage, Mask};
 
 type Shade = fn(&BinScene, u16, &Point3<f64>, &Vector3<f64>) -> [f64; 3];
 
-/// The paper's mean IoU on taro is 0.844; ours on 10 held-out taro scenes (measured 0.90 at 320×240).
+/// The paper's mean IoU on taro is 0.844; ours on 10 held-out taro scenes at 320×240 (measured 0.90 with one
+/// round, more with the default re-centring).
 const TARO_MIN_MEAN_IOU: f64 = 0.80;
 /// The systematic sampler (β = 15, ζ = 2°) on the same scenes (measured 0.89).
 const SYSTEMATIC_MIN_MEAN_IOU: f64 = 0.78;

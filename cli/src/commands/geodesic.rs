@@ -61,6 +61,9 @@ pub struct InferenceArgs {
     /// Most instances per image.
     #[arg(long, default_value_t = 5)]
     max_instances: usize,
+    /// Extra rounds from the centre of what was found (0: the paper's single round from the seed).
+    #[arg(long, default_value_t = 2)]
+    recentre: usize,
 }
 
 impl InferenceArgs {
@@ -69,7 +72,12 @@ impl InferenceArgs {
             SamplerArg::Random => EndpointSampler::Random { count: self.endpoints },
             SamplerArg::Systematic => EndpointSampler::Systematic { radii: self.beta, step_deg: self.zeta },
         };
-        SegmentOptions { sampler, max_instances: self.max_instances, ..SegmentOptions::default() }
+        SegmentOptions {
+            sampler,
+            max_instances: self.max_instances,
+            recentre: self.recentre,
+            ..SegmentOptions::default()
+        }
     }
 }
 
@@ -123,7 +131,8 @@ pub struct SegmentArgs {
     /// Intrinsics (ROS YAML or Open3D JSON): metric pick radius, height above the floor, pick points.
     #[arg(long)]
     intrinsics: Option<PathBuf>,
-    /// Workspace mask (PNG, non-zero = where items may be picked).
+    /// Workspace mask (PNG, non-zero = where items may be picked); default: roi.png beside the depth, or the bin
+    /// opening of a `heapscan fixtures bin` scene.json there.
     #[arg(long)]
     roi: Option<PathBuf>,
     /// Output folder: labels.png, instances.json, overlay.png.
@@ -289,7 +298,14 @@ fn run_segment(a: &SegmentArgs, json_out: bool) -> Result<()> {
     let net = GeodesicNet::load(&a.model)?;
     let depth = DepthImage::read_png(&a.depth, &DepthPngOptions::default())?;
     let intrinsics = a.intrinsics.as_deref().map(read_intrinsics).transpose()?;
-    let roi = a.roi.as_deref().map(Mask::read_png).transpose()?;
+    // The workspace: --roi, else a roi.png or a fixture's scene.json beside the depth.
+    let roi = match &a.roi {
+        Some(p) => Some(Mask::read_png(p)?),
+        None => match a.depth.parent() {
+            Some(dir) => workspace(dir, intrinsics.as_ref(), depth.width(), depth.height())?,
+            None => None,
+        },
+    };
     let t = Instant::now();
     let seg = segment(&net, &depth, intrinsics.as_ref(), roi.as_ref(), &a.inference.options())
         .with_context(|| format!("segmenting {}", a.depth.display()))?;
