@@ -221,7 +221,7 @@ pub fn segment(
             }
         }
         let seed_px = [su as f32, sv as f32];
-        let (mut classified, mut hull_points, mut score) =
+        let Round { mut classified, inside: mut hull_points, mut score } =
             classify_around(net, depth, seed_px, r, w, h, options, &mut rng, &mut feats, &mut buf)?;
         // The tallest point of a tilted item lies near its rim: look again from the middle of what was found.
         for _ in 0..options.recentre {
@@ -233,7 +233,7 @@ pub fn segment(
                 hull_points.iter().map(|p| p[0]).sum::<f32>() / n,
                 hull_points.iter().map(|p| p[1]).sum::<f32>() / n,
             ];
-            let (more, more_points, more_score) =
+            let Round { classified: more, inside: more_points, score: more_score } =
                 classify_around(net, depth, c, r, w, h, options, &mut rng, &mut feats, &mut buf)?;
             let total = (hull_points.len() + more_points.len()).max(1) as f32;
             score = (score * hull_points.len() as f32 + more_score * more_points.len() as f32) / total;
@@ -455,7 +455,7 @@ fn classify_around(
     rng: &mut StdRng,
     feats: &mut Vec<f32>,
     buf: &mut [f32],
-) -> Result<(Vec<([f32; 2], f32)>, Vec<[f32; 2]>, f32)> {
+) -> Result<Round> {
     let endpoints = draw_endpoints(&options.sampler, centre, r, w, h, rng);
     feats.clear();
     let mut kept = Vec::with_capacity(endpoints.len());
@@ -468,7 +468,17 @@ fn classify_around(
     let probs = net.inside_probability(feats)?;
     let classified: Vec<([f32; 2], f32)> = kept.into_iter().zip(probs).collect();
     let (inside, score) = robust_inside(&classified, centre, options);
-    Ok((classified, inside, score))
+    Ok(Round { classified, inside, score })
+}
+
+/// One round of classification around a centre.
+struct Round {
+    /// Endpoints with their inside probabilities.
+    classified: Vec<([f32; 2], f32)>,
+    /// The inside endpoints the robust hull keeps.
+    inside: Vec<[f32; 2]>,
+    /// Their mean probability.
+    score: f32,
 }
 
 fn draw_endpoints(
