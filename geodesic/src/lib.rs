@@ -35,6 +35,7 @@ pub mod eval;
 pub mod features;
 pub mod hull;
 pub mod model;
+mod opening;
 pub mod overlay;
 pub mod segment;
 pub mod train;

@@ -83,5 +83,26 @@ pub enum Error {
     },
 }
 
+/// Checks oriented samples for a reconstruction (`method` names it in messages): at least `min` points, one
+/// finite non-zero normal per point.
+pub(crate) fn check_oriented(
+    points: &[heapscan_pointcloud::nalgebra::Point3<f32>],
+    normals: &[heapscan_pointcloud::nalgebra::Vector3<f32>],
+    min: usize,
+    method: &str,
+) -> Result<()> {
+    let input = |reason: String| Err(Error::Input { reason });
+    if points.len() < min {
+        return input(format!("{} points; {method} needs at least {min}", points.len()));
+    }
+    if normals.len() != points.len() {
+        return input(format!("{} points but {} normals", points.len(), normals.len()));
+    }
+    if let Some(i) = normals.iter().position(|n| n.iter().any(|c| !c.is_finite()) || n.norm() <= 1e-12) {
+        return input(format!("normal {i} is zero or not finite"));
+    }
+    Ok(())
+}
+
 /// `Result` with this crate's [`Error`].
 pub type Result<T> = std::result::Result<T, Error>;

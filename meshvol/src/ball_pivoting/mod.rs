@@ -107,16 +107,8 @@ pub fn ball_pivoting(
     options: &BallPivotingOptions,
 ) -> Result<BallPivotingResult> {
     options.validate()?;
+    crate::check_oriented(points, normals, 3, "ball pivoting")?;
     let input = |reason: String| Err(Error::Input { reason });
-    if points.len() < 3 {
-        return input(format!("{} points; ball pivoting needs at least 3", points.len()));
-    }
-    if normals.len() != points.len() {
-        return input(format!("{} points but {} normals", points.len(), normals.len()));
-    }
-    if let Some(i) = normals.iter().position(|n| n.iter().any(|c| !c.is_finite()) || n.norm() <= 1e-12) {
-        return input(format!("normal {i} is zero or not finite"));
-    }
     let index = KnnIndex::new(points)?;
     let spacings: Vec<f64> = points
         .par_iter()

@@ -173,16 +173,8 @@ pub fn poisson(
     options: &PoissonOptions,
 ) -> Result<PoissonResult> {
     options.validate()?;
+    crate::check_oriented(points, normals, 4, "Poisson reconstruction")?;
     let input = |reason: String| Err(Error::Input { reason });
-    if points.len() < 4 {
-        return input(format!("{} points; Poisson reconstruction needs at least 4", points.len()));
-    }
-    if normals.len() != points.len() {
-        return input(format!("{} points but {} normals", points.len(), normals.len()));
-    }
-    if let Some(i) = normals.iter().position(|n| n.iter().any(|c| !c.is_finite()) || n.norm() <= 1e-12) {
-        return input(format!("normal {i} is zero or not finite"));
-    }
     let index = KnnIndex::new(points)?;
     let (mut lo, mut hi) = (Vector3::repeat(f64::INFINITY), Vector3::repeat(f64::NEG_INFINITY));
     for p in points {
