@@ -130,6 +130,24 @@ fn geodesic_trains_segments_evaluates_and_names_bad_files() {
     let methods: Vec<&str> =
         v.as_array().expect("reports").iter().filter_map(|r| r["method"].as_str()).collect();
     assert_eq!(methods, ["geodesic", "kmeans", "gmm"]);
+    // One ablation: a run per normalisation, each trained on one image.
+    let o = heapscan(&[
+        "--json",
+        "geodesic",
+        "ablate",
+        "--train",
+        &s(&scenes),
+        "--test",
+        &s(&scene),
+        "--vary",
+        "normalisation",
+        "--images",
+        "1",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    let runs: Vec<&str> = v.as_array().expect("runs").iter().filter_map(|r| r["run"].as_str()).collect();
+    assert_eq!(runs, ["normalisation raw", "normalisation start", "normalisation chord"]);
     // A model file that is not one, and labels of another size: errors that name the file.
     let junk = tmp.path().join("junk.safetensors");
     std::fs::write(&junk, b"junk").expect("write");

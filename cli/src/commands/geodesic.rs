@@ -25,6 +25,41 @@ pub enum GeodesicCommand {
     Segment(SegmentArgs),
     /// Evaluate on annotated depth images: the paper's mean IoU, matched IoU, mask AP, time; baselines alongside.
     Eval(EvalArgs),
+    /// The paper's ablations: train and evaluate once per value of bins, training images, β or normalisation.
+    Ablate(AblateArgs),
+}
+
+/// What an ablation varies.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum AblationArg {
+    /// Samples per geodesic (m): 5, 10, 20, 40.
+    Bins,
+    /// Training images: 1 to 5.
+    Images,
+    /// Systematic sampler circles (β): 5, 10, 15, 20, 30 (ζ = 2°).
+    Beta,
+    /// Profile normalisation: raw, start, chord.
+    Normalisation,
+}
+
+/// Arguments of `heapscan geodesic ablate`.
+#[derive(Args)]
+pub struct AblateArgs {
+    /// Annotated training scenes (at least 5 for `images`), or folders of them.
+    #[arg(long, required = true, num_args = 1..)]
+    train: Vec<PathBuf>,
+    /// Annotated held-out scenes, or folders of them.
+    #[arg(long, required = true, num_args = 1..)]
+    test: Vec<PathBuf>,
+    /// What to vary.
+    #[arg(long, value_enum)]
+    vary: AblationArg,
+    /// Training images when not varied.
+    #[arg(long, default_value_t = 3)]
+    images: usize,
+    /// Random seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
 }
 
 /// Arguments of `heapscan geodesic`.
@@ -242,6 +277,7 @@ pub fn run(args: &GeodesicArgs, json_out: bool) -> Result<()> {
         GeodesicCommand::Train(a) => run_train(a, json_out),
         GeodesicCommand::Segment(a) => run_segment(a, json_out),
         GeodesicCommand::Eval(a) => run_eval(a, json_out),
+        GeodesicCommand::Ablate(a) => run_ablate(a, json_out),
     }
 }
 
@@ -385,6 +421,101 @@ fn run_eval(a: &EvalArgs, json_out: bool) -> Result<()> {
                 r.mask_ap.ap50,
                 r.instances,
                 r.ms_per_instance
+            );
+        }
+    }
+    Ok(())
+}
+
+fn run_ablate(a: &AblateArgs, json_out: bool) -> Result<()> {
+    let train_all = load_scenes(&a.train, None)?;
+    let test = load_scenes(&a.test, None)?;
+    let base = TrainOptions {
+        pairs: PairOptions { seed: a.seed, ..PairOptions::default() },
+        seed: a.seed,
+        ..TrainOptions::default()
+    };
+    // (label, training options, training images, inference options) per value.
+    let mut runs: Vec<(String, TrainOptions, usize, SegmentOptions)> = Vec::new();
+    let plain = SegmentOptions::default();
+    match a.vary {
+        AblationArg::Bins => {
+            for bins in [5, 10, 20, 40] {
+                let o = TrainOptions { features: FeatureOptions { bins, ..base.features }, ..base.clone() };
+                runs.push((format!("bins {bins}"), o, a.images, plain));
+            }
+        }
+        AblationArg::Images => {
+            for n in 1..=5 {
+                runs.push((format!("images {n}"), base.clone(), n, plain));
+            }
+        }
+        AblationArg::Beta => {
+            for beta in [5, 10, 15, 20, 30] {
+                let s = SegmentOptions {
+                    sampler: EndpointSampler::Systematic { radii: beta, step_deg: 2.0 },
+                    ..plain
+                };
+                runs.push((format!("beta {beta}"), base.clone(), a.images, s));
+            }
+        }
+        AblationArg::Normalisation => {
+            for n in Normalisation::ALL {
+                let o = TrainOptions {
+                    features: FeatureOptions { normalisation: n, ..base.features },
+                    ..base.clone()
+                };
+                runs.push((format!("normalisation {}", n.name()), o, a.images, plain));
+            }
+        }
+    }
+    let most = runs.iter().map(|r| r.2).max().unwrap_or(0);
+    if train_all.len() < most + 1 {
+        bail!(
+            "{} training scenes: this ablation needs {} (the last one is for early stopping)",
+            train_all.len(),
+            most + 1
+        );
+    }
+    let validation = &train_all[train_all.len() - 1..];
+    let mut rows = Vec::new();
+    let pb = bar(runs.len() as u64, "ablation");
+    for (label, options, n, seg) in &runs {
+        let t = Instant::now();
+        let (net, _) = train(&train_all[..*n], validation, options, |_| {})?;
+        let train_seconds = t.elapsed().as_secs_f64();
+        let r = evaluate(Method::Geodesic, Some(&net), &test, seg)?;
+        rows.push(json!({
+            "run": label, "mean_iou": r.mean_iou, "matched_iou": r.matched_iou, "mask_ap": r.mask_ap.ap,
+            "instances": r.instances, "train_seconds": train_seconds, "ms_per_instance": r.ms_per_instance,
+        }));
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    if json_out {
+        outln!("{}", serde_json::to_string_pretty(&rows)?);
+    } else {
+        outln!("{} test images", test.len());
+        outln!(
+            "{:<22} {:>10} {:>12} {:>8} {:>10} {:>9} {:>12}",
+            "run",
+            "mean IoU",
+            "matched IoU",
+            "mask AP",
+            "instances",
+            "train s",
+            "ms/instance"
+        );
+        for r in &rows {
+            outln!(
+                "{:<22} {:>10.3} {:>12.3} {:>8.3} {:>10} {:>9.1} {:>12.2}",
+                r["run"].as_str().unwrap_or("?"),
+                r["mean_iou"].as_f64().unwrap_or(f64::NAN),
+                r["matched_iou"].as_f64().unwrap_or(f64::NAN),
+                r["mask_ap"].as_f64().unwrap_or(f64::NAN),
+                r["instances"].as_u64().unwrap_or(0),
+                r["train_seconds"].as_f64().unwrap_or(f64::NAN),
+                r["ms_per_instance"].as_f64().unwrap_or(f64::NAN)
             );
         }
     }
