@@ -148,6 +148,11 @@ fn geodesic_trains_segments_evaluates_and_names_bad_files() {
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
     let runs: Vec<&str> = v.as_array().expect("runs").iter().filter_map(|r| r["run"].as_str()).collect();
     assert_eq!(runs, ["normalisation raw", "normalisation start", "normalisation chord"]);
+    // Each run was trained and scored: a mean IoU of the segmented instances, at least one of them.
+    for r in v.as_array().expect("runs") {
+        assert!(r["instances"].as_u64().is_some_and(|n| n > 0), "{r}");
+        assert!(r["mean_iou"].as_f64().is_some_and(|x| x > 0.0 && x <= 1.0), "{r}");
+    }
     // A model file that is not one, and labels of another size: errors that name the file.
     let junk = tmp.path().join("junk.safetensors");
     std::fs::write(&junk, b"junk").expect("write");

@@ -11,9 +11,9 @@ use heapscan_meshvol::{
 };
 use heapscan_pointcloud::nalgebra::Point3;
 
-/// Poisson volume error on exact samples of the unit sphere at depth 7 (measured: 0.011 %).
+/// Poisson volume error on exact samples of the unit sphere at depth 7 (measured: 0.003 %).
 const POISSON_SPHERE_VOLUME_REL: f64 = 1e-3;
-/// Poisson vertices lie within this many finest cells of the true sphere (measured: 0.88 cells at depth 7).
+/// Poisson vertices lie within this many extraction-lattice cells of the true sphere (measured: 0.55 cells).
 const POISSON_SPHERE_MAX_DEV_CELLS: f64 = 1.0;
 /// Poisson volume error on the noisy `shapes` fixtures (measured ≤ 0.33 %, the box: its edges are rounded).
 const POISSON_SHAPES_VOLUME_REL: f64 = 0.006;
@@ -38,7 +38,7 @@ fn poisson_recovers_the_unit_sphere() {
     let exact = 4.0 / 3.0 * std::f64::consts::PI;
     let v = r.mesh.signed_volume();
     assert!((v / exact - 1.0).abs() < POISSON_SPHERE_VOLUME_REL, "{v} vs {exact}");
-    let cell = 2.0 * options.scale / 128.0;
+    let cell = 2.0 * options.scale / f64::from(1u32 << r.extraction_depth);
     let max_dev = r.mesh.vertices.iter().map(|p| (p.coords.norm() - 1.0).abs()).fold(0.0, f64::max);
     assert!(max_dev < POISSON_SPHERE_MAX_DEV_CELLS * cell, "{max_dev} vs cell {cell}");
     // The coarse depths are factored, the finer ones iterated to the tolerance.
