@@ -49,6 +49,8 @@ enum Command {
     Downsample(commands::cloud_ops::DownsampleArgs),
     /// Surface from an oriented point cloud: screened Poisson or ball pivoting.
     Mesh(Box<commands::mesh::MeshArgs>),
+    /// Cameras and sparse points from overlapping photos (incremental SfM), as a COLMAP model.
+    Sfm(Box<commands::sfm::SfmArgs>),
     /// Volume, area and topology of meshes (PLY, OBJ, STL, OFF), optionally repaired.
     Measure(commands::measure::MeasureArgs),
     /// Convert a point cloud between PLY and PCD, ASCII and binary.
@@ -66,6 +68,7 @@ fn main() -> ExitCode {
         Command::Demo(args) => commands::demo::run(args, cli.json),
         Command::Convert(args) => commands::convert::run(args, cli.json),
         Command::Mesh(args) => commands::mesh::run(args, cli.json),
+        Command::Sfm(args) => commands::sfm::run(args, cli.json),
         Command::Measure(args) => commands::measure::run(args, cli.json),
         Command::Normals(args) => commands::cloud_ops::normals(args, cli.json),
         Command::Downsample(args) => commands::cloud_ops::downsample(args, cli.json),

@@ -37,6 +37,7 @@ pub mod color;
 pub mod depth;
 pub mod error;
 pub mod extract;
+pub mod geo;
 pub mod io;
 pub mod mask;
 pub mod mesh;

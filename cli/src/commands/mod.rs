@@ -9,3 +9,4 @@ pub mod geodesic;
 pub mod info;
 pub mod measure;
 pub mod mesh;
+pub mod sfm;

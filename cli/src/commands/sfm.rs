@@ -1,0 +1,249 @@
+//! `heapscan sfm`: cameras and sparse points from overlapping photos (incremental SfM with our own bundle
+//! adjustment), written as a COLMAP text model.
+
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, ValueEnum};
+use heapscan_pointcloud::colmap::ColmapModel;
+use heapscan_pointcloud::io::write_atomic;
+use heapscan_sfm::bundle_adjustment::Loss;
+use heapscan_sfm::evaluate::compare;
+use heapscan_sfm::matching::PairSelection;
+use heapscan_sfm::pipeline::Stage;
+use heapscan_sfm::{SfmOptions, read_photo_dir, reconstruct, write_model};
+use indicatif::ProgressBar;
+use serde_json::json;
+
+use crate::progress::bar;
+
+/// Which image pairs are matched.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Matcher {
+    /// Capture order with a window and loop closure: O(n) pairs (the paper's choice).
+    Sequential,
+    /// Every pair: O(n²).
+    Exhaustive,
+}
+
+/// Robust loss of bundle adjustment.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum LossArg {
+    /// Plain least squares.
+    Trivial,
+    /// Huber.
+    Huber,
+    /// Cauchy.
+    Cauchy,
+    /// Soft L1.
+    SoftL1,
+}
+
+/// Arguments of `heapscan sfm`.
+#[derive(Args)]
+pub struct SfmArgs {
+    /// Folder of photos (JPEG, PNG, TIFF), taken in name order.
+    #[arg(long)]
+    images: PathBuf,
+    /// Output folder: cameras.txt, images.txt, points3D.txt (COLMAP), points3D.ply, report.json.
+    #[arg(long)]
+    out: PathBuf,
+    /// Which pairs to match.
+    #[arg(long, value_enum, default_value = "sequential")]
+    matcher: Matcher,
+    /// Sequential matcher: neighbours ahead of each photo.
+    #[arg(long, default_value_t = 3)]
+    window: usize,
+    /// Sequential matcher: photos at each end matched with the other end (a closed walk).
+    #[arg(long, default_value_t = 2)]
+    loop_closure: usize,
+    /// Folder of detection masks, `<photo stem>.png`, non-zero where features may be found (e.g. the heap
+    /// region with a margin).
+    #[arg(long)]
+    masks: Option<PathBuf>,
+    /// Most SIFT keypoints per photo.
+    #[arg(long, default_value_t = 8192)]
+    max_features: usize,
+    /// SIFT contrast threshold.
+    #[arg(long, default_value_t = 0.02)]
+    contrast_threshold: f64,
+    /// Plain SIFT descriptors instead of RootSIFT.
+    #[arg(long)]
+    no_root_sift: bool,
+    /// Lowe's ratio test threshold.
+    #[arg(long, default_value_t = 0.8)]
+    ratio: f32,
+    /// Robust loss of bundle adjustment.
+    #[arg(long, value_enum, default_value = "soft-l1")]
+    loss: LossArg,
+    /// Scale of the robust loss (px).
+    #[arg(long, default_value_t = 1.0)]
+    loss_scale: f64,
+    /// Hold the focal length from EXIF.
+    #[arg(long)]
+    fix_focal: bool,
+    /// Hold the radial distortion at zero.
+    #[arg(long)]
+    no_distortion: bool,
+    /// Refine the principal point too (needs many photos).
+    #[arg(long)]
+    refine_principal_point: bool,
+    /// A COLMAP model of the true cameras to compare with (prints rotation and centre errors).
+    #[arg(long)]
+    truth: Option<PathBuf>,
+}
+
+fn read_masks(dir: &Path, names: &[(String, u32, u32)]) -> Result<Vec<Option<Vec<bool>>>> {
+    names
+        .iter()
+        .map(|(name, w, h)| {
+            let stem =
+                Path::new(name).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+            let path = dir.join(format!("{stem}.png"));
+            if !path.exists() {
+                return Ok(None);
+            }
+            let img =
+                image::open(&path).with_context(|| format!("reading mask {}", path.display()))?.to_luma8();
+            if (img.width(), img.height()) != (*w, *h) {
+                bail!("{}: mask is {}x{}, its photo {w}x{h}", path.display(), img.width(), img.height());
+            }
+            Ok(Some(img.into_raw().into_iter().map(|v| v != 0).collect()))
+        })
+        .collect()
+}
+
+/// Runs `heapscan sfm`.
+pub fn run(args: &SfmArgs, json_out: bool) -> Result<()> {
+    let (photos, mut warnings) = read_photo_dir(&args.images)?;
+    for w in &warnings {
+        eprintln!("warning: {w}");
+    }
+    let masks = match &args.masks {
+        Some(dir) => {
+            let names: Vec<_> = photos.iter().map(|p| (p.name.clone(), p.width, p.height)).collect();
+            Some(read_masks(dir, &names)?)
+        }
+        None => None,
+    };
+    let mut options = SfmOptions::default();
+    options.pairs = match args.matcher {
+        Matcher::Sequential => {
+            PairSelection::Sequential { window: args.window, loop_closure: args.loop_closure }
+        }
+        Matcher::Exhaustive => PairSelection::Exhaustive,
+    };
+    options.features.max_features = args.max_features;
+    options.features.contrast_threshold = args.contrast_threshold;
+    options.features.root_sift = !args.no_root_sift;
+    options.matching.ratio = args.ratio;
+    let s = args.loss_scale;
+    options.mapper.bundle.loss = match args.loss {
+        LossArg::Trivial => Loss::Trivial,
+        LossArg::Huber => Loss::Huber(s),
+        LossArg::Cauchy => Loss::Cauchy(s),
+        LossArg::SoftL1 => Loss::SoftL1(s),
+    };
+    if args.fix_focal {
+        options.mapper.refine_focal_from = usize::MAX;
+    }
+    options.mapper.refine_distortion = !args.no_distortion;
+    options.mapper.refine_principal_point = args.refine_principal_point;
+
+    let current: Mutex<Option<(Stage, ProgressBar)>> = Mutex::new(None);
+    let progress = |stage: Stage, done: usize, total: usize| {
+        let Ok(mut cur) = current.lock() else { return };
+        if cur.as_ref().is_none_or(|(s, _)| *s != stage) {
+            if let Some((_, pb)) = cur.take() {
+                pb.finish_and_clear();
+            }
+            let label = match stage {
+                Stage::Features => "features",
+                Stage::Matching => "matching",
+                Stage::Mapping => "registered",
+            };
+            *cur = Some((stage, bar(total as u64, label)));
+        }
+        if let Some((_, pb)) = cur.as_ref() {
+            pb.set_position(done as u64);
+        }
+    };
+    let result = reconstruct(&photos, masks.as_deref(), &options, &progress);
+    if let Ok(mut cur) = current.lock()
+        && let Some((_, pb)) = cur.take()
+    {
+        pb.finish_and_clear();
+    }
+    let result = result.with_context(|| format!("reconstructing from {}", args.images.display()))?;
+    write_model(&result.reconstruction, &args.out)?;
+    let comparison = match &args.truth {
+        Some(dir) => {
+            let truth = ColmapModel::read_text(dir)?;
+            Some(
+                compare(&result.reconstruction, &truth)
+                    .context("fewer than 3 photos match the reference model")?,
+            )
+        }
+        None => None,
+    };
+    warnings.extend(result.warnings.iter().cloned());
+    let report = json!({
+        "images": args.images, "out": args.out,
+        "summary": result.summary, "scale": result.scale, "mapper": result.mapper,
+        "photos": result.photos, "pairs": result.pairs, "comparison": comparison, "warnings": warnings,
+    });
+    let report_path = args.out.join("report.json");
+    write_atomic(&report_path, |w| {
+        serde_json::to_writer_pretty(&mut *w, &report).map_err(std::io::Error::other)
+    })
+    .with_context(|| format!("writing {}", report_path.display()))?;
+    for w in &result.warnings {
+        eprintln!("warning: {w}");
+    }
+    if json_out {
+        outln!("{}", serde_json::to_string_pretty(&report)?);
+        return Ok(());
+    }
+    let s = &result.summary;
+    outln!(
+        "{}: {}/{} photos registered, {} points, mean track length {:.2}, mean reprojection error {:.3} px",
+        args.images.display(),
+        s.registered,
+        s.images,
+        s.points,
+        s.mean_track_length,
+        s.mean_reprojection_error_px
+    );
+    outln!(
+        "seconds: features {:.2}, matching {:.2}, mapping {:.2}",
+        s.seconds[0],
+        s.seconds[1],
+        s.seconds[2]
+    );
+    let sc = &result.scale;
+    if sc.source == "gps" {
+        outln!(
+            "scale from GPS: ×{:.4} (±{:.1} %), {} photos fit, camera–GPS rms {:.2} m",
+            sc.scale,
+            100.0 * sc.scale_rel_std,
+            sc.inliers,
+            sc.rms_m
+        );
+    } else {
+        outln!("scale: none (arbitrary units)");
+    }
+    if let Some(c) = comparison {
+        outln!(
+            "against {}: rotation error mean {:.4}° max {:.4}°, centre error mean {:.4} max {:.4} ({:.3} % of the scene)",
+            args.truth.as_ref().map_or(String::new(), |p| p.display().to_string()),
+            c.rotation_error_mean_deg,
+            c.rotation_error_max_deg,
+            c.centre_error_mean,
+            c.centre_error_max,
+            100.0 * c.centre_error_mean / c.scene_size
+        );
+    }
+    outln!("model written to {}", args.out.display());
+    Ok(())
+}

@@ -1,0 +1,270 @@
+//! Photos and what their EXIF says: size, orientation, focal length, GPS, capture time.
+//!
+//! Focal length in pixels, the paper's `F(px) = W(px) · F(mm) / sensor width(mm)`, in this order of trust:
+//! 1. `FocalLength` with the sensor width of a known phone ([`SENSOR_WIDTHS_MM`]);
+//! 2. `FocalLengthIn35mmFilm`, the diagonal-equivalent focal length: `F(px) = F35 · diag(px) / 43.27 mm`;
+//! 3. the prior `1.2 · max(W, H)` (COLMAP's default), which bundle adjustment then refines.
+
+use std::io::Cursor;
+use std::path::{Path, PathBuf};
+
+use exif::{In, Tag, Value};
+use heapscan_pointcloud::geo::GeoPoint;
+use image::DynamicImage;
+
+use crate::error::{Error, Result};
+
+/// Sensor widths (mm) of the main camera of some phones, by EXIF make and model (the sensor's format, e.g.
+/// 1/2.55" ≈ 5.6 mm wide).
+pub const SENSOR_WIDTHS_MM: &[(&str, &str, f64)] = &[
+    ("Apple", "iPhone 11", 5.6),
+    ("Apple", "iPhone 12", 5.6),
+    ("Apple", "iPhone XR", 5.6),
+    ("Google", "Pixel 3", 5.6),
+    ("Google", "Pixel 4", 5.6),
+    ("samsung", "SM-G960F", 5.6),
+];
+
+/// Diagonal of a 35 mm film frame (mm).
+const FILM_DIAGONAL_MM: f64 = 43.27;
+/// Focal length prior as a multiple of the larger image side, when EXIF says nothing.
+pub const FOCAL_PRIOR_FACTOR: f64 = 1.2;
+
+/// Where a photo's focal length came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FocalSource {
+    /// `FocalLength` and the phone's sensor width from [`SENSOR_WIDTHS_MM`].
+    SensorTable,
+    /// `FocalLengthIn35mmFilm`.
+    Equivalent35mm,
+    /// [`FOCAL_PRIOR_FACTOR`] times the larger side.
+    Prior,
+}
+
+/// What a photo's EXIF says.
+#[derive(Debug, Clone, Default)]
+pub struct PhotoMetadata {
+    /// Camera maker.
+    pub make: Option<String>,
+    /// Camera model.
+    pub model: Option<String>,
+    /// Lens focal length (mm).
+    pub focal_length_mm: Option<f64>,
+    /// 35 mm-equivalent focal length (mm).
+    pub focal_length_35mm: Option<f64>,
+    /// EXIF orientation (1 = upright, 3 = 180°, 6 = 90° clockwise, 8 = 90° counter-clockwise; 2, 4, 5, 7 mirrored).
+    pub orientation: u16,
+    /// GPS position.
+    pub gps: Option<GeoPoint>,
+    /// Capture time as written (`YYYY:MM:DD HH:MM:SS`).
+    pub date_time_original: Option<String>,
+}
+
+/// A decoded photo, upright.
+#[derive(Debug, Clone)]
+pub struct Photo {
+    /// File it came from.
+    pub path: PathBuf,
+    /// File name, the image's name in the model.
+    pub name: String,
+    /// Width after applying the orientation (px).
+    pub width: u32,
+    /// Height after applying the orientation (px).
+    pub height: u32,
+    /// Grey levels, row-major.
+    pub gray: Vec<u8>,
+    /// Packed RGB, row-major.
+    pub rgb: Vec<u8>,
+    /// Its EXIF.
+    pub metadata: PhotoMetadata,
+}
+
+fn ascii(ex: &exif::Exif, tag: Tag) -> Option<String> {
+    match &ex.get_field(tag, In::PRIMARY)?.value {
+        Value::Ascii(v) => {
+            let s = String::from_utf8_lossy(v.first()?).trim_matches(char::from(0)).trim().to_string();
+            (!s.is_empty()).then_some(s)
+        }
+        _ => None,
+    }
+}
+
+fn number(ex: &exif::Exif, tag: Tag) -> Option<f64> {
+    let field = ex.get_field(tag, In::PRIMARY)?;
+    match &field.value {
+        Value::Rational(v) => v.first().map(|r| r.to_f64()),
+        Value::SRational(v) => v.first().map(|r| r.to_f64()),
+        _ => field.value.get_uint(0).map(f64::from),
+    }
+    .filter(|x| x.is_finite())
+}
+
+fn degrees(ex: &exif::Exif, tag: Tag, negative_ref: &str, ref_tag: Tag) -> Option<f64> {
+    let Value::Rational(v) = &ex.get_field(tag, In::PRIMARY)?.value else { return None };
+    if v.len() < 3 || v.iter().any(|r| r.denom == 0) {
+        return None;
+    }
+    let deg = v[0].to_f64() + v[1].to_f64() / 60.0 + v[2].to_f64() / 3600.0;
+    let sign =
+        if ascii(ex, ref_tag).is_some_and(|r| r.eq_ignore_ascii_case(negative_ref)) { -1.0 } else { 1.0 };
+    Some(sign * deg)
+}
+
+impl PhotoMetadata {
+    /// Reads the EXIF of a JPEG, PNG or TIFF held in `bytes`; a file without EXIF gives the empty metadata.
+    ///
+    /// # Errors
+    /// [`Error::Exif`] when an EXIF block is present but cannot be parsed.
+    pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Self> {
+        let ex = match exif::Reader::new().read_from_container(&mut Cursor::new(bytes)) {
+            Ok(ex) => ex,
+            Err(exif::Error::NotFound(_)) | Err(exif::Error::BlankValue(_)) => {
+                return Ok(Self { orientation: 1, ..Default::default() });
+            }
+            Err(e) => return Err(Error::Exif { path: path.to_path_buf(), reason: e.to_string() }),
+        };
+        let lat = degrees(&ex, Tag::GPSLatitude, "S", Tag::GPSLatitudeRef);
+        let lon = degrees(&ex, Tag::GPSLongitude, "W", Tag::GPSLongitudeRef);
+        let alt = number(&ex, Tag::GPSAltitude).map(|a| {
+            let below =
+                ex.get_field(Tag::GPSAltitudeRef, In::PRIMARY).and_then(|f| f.value.get_uint(0)) == Some(1);
+            if below { -a } else { a }
+        });
+        let gps = match (lat, lon) {
+            (Some(lat_deg), Some(lon_deg)) => Some(GeoPoint { lat_deg, lon_deg, alt_m: alt.unwrap_or(0.0) }),
+            _ => None,
+        };
+        let orientation = number(&ex, Tag::Orientation).map_or(1, |o| o as u16);
+        Ok(Self {
+            make: ascii(&ex, Tag::Make),
+            model: ascii(&ex, Tag::Model),
+            focal_length_mm: number(&ex, Tag::FocalLength).filter(|f| *f > 0.0),
+            focal_length_35mm: number(&ex, Tag::FocalLengthIn35mmFilm).filter(|f| *f > 0.0),
+            orientation: if (1..=8).contains(&orientation) { orientation } else { 1 },
+            gps,
+            date_time_original: ascii(&ex, Tag::DateTimeOriginal),
+        })
+    }
+
+    /// The sensor width of this phone, if it is in [`SENSOR_WIDTHS_MM`].
+    pub fn sensor_width_mm(&self) -> Option<f64> {
+        let (make, model) = (self.make.as_deref()?, self.model.as_deref()?);
+        SENSOR_WIDTHS_MM
+            .iter()
+            .find(|(m, n, _)| m.eq_ignore_ascii_case(make) && n.eq_ignore_ascii_case(model))
+            .map(|(_, _, w)| *w)
+    }
+
+    /// Focal length (px) of an upright image of `width` × `height`, and where it came from.
+    pub fn focal_px(&self, width: u32, height: u32) -> (f64, FocalSource) {
+        let (w, h) = (width as f64, height as f64);
+        // The sensor's long side is the image's long side whatever the orientation.
+        let long = w.max(h);
+        if let (Some(f_mm), Some(sensor)) = (self.focal_length_mm, self.sensor_width_mm()) {
+            return (long * f_mm / sensor, FocalSource::SensorTable);
+        }
+        if let Some(f35) = self.focal_length_35mm {
+            return (f35 * (w * w + h * h).sqrt() / FILM_DIAGONAL_MM, FocalSource::Equivalent35mm);
+        }
+        (FOCAL_PRIOR_FACTOR * long, FocalSource::Prior)
+    }
+}
+
+fn orient(img: DynamicImage, orientation: u16) -> DynamicImage {
+    match orientation {
+        2 => img.fliph(),
+        3 => img.rotate180(),
+        4 => img.flipv(),
+        5 => img.rotate90().fliph(),
+        6 => img.rotate90(),
+        7 => img.rotate270().fliph(),
+        8 => img.rotate270(),
+        _ => img,
+    }
+}
+
+impl Photo {
+    /// Reads and decodes a photo, turned upright as its EXIF orientation says.
+    ///
+    /// # Errors
+    /// [`Error::Io`] when the file cannot be read, [`Error::Image`] when it does not decode, [`Error::Exif`]
+    /// when its EXIF is malformed.
+    pub fn read(path: &Path) -> Result<Self> {
+        let bytes = std::fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
+        Self::from_bytes(path, &bytes)
+    }
+
+    /// Decodes a photo held in memory; `path` names it in errors and in the model.
+    ///
+    /// # Errors
+    /// As [`Photo::read`].
+    pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Self> {
+        let metadata = PhotoMetadata::from_bytes(path, bytes)?;
+        let img = image::load_from_memory(bytes)
+            .map_err(|e| Error::Image { path: path.to_path_buf(), reason: e.to_string() })?;
+        let img = orient(img, metadata.orientation);
+        let (width, height) = (img.width(), img.height());
+        if width < 16 || height < 16 {
+            return Err(Error::Image {
+                path: path.to_path_buf(),
+                reason: format!("{width}x{height} is too small"),
+            });
+        }
+        let name = path.file_name().map_or_else(|| "image".into(), |n| n.to_string_lossy().into_owned());
+        Ok(Self {
+            path: path.to_path_buf(),
+            name,
+            width,
+            height,
+            gray: img.to_luma8().into_raw(),
+            rgb: img.to_rgb8().into_raw(),
+            metadata,
+        })
+    }
+
+    /// The colour at a pixel (nearest), black outside the image.
+    pub fn colour_at(&self, x: f64, y: f64) -> [u8; 3] {
+        let (u, v) = (x.round(), y.round());
+        if u < 0.0 || v < 0.0 || u >= self.width as f64 || v >= self.height as f64 {
+            return [0, 0, 0];
+        }
+        let i = 3 * (v as usize * self.width as usize + u as usize);
+        [self.rgb[i], self.rgb[i + 1], self.rgb[i + 2]]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn focal_sources_in_order_of_trust() {
+        let mut m = PhotoMetadata {
+            make: Some("Apple".into()),
+            model: Some("iPhone 12".into()),
+            focal_length_mm: Some(4.2),
+            focal_length_35mm: Some(26.0),
+            orientation: 1,
+            ..Default::default()
+        };
+        let (f, s) = m.focal_px(1600, 1200);
+        assert_eq!(s, FocalSource::SensorTable);
+        assert!((f - 1200.0).abs() < 1e-9);
+        m.model = Some("Unknown phone".into());
+        let (f, s) = m.focal_px(1600, 1200);
+        assert_eq!(s, FocalSource::Equivalent35mm);
+        assert!((f - 26.0 * 2000.0 / 43.27).abs() < 1e-9);
+        m.focal_length_35mm = None;
+        assert_eq!(m.focal_px(1600, 1200), (1920.0, FocalSource::Prior));
+    }
+
+    #[test]
+    fn truncated_and_foreign_files_are_clear_errors() {
+        let p = Path::new("broken.jpg");
+        let err = Photo::from_bytes(p, &[0xFF, 0xD8, 0xFF, 0xE0, 0, 16]).unwrap_err().to_string();
+        assert!(err.contains("broken.jpg"), "{err}");
+        let err = Photo::from_bytes(p, b"ply\nformat ascii 1.0\n").unwrap_err().to_string();
+        assert!(err.contains("broken.jpg"), "{err}");
+    }
+}

@@ -1,0 +1,433 @@
+//! The whole reconstruction from photos: cameras from EXIF, features, matching, verification, tracks,
+//! incremental mapping, colours, metric scale from GPS.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use heapscan_pointcloud::geo::{GeoPoint, geo_to_enu};
+use heapscan_pointcloud::{CloudFormat, PointCloud};
+use nalgebra::Point3;
+use rayon::prelude::*;
+
+use crate::camera::Camera;
+use crate::error::{Error, Result};
+use crate::features::{FeatureOptions, Features, detect};
+use crate::mapper::{MapperOptions, MapperSummary, VerifiedPair, map};
+use crate::matching::{MatchOptions, PairSelection, guided_match, match_features};
+use crate::photo::{FocalSource, Photo};
+use crate::reconstruction::{Image, Reconstruction};
+use crate::scale::{GpsAlignOptions, align_robust};
+use crate::tracks::build_tracks;
+use crate::two_view::{TwoViewConfig, TwoViewOptions, verify};
+
+/// Options of the whole reconstruction.
+#[derive(Debug, Clone)]
+pub struct SfmOptions {
+    /// Feature extraction.
+    pub features: FeatureOptions,
+    /// Descriptor matching.
+    pub matching: MatchOptions,
+    /// Which pairs to match.
+    pub pairs: PairSelection,
+    /// Match verified pairs again along their epipolar lines (band in px; `None`: off).
+    pub guided_epipolar_px: Option<f64>,
+    /// Geometric verification.
+    pub two_view: TwoViewOptions,
+    /// Incremental mapping.
+    pub mapper: MapperOptions,
+    /// GPS alignment.
+    pub gps: GpsAlignOptions,
+}
+
+impl Default for SfmOptions {
+    fn default() -> Self {
+        Self {
+            features: FeatureOptions::default(),
+            matching: MatchOptions::default(),
+            pairs: PairSelection::default(),
+            guided_epipolar_px: Some(3.0),
+            two_view: TwoViewOptions::default(),
+            mapper: MapperOptions::default(),
+            gps: GpsAlignOptions::default(),
+        }
+    }
+}
+
+/// The stages, for progress reports.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stage {
+    /// Feature extraction, per photo.
+    Features,
+    /// Matching and verification, per pair.
+    Matching,
+    /// Registration, per image.
+    Mapping,
+}
+
+/// Per photo: what EXIF gave.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct PhotoReport {
+    /// File name.
+    pub name: String,
+    /// Size (px).
+    pub size: [u32; 2],
+    /// Keypoints found.
+    pub keypoints: usize,
+    /// Initial focal length (px).
+    pub focal_px: f64,
+    /// Its source.
+    pub focal_source: FocalSource,
+    /// GPS from EXIF.
+    pub gps: Option<GeoPoint>,
+    /// Registered in the model.
+    pub registered: bool,
+}
+
+/// Per matched pair.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct PairReport {
+    /// Image names.
+    pub images: [String; 2],
+    /// Putative matches.
+    pub matches: usize,
+    /// Verified inliers.
+    pub inliers: usize,
+    /// Configuration.
+    pub config: TwoViewConfig,
+}
+
+/// Where the metric scale came from.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ScaleReport {
+    /// `gps`, or `none` (arbitrary units).
+    pub source: String,
+    /// Factor applied to the reconstruction.
+    pub scale: f64,
+    /// Relative standard deviation of the scale.
+    pub scale_rel_std: f64,
+    /// Registered photos whose GPS fitted.
+    pub inliers: usize,
+    /// Root-mean-square camera–GPS distance after alignment (m).
+    pub rms_m: f64,
+    /// The ENU origin (GPS of the first photo that has one).
+    pub origin: Option<GeoPoint>,
+}
+
+/// Summary figures.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct SfmSummary {
+    /// Photos given.
+    pub images: usize,
+    /// Photos registered.
+    pub registered: usize,
+    /// 3-D points.
+    pub points: usize,
+    /// Mean observations per point.
+    pub mean_track_length: f64,
+    /// Mean reprojection error (px).
+    pub mean_reprojection_error_px: f64,
+    /// Seconds per stage: features, matching, mapping.
+    pub seconds: [f64; 3],
+}
+
+/// The result of [`reconstruct`].
+#[derive(Debug, Clone)]
+pub struct SfmResult {
+    /// The model (metric ENU when GPS scale was found).
+    pub reconstruction: Reconstruction,
+    /// Per photo.
+    pub photos: Vec<PhotoReport>,
+    /// Per matched pair.
+    pub pairs: Vec<PairReport>,
+    /// What the mapper did.
+    pub mapper: MapperSummary,
+    /// Metric scale.
+    pub scale: ScaleReport,
+    /// Summary.
+    pub summary: SfmSummary,
+    /// Things a user should know (dropped photos, weak pairs).
+    pub warnings: Vec<String>,
+}
+
+/// Reads the photos of a folder (JPEG, PNG, TIFF by extension) in name order, which is capture order for
+/// phone file names; unreadable photos are skipped with a warning.
+///
+/// # Errors
+/// [`Error::Io`] when the folder cannot be listed.
+pub fn read_photo_dir(dir: &Path) -> Result<(Vec<Photo>, Vec<String>)> {
+    let entries = std::fs::read_dir(dir).map_err(|source| Error::Io { path: dir.to_path_buf(), source })?;
+    let mut paths: Vec<PathBuf> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+                matches!(e.to_ascii_lowercase().as_str(), "jpg" | "jpeg" | "png" | "tif" | "tiff")
+            })
+        })
+        .collect();
+    paths.sort();
+    read_photos(&paths)
+}
+
+/// Reads photos in the given order, skipping unreadable ones and exact duplicates with a warning.
+///
+/// # Errors
+/// Never for a single bad photo; the `Result` is for symmetry with [`read_photo_dir`].
+pub fn read_photos(paths: &[PathBuf]) -> Result<(Vec<Photo>, Vec<String>)> {
+    let decoded: Vec<Result<Photo>> = paths.par_iter().map(|p| Photo::read(p)).collect();
+    let mut photos: Vec<Photo> = Vec::new();
+    let mut warnings = Vec::new();
+    for r in decoded {
+        match r {
+            Ok(p) => {
+                if let Some(q) =
+                    photos.iter().find(|q| q.width == p.width && q.height == p.height && q.gray == p.gray)
+                {
+                    warnings.push(format!("{}: same pixels as {}, skipped", p.path.display(), q.name));
+                } else {
+                    if p.metadata.focal_length_mm.is_none() && p.metadata.focal_length_35mm.is_none() {
+                        warnings.push(format!(
+                            "{}: no focal length in EXIF; starting from {}×{} px and refining",
+                            p.path.display(),
+                            crate::photo::FOCAL_PRIOR_FACTOR,
+                            p.width.max(p.height)
+                        ));
+                    }
+                    photos.push(p);
+                }
+            }
+            Err(e) => warnings.push(format!("{e}; skipped")),
+        }
+    }
+    Ok((photos, warnings))
+}
+
+/// Reconstructs cameras and points from photos in capture order; `masks` (one per photo, optional each)
+/// limit where features are detected.
+///
+/// # Errors
+/// [`Error::Reconstruction`] with advice when fewer than two photos register; option and OpenCV errors.
+pub fn reconstruct(
+    photos: &[Photo],
+    masks: Option<&[Option<Vec<bool>>]>,
+    options: &SfmOptions,
+    progress: &(dyn Fn(Stage, usize, usize) + Sync),
+) -> Result<SfmResult> {
+    if photos.len() < 2 {
+        return Err(Error::reconstruction(
+            format!("{} readable photo(s)", photos.len()),
+            "give at least two overlapping photos (the paper uses 8 over half a circle)",
+        ));
+    }
+    if masks.is_some_and(|m| m.len() != photos.len()) {
+        return Err(Error::option("masks", "one entry per photo"));
+    }
+    let mut warnings = Vec::new();
+    let t0 = Instant::now();
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let features: Vec<Features> = photos
+        .par_iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let mask = masks.and_then(|m| m[i].as_deref());
+            let f = detect(&p.gray, p.width, p.height, mask, &options.features);
+            progress(
+                Stage::Features,
+                done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1,
+                photos.len(),
+            );
+            f
+        })
+        .collect::<Result<_>>()?;
+    let t_features = t0.elapsed().as_secs_f64();
+
+    // Cameras: one per phone model, image size and EXIF focal length.
+    let mut cameras: Vec<(String, Camera)> = Vec::new();
+    let mut reports = Vec::new();
+    let mut images = Vec::new();
+    let origin = photos.iter().find_map(|p| p.metadata.gps);
+    for (p, f) in photos.iter().zip(&features) {
+        let (focal, source) = p.metadata.focal_px(p.width, p.height);
+        let key =
+            format!("{:?}/{:?}/{}x{}/{:.3}", p.metadata.make, p.metadata.model, p.width, p.height, focal);
+        let camera = match cameras.iter().position(|(k, _)| *k == key) {
+            Some(c) => c,
+            None => {
+                cameras.push((key, Camera::centred(p.width, p.height, focal)));
+                cameras.len() - 1
+            }
+        };
+        let keypoints: Vec<_> =
+            f.keypoints.iter().map(|k| nalgebra::Point2::new(k.x as f64, k.y as f64)).collect();
+        reports.push(PhotoReport {
+            name: p.name.clone(),
+            size: [p.width, p.height],
+            keypoints: keypoints.len(),
+            focal_px: focal,
+            focal_source: source,
+            gps: p.metadata.gps,
+            registered: false,
+        });
+        if keypoints.len() < 100 {
+            warnings.push(format!(
+                "{}: only {} keypoints (blurred or textureless?)",
+                p.name,
+                keypoints.len()
+            ));
+        }
+        images.push(Image {
+            name: p.name.clone(),
+            camera,
+            point_of: vec![None; keypoints.len()],
+            keypoints,
+            cam_from_world: None,
+            gps_enu: match (origin, p.metadata.gps) {
+                (Some(o), Some(g)) => Some(geo_to_enu(&o, &g)),
+                _ => None,
+            },
+        });
+    }
+    let mut rec = Reconstruction::new(cameras.into_iter().map(|(_, c)| c).collect(), images);
+
+    let t1 = Instant::now();
+    let pair_list = options.pairs.pairs(photos.len());
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let verified: Vec<(usize, usize, usize, crate::two_view::TwoViewGeometry)> = pair_list
+        .par_iter()
+        .map(|&(i, j)| {
+            let m = match_features(&features[i], &features[j], &options.matching)?;
+            let (a, b) = (&rec.images[i], &rec.images[j]);
+            let (ca, cb) = (&rec.cameras[a.camera], &rec.cameras[b.camera]);
+            let mut g = verify(ca, &a.keypoints, cb, &b.keypoints, &m, &options.two_view)?;
+            if let (Some(band), Some(f), true) =
+                (options.guided_epipolar_px, g.fundamental, g.config != TwoViewConfig::Degenerate)
+            {
+                let guided = guided_match(&features[i], &features[j], &f, band, &options.matching)?;
+                let g2 = verify(ca, &a.keypoints, cb, &b.keypoints, &guided, &options.two_view)?;
+                if g2.config != TwoViewConfig::Degenerate && g2.inliers.len() > g.inliers.len() {
+                    g = g2;
+                }
+            }
+            progress(
+                Stage::Matching,
+                done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1,
+                pair_list.len(),
+            );
+            Ok((i, j, m.len(), g))
+        })
+        .collect::<Result<_>>()?;
+    let t_matching = t1.elapsed().as_secs_f64();
+    let pairs: Vec<PairReport> = verified
+        .iter()
+        .map(|(i, j, m, g)| PairReport {
+            images: [photos[*i].name.clone(), photos[*j].name.clone()],
+            matches: *m,
+            inliers: g.inliers.len(),
+            config: g.config,
+        })
+        .collect();
+    let verified: Vec<VerifiedPair> = verified
+        .into_iter()
+        .filter(|(_, _, _, g)| g.config != TwoViewConfig::Degenerate)
+        .map(|(i, j, _, geometry)| VerifiedPair { i, j, geometry })
+        .collect();
+    let counts: Vec<usize> = rec.images.iter().map(|im| im.keypoints.len()).collect();
+    let track_input: Vec<((usize, usize), Vec<crate::matching::Match>)> =
+        verified.iter().map(|p| ((p.i, p.j), p.geometry.inliers.clone())).collect();
+    let tracks = build_tracks(&counts, &track_input);
+
+    let t2 = Instant::now();
+    let mapper = map(&mut rec, &tracks, &verified, &options.mapper, &|done, total| {
+        progress(Stage::Mapping, done, total)
+    })?;
+    let t_mapping = t2.elapsed().as_secs_f64();
+    colourise(&mut rec, photos);
+
+    for i in &mapper.unregistered {
+        let linked: usize =
+            verified.iter().filter(|p| p.i == *i || p.j == *i).map(|p| p.geometry.inliers.len()).sum();
+        warnings.push(format!(
+            "{}: not registered ({} verified matches with its neighbours); add a photo between it and the others",
+            photos[*i].name, linked
+        ));
+    }
+    for (r, im) in reports.iter_mut().zip(&rec.images) {
+        r.registered = im.is_registered();
+    }
+    let scale = align_to_gps(&mut rec, origin, &options.gps, &mut warnings);
+    let mean_error = rec.update_errors();
+    let summary = SfmSummary {
+        images: photos.len(),
+        registered: rec.registered().len(),
+        points: rec.points.len(),
+        mean_track_length: rec.mean_track_length(),
+        mean_reprojection_error_px: mean_error,
+        seconds: [t_features, t_matching, t_mapping],
+    };
+    Ok(SfmResult { reconstruction: rec, photos: reports, pairs, mapper, scale, summary, warnings })
+}
+
+/// Each point's colour: the mean over its observations.
+fn colourise(rec: &mut Reconstruction, photos: &[Photo]) {
+    for p in rec.points.values_mut() {
+        let mut sum = [0u32; 3];
+        for o in &p.track {
+            let kp = rec.images[o.image].keypoints[o.keypoint];
+            let c = photos[o.image].colour_at(kp.x, kp.y);
+            for k in 0..3 {
+                sum[k] += c[k] as u32;
+            }
+        }
+        let n = p.track.len().max(1) as u32;
+        p.rgb = [(sum[0] / n) as u8, (sum[1] / n) as u8, (sum[2] / n) as u8];
+    }
+}
+
+/// Moves the model into metres in the ENU frame at `origin` when enough registered photos carry GPS.
+fn align_to_gps(
+    rec: &mut Reconstruction,
+    origin: Option<GeoPoint>,
+    options: &GpsAlignOptions,
+    warnings: &mut Vec<String>,
+) -> ScaleReport {
+    let none = |origin| ScaleReport {
+        source: "none".into(),
+        scale: 1.0,
+        scale_rel_std: f64::NAN,
+        inliers: 0,
+        rms_m: f64::NAN,
+        origin,
+    };
+    let (src, dst): (Vec<Point3<f64>>, Vec<Point3<f64>>) =
+        rec.images.iter().filter_map(|im| Some((im.centre()?, Point3::from(im.gps_enu?)))).unzip();
+    match align_robust(&src, &dst, options) {
+        Ok(a) => {
+            rec.transform(a.similarity.scale, &a.similarity.isometry);
+            ScaleReport {
+                source: "gps".into(),
+                scale: a.similarity.scale,
+                scale_rel_std: a.scale_rel_std,
+                inliers: a.inliers.iter().filter(|&&b| b).count(),
+                rms_m: a.rms_m,
+                origin,
+            }
+        }
+        Err(e) => {
+            warnings.push(format!("no metric scale: {e}"));
+            none(origin)
+        }
+    }
+}
+
+/// Writes the COLMAP text model into `dir` (created if needed) and the points as `points3D.ply`.
+///
+/// # Errors
+/// [`Error::Io`] or [`Error::PointCloud`] when files cannot be written.
+pub fn write_model(rec: &Reconstruction, dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|source| Error::Io { path: dir.to_path_buf(), source })?;
+    rec.to_colmap().write_text(dir)?;
+    let positions = rec.points.values().map(|p| p.point_in_world.cast::<f32>()).collect();
+    let mut cloud = PointCloud::from_positions(positions);
+    cloud.colors = Some(rec.points.values().map(|p| p.rgb).collect());
+    cloud.write(&dir.join("points3D.ply"), CloudFormat::PlyBinary)?;
+    Ok(())
+}

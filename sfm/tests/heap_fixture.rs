@@ -1,0 +1,40 @@
+//! Whole reconstructions of `heap` fixture photo sets against their exact cameras.
+
+use heapscan_fixtures::heap::{HeapOptions, write_heap};
+use heapscan_pointcloud::colmap::ColmapModel;
+use heapscan_sfm::evaluate::compare;
+use heapscan_sfm::{SfmOptions, read_photo_dir, reconstruct};
+
+/// Relative rotation error over all view pairs, mean (degrees); the goal is 0.1°.
+const ROTATION_MEAN_DEG: f64 = 0.1;
+/// Camera-centre error after similarity alignment, as a share of the scene size (goal 0.5 %).
+const CENTRE_SHARE: f64 = 0.005;
+/// Mean reprojection error (px).
+const REPROJECTION_PX: f64 = 0.5;
+
+fn run(seed: u64, options: HeapOptions) {
+    let dir = tempfile::tempdir().unwrap();
+    write_heap(dir.path(), seed, &options, &|_| {}).unwrap();
+    let (photos, warnings) = read_photo_dir(&dir.path().join("images")).unwrap();
+    assert!(warnings.is_empty(), "{warnings:?}");
+    let result = reconstruct(&photos, None, &SfmOptions::default(), &|_, _, _| {}).unwrap();
+    let truth = ColmapModel::read_text(&dir.path().join("truth")).unwrap();
+    let c = compare(&result.reconstruction, &truth).unwrap();
+    eprintln!("seed {seed}: {:?}\n{c:?}\nwarnings {:?}", result.summary, result.warnings);
+    eprintln!(
+        "cameras {:?}\npairs {:?}\nkeypoints {:?}\nmapper {:?}",
+        result.reconstruction.cameras,
+        result.pairs,
+        result.photos.iter().map(|p| p.keypoints).collect::<Vec<_>>(),
+        result.mapper
+    );
+    assert_eq!(result.summary.registered, options.views as usize, "{:?}", result.mapper);
+    assert!(c.rotation_error_mean_deg <= ROTATION_MEAN_DEG, "{c:?}");
+    assert!(c.centre_error_mean <= CENTRE_SHARE * c.scene_size, "{c:?}");
+    assert!(result.summary.mean_reprojection_error_px <= REPROJECTION_PX, "{:?}", result.summary);
+}
+
+#[test]
+fn eight_photos_over_half_a_circle_register_with_exact_cameras() {
+    run(1, HeapOptions { width: 960, height: 720, views: 8, arc_deg: 180.0, ..HeapOptions::default() });
+}
