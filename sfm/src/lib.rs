@@ -28,6 +28,7 @@ pub mod pipeline;
 pub mod reconstruction;
 pub mod registration;
 pub mod scale;
+pub mod synthetic;
 pub mod tracks;
 pub mod triangulation;
 pub mod two_view;

@@ -65,6 +65,18 @@ struct Best {
 impl Best {
     const NONE: Best = Best { d1: f32::INFINITY, d2: f32::INFINITY, index: u32::MAX };
 
+    /// Combines the two nearest of two disjoint candidate sets.
+    fn merge(&mut self, other: &Best) {
+        if other.d1 < self.d1 {
+            self.d2 = self.d1.min(other.d2);
+            self.d1 = other.d1;
+            self.index = other.index;
+        } else {
+            self.d2 = self.d2.min(other.d1);
+        }
+    }
+
+    #[inline]
     fn push(&mut self, d: f32, index: u32) {
         if d < self.d1 {
             self.d2 = self.d1;
@@ -90,22 +102,39 @@ pub fn match_features(a: &Features, b: &Features, options: &MatchOptions) -> Res
         return Ok(Vec::new());
     }
     let db = MatRef::from_row_major_slice(&b.descriptors, nb, DESCRIPTOR_LEN);
-    let mut best_a = vec![Best::NONE; na];
-    let mut best_b = vec![Best::NONE; nb];
-    for start in (0..na).step_by(BLOCK) {
-        let rows = BLOCK.min(na - start);
-        let da = MatRef::from_row_major_slice(
-            &a.descriptors[start * DESCRIPTOR_LEN..(start + rows) * DESCRIPTOR_LEN],
-            rows,
-            DESCRIPTOR_LEN,
-        );
-        let dots = da * db.transpose();
-        for i in 0..rows {
-            for j in 0..nb {
-                let d = (2.0 - 2.0 * dots[(i, j)]).max(0.0);
-                best_a[start + i].push(d, j as u32);
-                best_b[j].push(d, (start + i) as u32);
+    // Blocks of `a` in parallel; each block's product is nb × rows, column-major, so that the distances of one
+    // keypoint of `a` to all of `b` are contiguous.
+    let blocks: Vec<(Vec<Best>, Vec<Best>)> = (0..na)
+        .step_by(BLOCK)
+        .collect::<Vec<_>>()
+        .into_par_iter()
+        .map(|start| {
+            let rows = BLOCK.min(na - start);
+            let da = MatRef::from_row_major_slice(
+                &a.descriptors[start * DESCRIPTOR_LEN..(start + rows) * DESCRIPTOR_LEN],
+                rows,
+                DESCRIPTOR_LEN,
+            );
+            let dots = db * da.transpose();
+            let mut best_a = vec![Best::NONE; rows];
+            let mut best_b = vec![Best::NONE; nb];
+            for (i, best) in best_a.iter_mut().enumerate() {
+                let col = dots.col(i);
+                for (j, bb) in best_b.iter_mut().enumerate() {
+                    let d = (2.0 - 2.0 * col[j]).max(0.0);
+                    best.push(d, j as u32);
+                    bb.push(d, (start + i) as u32);
+                }
             }
+            (best_a, best_b)
+        })
+        .collect();
+    let mut best_a = Vec::with_capacity(na);
+    let mut best_b = vec![Best::NONE; nb];
+    for (ba, bb) in blocks {
+        best_a.extend(ba);
+        for (acc, x) in best_b.iter_mut().zip(bb) {
+            acc.merge(&x);
         }
     }
     Ok(select(&best_a, &best_b, options))
@@ -201,7 +230,7 @@ pub enum PairSelection {
 
 impl Default for PairSelection {
     fn default() -> Self {
-        Self::Sequential { window: 3, loop_closure: 2 }
+        Self::Sequential { window: 3, loop_closure: 3 }
     }
 }
 

@@ -31,6 +31,12 @@ pub struct SfmOptions {
     pub pairs: PairSelection,
     /// Match verified pairs again along their epipolar lines (band in px; `None`: off).
     pub guided_epipolar_px: Option<f64>,
+    /// Fewest verified inliers for a pair to be matched again by guidance (a wrong epipolar geometry from a
+    /// few chance inliers would otherwise gather chance matches along its lines).
+    pub guided_min_inliers: usize,
+    /// Leave out the sequential matcher's loop-closure pairs when GPS shows an open walk (first and last
+    /// photos farther apart than twice the median step between consecutive photos).
+    pub auto_loop_closure: bool,
     /// Geometric verification.
     pub two_view: TwoViewOptions,
     /// Incremental mapping.
@@ -46,6 +52,8 @@ impl Default for SfmOptions {
             matching: MatchOptions::default(),
             pairs: PairSelection::default(),
             guided_epipolar_px: Some(3.0),
+            guided_min_inliers: 40,
+            auto_loop_closure: true,
             two_view: TwoViewOptions::default(),
             mapper: MapperOptions::default(),
             gps: GpsAlignOptions::default(),
@@ -126,6 +134,10 @@ pub struct SfmSummary {
     pub mean_track_length: f64,
     /// Mean reprojection error (px).
     pub mean_reprojection_error_px: f64,
+    /// Image pairs matched.
+    pub pairs_matched: usize,
+    /// The sequential matcher's loop-closure pairs were left out because GPS shows an open walk.
+    pub loop_closure_skipped: bool,
     /// Seconds per stage: features, matching, mapping.
     pub seconds: [f64; 3],
 }
@@ -289,7 +301,16 @@ pub fn reconstruct(
     let mut rec = Reconstruction::new(cameras.into_iter().map(|(_, c)| c).collect(), images);
 
     let t1 = Instant::now();
-    let pair_list = options.pairs.pairs(photos.len());
+    let mut loop_closure_skipped = false;
+    let pair_list = match options.pairs {
+        PairSelection::Sequential { window, loop_closure }
+            if options.auto_loop_closure && open_walk(&rec) =>
+        {
+            loop_closure_skipped = loop_closure > 0;
+            PairSelection::Sequential { window, loop_closure: 0 }.pairs(photos.len())
+        }
+        selection => selection.pairs(photos.len()),
+    };
     let done = std::sync::atomic::AtomicUsize::new(0);
     let verified: Vec<(usize, usize, usize, crate::two_view::TwoViewGeometry)> = pair_list
         .par_iter()
@@ -298,9 +319,9 @@ pub fn reconstruct(
             let (a, b) = (&rec.images[i], &rec.images[j]);
             let (ca, cb) = (&rec.cameras[a.camera], &rec.cameras[b.camera]);
             let mut g = verify(ca, &a.keypoints, cb, &b.keypoints, &m, &options.two_view)?;
-            if let (Some(band), Some(f), true) =
-                (options.guided_epipolar_px, g.fundamental, g.config != TwoViewConfig::Degenerate)
-            {
+            let credible =
+                g.config != TwoViewConfig::Degenerate && g.inliers.len() >= options.guided_min_inliers;
+            if let (Some(band), Some(f), true) = (options.guided_epipolar_px, g.fundamental, credible) {
                 let guided = guided_match(&features[i], &features[j], &f, band, &options.matching)?;
                 let g2 = verify(ca, &a.keypoints, cb, &b.keypoints, &guided, &options.two_view)?;
                 if g2.config != TwoViewConfig::Degenerate && g2.inliers.len() > g.inliers.len() {
@@ -361,9 +382,25 @@ pub fn reconstruct(
         points: rec.points.len(),
         mean_track_length: rec.mean_track_length(),
         mean_reprojection_error_px: mean_error,
+        pairs_matched: pairs.len(),
+        loop_closure_skipped,
         seconds: [t_features, t_matching, t_mapping],
     };
     Ok(SfmResult { reconstruction: rec, photos: reports, pairs, mapper, scale, summary, warnings })
+}
+
+/// Whether GPS shows a walk that does not come back to its start.
+fn open_walk(rec: &Reconstruction) -> bool {
+    let gps: Vec<_> = rec.images.iter().map(|im| im.gps_enu).collect();
+    if gps.len() < 4 || gps.iter().any(Option::is_none) {
+        return false;
+    }
+    let gps: Vec<_> = gps.into_iter().flatten().collect();
+    let mut steps: Vec<f64> = gps.windows(2).map(|w| (w[1] - w[0]).norm()).collect();
+    steps.sort_by(f64::total_cmp);
+    let median = steps[steps.len() / 2];
+    let ends = (gps[gps.len() - 1] - gps[0]).norm();
+    ends > 2.0 * median
 }
 
 /// Each point's colour: the mean over its observations.

@@ -95,6 +95,11 @@ impl Reduced {
     }
 }
 
+/// The `(local, global)` indices of the parameters that move.
+fn compact(slots: &Slots) -> Vec<(usize, usize)> {
+    slots.iter().enumerate().filter_map(|(k, s)| s.map(|g| (k, g))).collect()
+}
+
 /// Marquardt's scaling of the damping, clamped as Ceres does.
 fn damping(d: f64) -> f64 {
     d.clamp(1e-6, 1e32)
@@ -266,36 +271,44 @@ impl Problem {
                 || Reduced::zeros(n),
                 |mut acc, (block, lin)| {
                     for l in lin {
+                        let present = compact(&l.slots);
                         let jtj = l.jc.transpose() * l.jc;
                         let jtr = l.jc.transpose() * l.residual;
-                        for (a, sa) in l.slots.iter().enumerate() {
-                            let Some(ia) = *sa else { continue };
+                        for &(a, ia) in &present {
                             acc.gc[ia] += jtr[a];
                             acc.rhs[ia] -= jtr[a];
                             acc.diag[ia] += jtj[(a, a)];
-                            for (b, sb) in l.slots.iter().enumerate() {
-                                if let Some(ib) = *sb {
-                                    acc.s[ia * n + ib] += jtj[(a, b)];
-                                }
+                            let row = &mut acc.s[ia * n..(ia + 1) * n];
+                            for &(b, ib) in &present {
+                                row[ib] += jtj[(a, b)];
                             }
                         }
                     }
                     if self.points_vary {
-                        let vg = block.v_inv * block.gp;
-                        for (sa, wa) in &block.w {
-                            let wv = wa * block.v_inv;
-                            let wvg = wa * vg;
-                            for (a, slot_a) in sa.iter().enumerate() {
-                                let Some(ia) = *slot_a else { continue };
-                                acc.rhs[ia] += wvg[a];
+                        // Compact rows of W and of W V⁻¹ over the moving parameters of each observation.
+                        let rows: Vec<Vec<(usize, Vector3<f64>, Vector3<f64>)>> = block
+                            .w
+                            .iter()
+                            .map(|(sl, w)| {
+                                let wv = w * block.v_inv;
+                                compact(sl)
+                                    .into_iter()
+                                    .map(|(a, ia)| (ia, w.row(a).transpose(), wv.row(a).transpose()))
+                                    .collect()
+                            })
+                            .collect();
+                        for (ka, ra) in rows.iter().enumerate() {
+                            for (ia, _, wva) in ra {
+                                acc.rhs[*ia] += wva.dot(&block.gp);
                             }
-                            for (sb, wb) in &block.w {
-                                let m = wv * wb.transpose();
-                                for (a, slot_a) in sa.iter().enumerate() {
-                                    let Some(ia) = *slot_a else { continue };
-                                    for (b, slot_b) in sb.iter().enumerate() {
-                                        if let Some(ib) = *slot_b {
-                                            acc.s[ia * n + ib] -= m[(a, b)];
+                            // Each unordered pair once: the block and its transpose.
+                            for (kb, rb) in rows.iter().enumerate().skip(ka) {
+                                for (ia, _, wva) in ra {
+                                    for (ib, wb, _) in rb {
+                                        let v = wva.dot(wb);
+                                        acc.s[ia * n + ib] -= v;
+                                        if kb != ka {
+                                            acc.s[ib * n + ia] -= v;
                                         }
                                     }
                                 }
@@ -477,4 +490,72 @@ fn solve_pcg(s: &[f64], rhs: &[f64], n: usize) -> Vec<f64> {
         }
     }
     x
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bundle_adjustment::BundleConfig;
+    use crate::synthetic::{SyntheticOptions, synthetic_problem};
+
+    #[test]
+    fn pose_jacobian_matches_finite_differences_of_the_update() {
+        let (rec, _) = synthetic_problem(&SyntheticOptions { cameras: 4, points: 50, ..Default::default() });
+        let mut config = BundleConfig::global(&rec);
+        config.constant_poses.clear();
+        config.constant_translation.clear();
+        config.refine_focal = true;
+        config.refine_distortion = true;
+        let problem = Problem::new(&rec, &config).unwrap();
+        let (id, obs) = &problem.points[7];
+        let x = rec.points[id].point_in_world;
+        let o = obs[1];
+        let lin = problem.linearise(&rec, o, &x, &Loss::Trivial).unwrap();
+        let h = 1e-7;
+        for k in 0..6 {
+            let mut moved = [rec.clone(), rec.clone()];
+            for (m, sign) in moved.iter_mut().zip([1.0, -1.0]) {
+                let pose = m.images[o.image].cam_from_world.as_mut().unwrap();
+                let mut d = Vector3::zeros();
+                d[k % 3] = sign * h;
+                if k < 3 {
+                    pose.rotation = UnitQuaternion::from_scaled_axis(d) * pose.rotation;
+                } else {
+                    pose.translation.vector += d;
+                }
+            }
+            let r = |m: &Reconstruction| residual(m, o, &x).unwrap();
+            let num = (r(&moved[0]) - r(&moved[1])) / (2.0 * h);
+            let ana = lin.jc.column(k);
+            assert!((num - ana).norm() < 1e-4 * (1.0 + ana.norm()), "pose column {k}: {num} vs {ana}");
+        }
+        // Point columns.
+        for k in 0..3 {
+            let (mut a, mut b) = (x, x);
+            a[k] += h;
+            b[k] -= h;
+            let num = (residual(&rec, o, &a).unwrap() - residual(&rec, o, &b).unwrap()) / (2.0 * h);
+            assert!((num - lin.jp.column(k)).norm() < 1e-4 * (1.0 + num.norm()), "point column {k}");
+        }
+    }
+
+    #[test]
+    fn noisy_problem_converges_to_the_truth_within_the_noise() {
+        // 0.5 px noise on 20 cameras and 2,000 points: poses come back to well under 0.05°.
+        const ROTATION_DEG: f64 = 0.05;
+        let options = SyntheticOptions { cameras: 20, points: 2000, pixel_noise: 0.5, ..Default::default() };
+        let (mut rec, truth) = synthetic_problem(&options);
+        let mut config = BundleConfig::global(&rec);
+        // Hold the first pose and the second's translation as in the truth: the gauge matches.
+        config.constant_translation = vec![(1, 0), (1, 1), (1, 2)];
+        rec.images[1].cam_from_world = truth.images[1].cam_from_world;
+        let summary =
+            super::super::bundle_adjust(&mut rec, &config, &super::super::BundleOptions::default()).unwrap();
+        assert!(summary.final_rms_px < 0.75 && summary.final_rms_px > 0.3, "{summary:?}");
+        for (a, b) in rec.images.iter().zip(&truth.images) {
+            let e =
+                a.cam_from_world.unwrap().rotation.angle_to(&b.cam_from_world.unwrap().rotation).to_degrees();
+            assert!(e < ROTATION_DEG, "{}: {e}°", a.name);
+        }
+    }
 }
