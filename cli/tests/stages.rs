@@ -182,3 +182,77 @@ fn geodesic_trains_segments_evaluates_and_names_bad_files() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("scene_0001") && err.contains("160x120"), "{err}");
 }
+
+/// `heapscan sfm` on 640×480 renders: loose bounds (the fixture-scale figures are in BENCHMARKS.md).
+const SMALL_SFM_ROTATION_DEG: f64 = 3.0;
+/// Camera-centre error after alignment as a share of the scene, at 640×480.
+const SMALL_SFM_CENTRE_SHARE: f64 = 0.01;
+
+#[test]
+fn sfm_registers_a_heap_walk_and_explains_what_it_cannot_use() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let s = |p: &Path| p.to_str().expect("utf-8").to_string();
+    let heap = tmp.path().join("heap");
+    let args = ["fixtures", "heap", "--out", &s(&heap), "--seed", "5", "--width", "640", "--height", "480"];
+    assert!(heapscan(&args).status.success());
+    let images = heap.join("images");
+    // A corrupted photo among the good ones is reported by name and skipped.
+    std::fs::write(images.join("IMG_0099.jpg"), [0xFFu8, 0xD8, 0xFF, 0xE1, 0x00]).expect("write");
+    let model = tmp.path().join("model");
+    let o = heapscan(&[
+        "--json",
+        "sfm",
+        "--images",
+        &s(&images),
+        "--out",
+        &s(&model),
+        "--truth",
+        &s(&heap.join("truth")),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("IMG_0099.jpg"));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    assert_eq!(v["summary"]["registered"], 8, "{v}");
+    assert_eq!(v["scale"]["source"], "gps");
+    let c = &v["comparison"];
+    assert!(c["rotation_error_mean_deg"].as_f64().expect("rotation") < SMALL_SFM_ROTATION_DEG, "{c}");
+    let share = c["centre_error_mean"].as_f64().expect("centre") / c["scene_size"].as_f64().expect("size");
+    assert!(share < SMALL_SFM_CENTRE_SHARE, "{c}");
+    // The COLMAP model reads back with the points it reported.
+    let o = heapscan(&["--json", "info", &s(&model)]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let info: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    assert_eq!(info[0]["images"], 8);
+    assert_eq!(info[0]["points"], v["summary"]["points"]);
+    for f in ["cameras.txt", "images.txt", "points3D.txt", "points3D.ply", "report.json"] {
+        assert!(model.join(f).exists(), "{f} missing");
+    }
+
+    // Two photos of unrelated noise: a clear failure with advice, non-zero exit, no model written.
+    let noise = tmp.path().join("noise");
+    std::fs::create_dir_all(&noise).expect("mkdir");
+    for (k, name) in ["a.png", "b.png"].iter().enumerate() {
+        let img = image::RgbImage::from_fn(320, 240, |x, y| {
+            let h = (x.wrapping_mul(2_654_435_761) ^ y.wrapping_mul(40_503) ^ (k as u32 * 97))
+                .wrapping_mul(2_246_822_519);
+            image::Rgb([(h >> 24) as u8, (h >> 16) as u8, (h >> 8) as u8])
+        });
+        img.save(noise.join(name)).expect("png");
+    }
+    let out = tmp.path().join("noise_model");
+    let o = heapscan(&["sfm", "--images", &s(&noise), "--out", &s(&out)]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("no focal length") && err.contains("overlap"), "{err}");
+    assert!(!out.join("images.txt").exists());
+
+    // A folder that does not exist, and a folder with one photo.
+    let o = heapscan(&["sfm", "--images", &s(&tmp.path().join("missing")), "--out", &s(&out)]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("missing"));
+    let one = tmp.path().join("one");
+    std::fs::create_dir_all(&one).expect("mkdir");
+    std::fs::copy(images.join("IMG_0001.jpg"), one.join("IMG_0001.jpg")).expect("copy");
+    let o = heapscan(&["sfm", "--images", &s(&one), "--out", &s(&out)]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("at least two"), "{err}");
+}

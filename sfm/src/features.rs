@@ -21,6 +21,10 @@ pub struct FeatureOptions {
     pub edge_threshold: f64,
     /// Scale levels per octave (3 as in Lowe's paper).
     pub octave_layers: u32,
+    /// Affine simulation (ASIFT, OpenCV's `AffineFeature`): SIFT also runs on the image tilted by √2^k,
+    /// k = 1..=this, at several rotations each, so that ground seen obliquely from views 25–45° apart still
+    /// matches. 0 runs plain SIFT. `max_features` is shared among the simulated views.
+    pub affine_max_tilt: u32,
 }
 
 impl Default for FeatureOptions {
@@ -31,6 +35,7 @@ impl Default for FeatureOptions {
             contrast_threshold: 0.02,
             edge_threshold: 10.0,
             octave_layers: 3,
+            affine_max_tilt: 2,
         }
     }
 }
@@ -49,6 +54,9 @@ impl FeatureOptions {
         }
         if !(self.edge_threshold > 1.0) || !(1..=8).contains(&self.octave_layers) {
             return Err(Error::option("edge_threshold/octave_layers", "edge > 1, layers in 1..=8"));
+        }
+        if self.affine_max_tilt > 5 {
+            return Err(Error::option("affine_max_tilt", "must be in 0..=5"));
         }
         Ok(())
     }
@@ -127,8 +135,10 @@ pub fn detect(
         }
         None => None,
     };
-    let mut sift = opencv::features2d::SIFT::create(
-        options.max_features as i32,
+    let views = simulated_views(options.affine_max_tilt);
+    let per_view = (options.max_features / views).max(8);
+    let sift = opencv::features2d::SIFT::create(
+        per_view as i32,
         options.octave_layers as i32,
         options.contrast_threshold,
         options.edge_threshold,
@@ -142,8 +152,24 @@ pub fn detect(
         Some(m) => m,
         None => &no_mask,
     };
-    sift.detect_and_compute(&image, mask_ref, &mut keypoints, &mut descriptors, false)
-        .map_err(Error::opencv("SIFT detect_and_compute"))?;
+    if options.affine_max_tilt == 0 {
+        let mut sift = sift;
+        sift.detect_and_compute(&image, mask_ref, &mut keypoints, &mut descriptors, false)
+            .map_err(Error::opencv("SIFT detect_and_compute"))?;
+    } else {
+        let backend: cv::Ptr<opencv::features2d::Feature2D> = sift.into();
+        let mut affine = opencv::features2d::AffineFeature::create(
+            &backend,
+            options.affine_max_tilt as i32,
+            0,
+            std::f32::consts::SQRT_2,
+            AFFINE_ROTATE_STEP_DEG,
+        )
+        .map_err(Error::opencv("AffineFeature::create"))?;
+        affine
+            .detect_and_compute(&image, mask_ref, &mut keypoints, &mut descriptors, false)
+            .map_err(Error::opencv("AffineFeature detect_and_compute"))?;
+    }
     if keypoints.is_empty() {
         return Ok(Features::default());
     }
@@ -163,6 +189,20 @@ pub fn detect(
         normalise(d, options.root_sift);
     }
     Ok(out)
+}
+
+/// Rotation step of the affine simulation at tilt t, times t (degrees; ASIFT's 72°).
+const AFFINE_ROTATE_STEP_DEG: f32 = 72.0;
+
+/// Number of images the affine simulation looks at: the original, then ⌈180 t / 72⌉ rotations at each tilt
+/// t = √2^k.
+pub fn simulated_views(max_tilt: u32) -> usize {
+    1 + (1..=max_tilt)
+        .map(|k| {
+            let t = std::f64::consts::SQRT_2.powi(k as i32);
+            (180.0 * t / AFFINE_ROTATE_STEP_DEG as f64).ceil() as usize
+        })
+        .sum::<usize>()
 }
 
 /// Normalises a descriptor to unit length, through RootSIFT when asked.

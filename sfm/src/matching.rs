@@ -230,7 +230,7 @@ pub enum PairSelection {
 
 impl Default for PairSelection {
     fn default() -> Self {
-        Self::Sequential { window: 3, loop_closure: 3 }
+        Self::Sequential { window: 3, loop_closure: 2 }
     }
 }
 

@@ -20,6 +20,9 @@ pub struct TwoViewOptions {
     pub confidence: f64,
     /// Fewest inliers of a verified pair (COLMAP: 15).
     pub min_inliers: usize,
+    /// Smallest share of the putative matches that must be inliers (COLMAP: 0.25); a few chance inliers
+    /// among many matches are not a pair.
+    pub min_inlier_ratio: f64,
     /// Share of the essential matrix's inliers that a homography must explain to call the pair planar or a pure
     /// rotation (COLMAP: 0.8).
     pub planar_ratio: f64,
@@ -33,6 +36,7 @@ impl Default for TwoViewOptions {
             max_error_px: 2.0,
             confidence: 0.9999,
             min_inliers: 15,
+            min_inlier_ratio: 0.25,
             planar_ratio: 0.8,
             calibrated_ratio: 0.95,
         }
@@ -173,7 +177,7 @@ pub fn verify(
     let h_count = mask_of(&h_mask, n)?.iter().filter(|&&b| b).count();
 
     let best = e_count.max(f_count);
-    if best < options.min_inliers {
+    if best < options.min_inliers || (best as f64) < options.min_inlier_ratio * n as f64 {
         return Ok(degenerate(e_count, f_count, h_count));
     }
     let (config, mask) = if (e_count as f64) < options.calibrated_ratio * f_count as f64 {

@@ -68,6 +68,10 @@ pub struct SfmArgs {
     /// SIFT contrast threshold.
     #[arg(long, default_value_t = 0.02)]
     contrast_threshold: f64,
+    /// Affine simulation (ASIFT): SIFT on the photo tilted by √2^k, k up to this, at several rotations; 0 for
+    /// plain SIFT (about 6× faster, but views more than ~25° apart stop matching).
+    #[arg(long, default_value_t = 2)]
+    affine_tilt: u32,
     /// Plain SIFT descriptors instead of RootSIFT.
     #[arg(long)]
     no_root_sift: bool,
@@ -120,6 +124,7 @@ pub fn run(args: &SfmArgs, json_out: bool) -> Result<()> {
     for w in &warnings {
         eprintln!("warning: {w}");
     }
+    let n_read_warnings = warnings.len();
     let masks = match &args.masks {
         Some(dir) => {
             let names: Vec<_> = photos.iter().map(|p| (p.name.clone(), p.width, p.height)).collect();
@@ -137,6 +142,7 @@ pub fn run(args: &SfmArgs, json_out: bool) -> Result<()> {
     options.features.max_features = args.max_features;
     options.features.contrast_threshold = args.contrast_threshold;
     options.features.root_sift = !args.no_root_sift;
+    options.features.affine_max_tilt = args.affine_tilt;
     options.matching.ratio = args.ratio;
     let s = args.loss_scale;
     options.mapper.bundle.loss = match args.loss {
@@ -177,17 +183,19 @@ pub fn run(args: &SfmArgs, json_out: bool) -> Result<()> {
     }
     let result = result.with_context(|| format!("reconstructing from {}", args.images.display()))?;
     write_model(&result.reconstruction, &args.out)?;
+    warnings.extend(result.warnings.iter().cloned());
     let comparison = match &args.truth {
         Some(dir) => {
             let truth = ColmapModel::read_text(dir)?;
-            Some(
-                compare(&result.reconstruction, &truth)
-                    .context("fewer than 3 photos match the reference model")?,
-            )
+            let c = compare(&result.reconstruction, &truth);
+            if c.is_none() {
+                warnings
+                    .push(format!("fewer than 3 registered photos are in {}: no comparison", dir.display()));
+            }
+            c
         }
         None => None,
     };
-    warnings.extend(result.warnings.iter().cloned());
     let report = json!({
         "images": args.images, "out": args.out,
         "summary": result.summary, "scale": result.scale, "mapper": result.mapper,
@@ -198,14 +206,28 @@ pub fn run(args: &SfmArgs, json_out: bool) -> Result<()> {
         serde_json::to_writer_pretty(&mut *w, &report).map_err(std::io::Error::other)
     })
     .with_context(|| format!("writing {}", report_path.display()))?;
-    for w in &result.warnings {
+    for w in &warnings[n_read_warnings..] {
         eprintln!("warning: {w}");
+    }
+    let s = &result.summary;
+    // A capture where most photos did not register is a failure, whatever the two-view model looks like.
+    if s.registered < 3.min(s.images) || 2 * s.registered < s.images {
+        let missing: Vec<&str> =
+            result.photos.iter().filter(|p| !p.registered).map(|p| p.name.as_str()).collect();
+        bail!(
+            "only {} of {} photos registered (unregistered: {}); the capture is too weak: take photos closer \
+             together (at most about 25° apart around the heap), each overlapping the previous one by more \
+             than half; the partial model and report.json are in {}",
+            s.registered,
+            s.images,
+            missing.join(", "),
+            args.out.display()
+        );
     }
     if json_out {
         outln!("{}", serde_json::to_string_pretty(&report)?);
         return Ok(());
     }
-    let s = &result.summary;
     outln!(
         "{}: {}/{} photos registered, {} points, mean track length {:.2}, mean reprojection error {:.3} px",
         args.images.display(),
