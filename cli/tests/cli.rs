@@ -126,9 +126,16 @@ fn demo_runs_every_pipeline() {
             "measure (meshes -> volume, watertight)",
             "cloud ops (normals, Poisson disk 1:6)",
             "geodesic (train on 3 depth images, segment held-out ones)",
-            "mesh (screened Poisson and ball pivoting of the noisy clouds)"
+            "mesh (screened Poisson and ball pivoting of the noisy clouds)",
+            "sfm (8 heap photos -> cameras and points, COLMAP model)"
         ]
     );
+    // Structure from motion on the 800x600 heap photos: all registered, near the true cameras.
+    let sfm = &v["steps"][10]["summary"];
+    assert_eq!(sfm["registered"], 8, "{sfm}");
+    assert!(sfm["rotation_error_mean_deg"].as_f64().is_some_and(|e| e < 2.0), "{sfm}");
+    assert!(sfm["centre_error_percent"].as_f64().is_some_and(|e| e < 1.0), "{sfm}");
+    assert!(out.join("heap/sfm/images.txt").exists());
     // Few-shot segmentation: the geodesic method above both baselines, its overlay written.
     let geo = &v["steps"][8]["summary"]["methods"];
     let iou = |i: usize| geo[i]["mean_iou"].as_f64().expect("mean IoU");

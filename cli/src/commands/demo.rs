@@ -19,7 +19,7 @@ pub struct DemoArgs {
     /// Random seed of the scenes.
     #[arg(long, default_value_t = 7)]
     seed: u64,
-    /// Smaller images (320x240 depth, 800x600 photos, 4 views) for a run of a few seconds.
+    /// Smaller images (320x240 depth, 800x600 photos) for a shorter run.
     #[arg(long)]
     quick: bool,
 }
@@ -189,6 +189,28 @@ fn geodesic_step(root: &std::path::Path, seed: u64, quick: bool) -> Result<serde
     }))
 }
 
+/// Structure from motion on the heap photos: cameras and points against the fixture's true cameras.
+fn sfm_step(dir: &std::path::Path) -> Result<serde_json::Value> {
+    let (photos, warnings) = heapscan_sfm::read_photo_dir(&dir.join("images"))?;
+    let result =
+        heapscan_sfm::reconstruct(&photos, None, &heapscan_sfm::SfmOptions::default(), &|_, _, _| {})?;
+    heapscan_sfm::write_model(&result.reconstruction, &dir.join("sfm"))?;
+    let truth = heapscan_pointcloud::colmap::ColmapModel::read_text(&dir.join("truth"))?;
+    let c = heapscan_sfm::evaluate::compare(&result.reconstruction, &truth);
+    let s = &result.summary;
+    let all_warnings: Vec<String> = warnings.into_iter().chain(result.warnings.iter().cloned()).collect();
+    Ok(json!({
+        "kind": "sfm", "images": s.images, "registered": s.registered, "points": s.points,
+        "mean_reprojection_error_px": s.mean_reprojection_error_px,
+        "rotation_error_mean_deg": c.as_ref().map(|c| c.rotation_error_mean_deg),
+        "centre_error_percent": c.as_ref().map(|c| 100.0 * c.centre_error_mean / c.scene_size),
+        "scale_source": result.scale.source,
+        // After GPS alignment the model is in metres: the alignment to the truth should have scale 1.
+        "gps_scale_error_percent": c.as_ref().map(|c| 100.0 * (c.scale - 1.0)),
+        "model": dir.join("sfm"), "warnings": all_warnings,
+    }))
+}
+
 /// Runs `heapscan demo`.
 pub fn run(args: &DemoArgs, json_out: bool) -> Result<()> {
     let tmp;
@@ -223,7 +245,7 @@ pub fn run(args: &DemoArgs, json_out: bool) -> Result<()> {
         common: common("heap"),
         width: if args.quick { 800 } else { 1600 },
         height: if args.quick { 600 } else { 1200 },
-        views: if args.quick { 4 } else { 8 },
+        views: 8,
         arc: 180.0,
         no_marker: false,
         gps_noise: 3.0,
@@ -254,6 +276,12 @@ pub fn run(args: &DemoArgs, json_out: bool) -> Result<()> {
     let depth = if args.quick { 6 } else { 8 };
     let meshes = reconstruct_shapes(&root.join("shapes"), &shapes_summary, depth)?;
     steps.push(("mesh (screened Poisson and ball pivoting of the noisy clouds)", meshes, t.elapsed()));
+    let t = Instant::now();
+    steps.push((
+        "sfm (8 heap photos -> cameras and points, COLMAP model)",
+        sfm_step(&root.join("heap"))?,
+        t.elapsed(),
+    ));
 
     if json_out {
         let report: Vec<_> = steps

@@ -261,6 +261,22 @@ pub fn print_summary(summary: &Value, json: bool) {
                 );
             }
         }
+        Some("sfm") => {
+            let f = |k: &str| summary[k].as_f64().unwrap_or(f64::NAN);
+            outln!(
+                "{}/{} photos registered, {} points, reprojection {:.3} px; against the true cameras: rotation {:.3}° \
+                 mean, centre {:.3} % of the scene; scale from {} ({:+.1} % off); model in {}",
+                summary["registered"],
+                summary["images"],
+                summary["points"],
+                f("mean_reprojection_error_px"),
+                f("rotation_error_mean_deg"),
+                f("centre_error_percent"),
+                summary["scale_source"].as_str().unwrap_or("?"),
+                f("gps_scale_error_percent"),
+                summary["model"].as_str().unwrap_or("?")
+            );
+        }
         Some("geodesic") => {
             outln!(
                 "{}: trained on {} images in {:.1} s (epoch {} kept), {} held-out scenes; overlay {}",
