@@ -40,6 +40,8 @@ pub enum FocalSource {
     Equivalent35mm,
     /// [`FOCAL_PRIOR_FACTOR`] times the larger side.
     Prior,
+    /// Given by the user as a calibration.
+    Calibration,
 }
 
 /// What a photo's EXIF says.

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use heapscan_pointcloud::geo::{GeoPoint, geo_to_enu};
-use heapscan_pointcloud::{CloudFormat, PointCloud};
+use heapscan_pointcloud::{CameraIntrinsics, CloudFormat, PointCloud};
 use nalgebra::Point3;
 use rayon::prelude::*;
 
@@ -43,6 +43,8 @@ pub struct SfmOptions {
     pub mapper: MapperOptions,
     /// GPS alignment.
     pub gps: GpsAlignOptions,
+    /// Known intrinsics for every photo of their size (a calibration): used instead of EXIF and held fixed.
+    pub known_intrinsics: Option<CameraIntrinsics>,
 }
 
 impl Default for SfmOptions {
@@ -57,6 +59,7 @@ impl Default for SfmOptions {
             two_view: TwoViewOptions::default(),
             mapper: MapperOptions::default(),
             gps: GpsAlignOptions::default(),
+            known_intrinsics: None,
         }
     }
 }
@@ -258,13 +261,24 @@ pub fn reconstruct(
     let mut images = Vec::new();
     let origin = photos.iter().find_map(|p| p.metadata.gps);
     for (p, f) in photos.iter().zip(&features) {
-        let (focal, source) = p.metadata.focal_px(p.width, p.height);
+        let known = options.known_intrinsics.as_ref().filter(|k| (k.width, k.height) == (p.width, p.height));
+        let (focal, source) = match known {
+            Some(k) => (0.5 * (k.fx + k.fy), FocalSource::Calibration),
+            None => p.metadata.focal_px(p.width, p.height),
+        };
         let key =
             format!("{:?}/{:?}/{}x{}/{:.3}", p.metadata.make, p.metadata.model, p.width, p.height, focal);
         let camera = match cameras.iter().position(|(k, _)| *k == key) {
             Some(c) => c,
             None => {
-                cameras.push((key, Camera::centred(p.width, p.height, focal)));
+                let mut camera = Camera::centred(p.width, p.height, focal);
+                if let Some(k) = known {
+                    (camera.cx, camera.cy) = (k.cx, k.cy);
+                    if let Some(d) = k.distortion {
+                        (camera.k1, camera.k2) = (d.k1, d.k2);
+                    }
+                }
+                cameras.push((key, camera));
                 cameras.len() - 1
             }
         };
@@ -357,7 +371,13 @@ pub fn reconstruct(
     let tracks = build_tracks(&counts, &track_input);
 
     let t2 = Instant::now();
-    let mapper = map(&mut rec, &tracks, &verified, &options.mapper, &|done, total| {
+    let mut mapper_options = options.mapper.clone();
+    if options.known_intrinsics.is_some() {
+        mapper_options.refine_focal_from = usize::MAX;
+        mapper_options.refine_distortion = false;
+        mapper_options.refine_principal_point = false;
+    }
+    let mapper = map(&mut rec, &tracks, &verified, &mapper_options, &|done, total| {
         progress(Stage::Mapping, done, total)
     })?;
     let t_mapping = t2.elapsed().as_secs_f64();

@@ -84,6 +84,9 @@ pub struct SfmArgs {
     /// Scale of the robust loss (px).
     #[arg(long, default_value_t = 1.0)]
     loss_scale: f64,
+    /// Known intrinsics (Open3D JSON or ROS camera_info YAML) for photos of their size, held fixed.
+    #[arg(long)]
+    intrinsics: Option<PathBuf>,
     /// Hold the focal length from EXIF.
     #[arg(long)]
     fix_focal: bool,
@@ -156,6 +159,9 @@ pub fn run(args: &SfmArgs, json_out: bool) -> Result<()> {
     }
     options.mapper.refine_distortion = !args.no_distortion;
     options.mapper.refine_principal_point = args.refine_principal_point;
+    if let Some(path) = &args.intrinsics {
+        options.known_intrinsics = Some(heapscan_pointcloud::CameraIntrinsics::read(path)?);
+    }
 
     let current: Mutex<Option<(Stage, ProgressBar)>> = Mutex::new(None);
     let progress = |stage: Stage, done: usize, total: usize| {
