@@ -22,6 +22,7 @@ pub mod error;
 pub mod evaluate;
 pub mod features;
 pub mod mapper;
+pub mod marker;
 pub mod matching;
 pub mod photo;
 pub mod pipeline;

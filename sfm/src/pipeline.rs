@@ -13,6 +13,7 @@ use crate::camera::Camera;
 use crate::error::{Error, Result};
 use crate::features::{FeatureOptions, Features, detect};
 use crate::mapper::{MapperOptions, MapperSummary, VerifiedPair, map};
+use crate::marker::{MarkerScale, measure_marker};
 use crate::matching::{MatchOptions, PairSelection, guided_match, match_features};
 use crate::photo::{FocalSource, Photo};
 use crate::reconstruction::{Image, Reconstruction};
@@ -45,6 +46,9 @@ pub struct SfmOptions {
     pub gps: GpsAlignOptions,
     /// Known intrinsics for every photo of their size (a calibration): used instead of EXIF and held fixed.
     pub known_intrinsics: Option<CameraIntrinsics>,
+    /// Side (m) of the printed square marker in the scene, if one was placed: it sets the scale (GPS then only
+    /// orients the model).
+    pub marker_size_m: Option<f64>,
 }
 
 impl Default for SfmOptions {
@@ -60,6 +64,7 @@ impl Default for SfmOptions {
             mapper: MapperOptions::default(),
             gps: GpsAlignOptions::default(),
             known_intrinsics: None,
+            marker_size_m: None,
         }
     }
 }
@@ -110,7 +115,7 @@ pub struct PairReport {
 /// Where the metric scale came from.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct ScaleReport {
-    /// `gps`, or `none` (arbitrary units).
+    /// `marker`, `gps`, or `none` (arbitrary units).
     pub source: String,
     /// Factor applied to the reconstruction.
     pub scale: f64,
@@ -122,6 +127,10 @@ pub struct ScaleReport {
     pub rms_m: f64,
     /// The ENU origin (GPS of the first photo that has one).
     pub origin: Option<GeoPoint>,
+    /// The marker, when one set the scale.
+    pub marker: Option<MarkerScale>,
+    /// The scale GPS alone gave, when a marker then set it (for comparison).
+    pub gps_scale: Option<f64>,
 }
 
 /// Summary figures.
@@ -394,7 +403,24 @@ pub fn reconstruct(
     for (r, im) in reports.iter_mut().zip(&rec.images) {
         r.registered = im.is_registered();
     }
-    let scale = align_to_gps(&mut rec, origin, &options.gps, &mut warnings);
+    let mut scale = align_to_gps(&mut rec, origin, &options.gps, &mut warnings);
+    if let Some(size) = options.marker_size_m {
+        match measure_marker(&rec, photos, size)? {
+            Some(m) => {
+                // Scale about the frame's origin: GPS keeps orienting and placing the model, the marker sizes it.
+                rec.transform(m.scale, &nalgebra::Isometry3::identity());
+                scale.gps_scale = (scale.source == "gps").then_some(scale.scale);
+                scale.source = "marker".into();
+                scale.scale *= m.scale;
+                scale.scale_rel_std = m.scale_rel_std;
+                scale.marker = Some(m);
+            }
+            None => warnings.push(format!(
+                "no {size} m marker found in two registered photos; scale from {}",
+                scale.source
+            )),
+        }
+    }
     let mean_error = rec.update_errors();
     let summary = SfmSummary {
         images: photos.len(),
@@ -453,6 +479,8 @@ fn align_to_gps(
         inliers: 0,
         rms_m: f64::NAN,
         origin,
+        marker: None,
+        gps_scale: None,
     };
     let (src, dst): (Vec<Point3<f64>>, Vec<Point3<f64>>) =
         rec.images.iter().filter_map(|im| Some((im.centre()?, Point3::from(im.gps_enu?)))).unzip();
@@ -466,6 +494,8 @@ fn align_to_gps(
                 inliers: a.inliers.iter().filter(|&&b| b).count(),
                 rms_m: a.rms_m,
                 origin,
+                marker: None,
+                gps_scale: None,
             }
         }
         Err(e) => {

@@ -12,13 +12,19 @@ const ROTATION_MEAN_DEG: f64 = 1.0;
 const CENTRE_SHARE: f64 = 0.005;
 /// Mean reprojection error (px).
 const REPROJECTION_PX: f64 = 0.5;
+/// After the marker sets the scale, the camera spread against the true one (share). The marker's corners are
+/// found to ~0.3 px and triangulate to its true side with the true cameras; the reconstructed cameras sit
+/// 2–5 % farther out than the truth for the same structure (the few views leave distance weakly
+/// constrained), which this bound records.
+const MARKER_SCALE_SHARE: f64 = 0.07;
 
 fn run(seed: u64, options: HeapOptions) {
     let dir = tempfile::tempdir().unwrap();
     write_heap(dir.path(), seed, &options, &|_| {}).unwrap();
     let (photos, warnings) = read_photo_dir(&dir.path().join("images")).unwrap();
     assert!(warnings.is_empty(), "{warnings:?}");
-    let result = reconstruct(&photos, None, &SfmOptions::default(), &|_, _, _| {}).unwrap();
+    let sfm_options = SfmOptions { marker_size_m: Some(options.marker_size_m), ..SfmOptions::default() };
+    let result = reconstruct(&photos, None, &sfm_options, &|_, _, _| {}).unwrap();
     let truth = ColmapModel::read_text(&dir.path().join("truth")).unwrap();
     let c = compare(&result.reconstruction, &truth).unwrap();
     eprintln!("seed {seed}: {:?}\n{c:?}\nwarnings {:?}", result.summary, result.warnings);
@@ -26,6 +32,12 @@ fn run(seed: u64, options: HeapOptions) {
     assert!(c.rotation_error_mean_deg <= ROTATION_MEAN_DEG, "{c:?}");
     assert!(c.centre_error_mean <= CENTRE_SHARE * c.scene_size, "{c:?}");
     assert!(result.summary.mean_reprojection_error_px <= REPROJECTION_PX, "{:?}", result.summary);
+    // The marker set the scale: the model is in metres to a few per cent, where GPS alone was far off.
+    assert_eq!(result.scale.source, "marker", "{:?}", result.scale);
+    assert!((1.0 / c.scale - 1.0).abs() < MARKER_SCALE_SHARE, "{c:?} {:?}", result.scale);
+    // What GPS alone would have given (3 m of noise per axis): worse than the marker.
+    let gps = result.scale.gps_scale.unwrap() / result.scale.scale / c.scale;
+    assert!((1.0 / c.scale - 1.0).abs() < (gps - 1.0).abs(), "GPS-only scale factor {gps}");
 }
 
 #[test]

@@ -84,6 +84,10 @@ pub struct SfmArgs {
     /// Scale of the robust loss (px).
     #[arg(long, default_value_t = 1.0)]
     loss_scale: f64,
+    /// Side (m) of the printed square marker (6 × 6 cells: a 4 × 4 pattern in a black border) placed in the
+    /// scene; it sets the scale, GPS then only orients the model.
+    #[arg(long)]
+    marker_size: Option<f64>,
     /// Known intrinsics (Open3D JSON or ROS camera_info YAML) for photos of their size, held fixed.
     #[arg(long)]
     intrinsics: Option<PathBuf>,
@@ -159,6 +163,7 @@ pub fn run(args: &SfmArgs, json_out: bool) -> Result<()> {
     }
     options.mapper.refine_distortion = !args.no_distortion;
     options.mapper.refine_principal_point = args.refine_principal_point;
+    options.marker_size_m = args.marker_size;
     if let Some(path) = &args.intrinsics {
         options.known_intrinsics = Some(heapscan_pointcloud::CameraIntrinsics::read(path)?);
     }
@@ -258,18 +263,29 @@ pub fn run(args: &SfmArgs, json_out: bool) -> Result<()> {
             sc.inliers,
             sc.rms_m
         );
+    } else if let Some(m) = &sc.marker {
+        outln!(
+            "scale from the marker: seen in {} photos, side {:.4} model units → ×{:.4} (±{:.2} %){}",
+            m.views,
+            m.side,
+            sc.scale,
+            100.0 * sc.scale_rel_std,
+            sc.gps_scale.map_or(String::new(), |g| format!("; GPS alone gave ×{g:.4}"))
+        );
     } else {
         outln!("scale: none (arbitrary units)");
     }
     if let Some(c) = comparison {
         outln!(
-            "against {}: rotation error mean {:.4}° max {:.4}°, centre error mean {:.4} max {:.4} ({:.3} % of the scene)",
+            "against {}: rotation error mean {:.4}° max {:.4}°, centre error mean {:.4} max {:.4} ({:.3} % of the \
+             scene); the model's scale is {:+.2} % off the reference's",
             args.truth.as_ref().map_or(String::new(), |p| p.display().to_string()),
             c.rotation_error_mean_deg,
             c.rotation_error_max_deg,
             c.centre_error_mean,
             c.centre_error_max,
-            100.0 * c.centre_error_mean / c.scene_size
+            100.0 * c.centre_error_mean / c.scene_size,
+            100.0 * (1.0 / c.scale - 1.0)
         );
     }
     outln!("model written to {}", args.out.display());
