@@ -135,6 +135,9 @@ fn demo_runs_every_pipeline() {
     assert_eq!(sfm["registered"], 8, "{sfm}");
     assert!(sfm["rotation_error_mean_deg"].as_f64().is_some_and(|e| e < 2.0), "{sfm}");
     assert!(sfm["centre_error_percent"].as_f64().is_some_and(|e| e < 1.0), "{sfm}");
+    // The marker sets the scale to within a few per cent (GPS alone is off by tens of per cent).
+    assert_eq!(sfm["scale_source"], "marker", "{sfm}");
+    assert!(sfm["scale_error_percent"].as_f64().is_some_and(|e| e.abs() < 8.0), "{sfm}");
     assert!(out.join("heap/sfm/images.txt").exists());
     // Few-shot segmentation: the geodesic method above both baselines, its overlay written.
     let geo = &v["steps"][8]["summary"]["methods"];

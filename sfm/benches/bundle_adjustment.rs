@@ -1,4 +1,5 @@
 //! One Levenberg–Marquardt iteration of bundle adjustment on 50 cameras and 20,000 points (synthetic, seeded).
+#![allow(clippy::expect_used, clippy::unwrap_used)]
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use heapscan_sfm::bundle_adjustment::{BundleConfig, BundleOptions, bundle_adjust};

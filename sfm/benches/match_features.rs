@@ -1,4 +1,5 @@
 //! Descriptor matching of two images of 8,192 SIFT descriptors each (COLMAP's default feature count).
+#![allow(clippy::expect_used, clippy::unwrap_used)]
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use heapscan_sfm::features::{DESCRIPTOR_LEN, Features, Keypoint};

@@ -1,4 +1,5 @@
 //! Prints the square markers found in photos: `cargo run --release -p heapscan-sfm --example find_markers -- IMG...`
+#![allow(clippy::expect_used, clippy::unwrap_used)]
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     for path in std::env::args().skip(1) {

@@ -52,7 +52,10 @@ impl FeatureOptions {
         if !(self.contrast_threshold > 0.0 && self.contrast_threshold < 1.0) {
             return Err(Error::option("contrast_threshold", "must be in (0, 1)"));
         }
-        if !(self.edge_threshold > 1.0) || !(1..=8).contains(&self.octave_layers) {
+        if !(self.edge_threshold.is_finite()
+            && self.edge_threshold > 1.0
+            && (1..=8).contains(&self.octave_layers))
+        {
             return Err(Error::option("edge_threshold/octave_layers", "edge > 1, layers in 1..=8"));
         }
         if self.affine_max_tilt > 5 {

@@ -68,7 +68,12 @@ impl MapperOptions {
         if self.registration.min_inliers < 6 || self.relaxed_min_inliers < 6 {
             return Err(Error::option("min_inliers", "PnP needs at least 6 inliers"));
         }
-        if !(self.triangulation.max_error_px > 0.0) || !(self.triangulation.min_angle_deg >= 0.0) {
+        let t = &self.triangulation;
+        if !(t.max_error_px.is_finite()
+            && t.max_error_px > 0.0
+            && t.min_angle_deg.is_finite()
+            && t.min_angle_deg >= 0.0)
+        {
             return Err(Error::option("triangulation", "error must be positive, angle non-negative"));
         }
         self.bundle.validate()
@@ -440,7 +445,7 @@ impl<'a> Mapper<'a> {
         self.rec.filter(opts.max_error_px, opts.min_angle_deg);
         // A global pass every time the model has grown by a fifth keeps drift down.
         let n = registered.len();
-        if n > self.options.local_ba_images + 1 && (n % 5 == 0) {
+        if n > self.options.local_ba_images + 1 && n.is_multiple_of(5) {
             self.global(false)?;
             self.rec.filter(opts.max_error_px, opts.min_angle_deg);
             return Ok(2);

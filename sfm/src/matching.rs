@@ -155,7 +155,7 @@ pub fn guided_match(
     options: &MatchOptions,
 ) -> Result<Vec<Match>> {
     options.validate()?;
-    if !(max_epipolar_px > 0.0) {
+    if !(max_epipolar_px.is_finite() && max_epipolar_px > 0.0) {
         return Err(Error::option("max_epipolar_px", "must be positive"));
     }
     let (na, nb) = (a.len(), b.len());

@@ -131,6 +131,6 @@ mod tests {
         let dt = (pose.cam_from_world.translation.vector - truth.translation.vector).norm();
         assert!(dr < 1e-3 && dt < 1e-4, "rotation {dr}°, translation {dt}");
         let found = pose.inliers.iter().filter(|&&b| b).count();
-        assert!(found >= 145 && found <= 152, "{found} inliers of 150 true");
+        assert!((145..=152).contains(&found), "{found} inliers of 150 true");
     }
 }

@@ -1,4 +1,5 @@
 //! Whole reconstructions of `heap` fixture photo sets against their exact cameras.
+#![allow(clippy::expect_used, clippy::unwrap_used)]
 
 use heapscan_fixtures::heap::{HeapOptions, write_heap};
 use heapscan_pointcloud::colmap::ColmapModel;

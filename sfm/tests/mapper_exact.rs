@@ -1,4 +1,5 @@
 //! Incremental mapping and bundle adjustment on exact observations: the true surface points of a `heap`
+#![allow(clippy::expect_used, clippy::unwrap_used)]
 //! fixture seen by its true cameras. Without feature noise the cameras must come back to numerical precision.
 
 use std::collections::BTreeMap;

@@ -192,21 +192,29 @@ fn geodesic_step(root: &std::path::Path, seed: u64, quick: bool) -> Result<serde
 /// Structure from motion on the heap photos: cameras and points against the fixture's true cameras.
 fn sfm_step(dir: &std::path::Path) -> Result<serde_json::Value> {
     let (photos, warnings) = heapscan_sfm::read_photo_dir(&dir.join("images"))?;
-    let result =
-        heapscan_sfm::reconstruct(&photos, None, &heapscan_sfm::SfmOptions::default(), &|_, _, _| {})?;
+    // The fixture placed a printed marker of known side beside the heap: it sets the scale.
+    let scene: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("truth/scene.json"))?)?;
+    let options = heapscan_sfm::SfmOptions {
+        marker_size_m: scene["marker"]["size_m"].as_f64(),
+        ..heapscan_sfm::SfmOptions::default()
+    };
+    let result = heapscan_sfm::reconstruct(&photos, None, &options, &|_, _, _| {})?;
     heapscan_sfm::write_model(&result.reconstruction, &dir.join("sfm"))?;
     let truth = heapscan_pointcloud::colmap::ColmapModel::read_text(&dir.join("truth"))?;
     let c = heapscan_sfm::evaluate::compare(&result.reconstruction, &truth);
     let s = &result.summary;
+    let sc = &result.scale;
+    // The model is in metres: its camera spread against the true one, and what GPS alone would have given.
+    let scale_error = c.as_ref().map(|c| 100.0 * (1.0 / c.scale - 1.0));
+    let gps_alone = sc.gps_scale.or((sc.source == "gps").then_some(sc.scale));
+    let gps_error = c.as_ref().zip(gps_alone).map(|(c, g)| 100.0 * (g / sc.scale / c.scale - 1.0));
     let all_warnings: Vec<String> = warnings.into_iter().chain(result.warnings.iter().cloned()).collect();
     Ok(json!({
         "kind": "sfm", "images": s.images, "registered": s.registered, "points": s.points,
         "mean_reprojection_error_px": s.mean_reprojection_error_px,
         "rotation_error_mean_deg": c.as_ref().map(|c| c.rotation_error_mean_deg),
         "centre_error_percent": c.as_ref().map(|c| 100.0 * c.centre_error_mean / c.scene_size),
-        "scale_source": result.scale.source,
-        // After GPS alignment the model is in metres: the alignment to the truth should have scale 1.
-        "gps_scale_error_percent": c.as_ref().map(|c| 100.0 * (c.scale - 1.0)),
+        "scale_source": sc.source, "scale_error_percent": scale_error, "gps_scale_error_percent": gps_error,
         "model": dir.join("sfm"), "warnings": all_warnings,
     }))
 }

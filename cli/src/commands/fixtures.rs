@@ -265,7 +265,7 @@ pub fn print_summary(summary: &Value, json: bool) {
             let f = |k: &str| summary[k].as_f64().unwrap_or(f64::NAN);
             outln!(
                 "{}/{} photos registered, {} points, reprojection {:.3} px; against the true cameras: rotation {:.3}° \
-                 mean, centre {:.3} % of the scene; scale from {} ({:+.1} % off); model in {}",
+                 mean, centre {:.3} % of the scene; scale from {} ({:+.1} % off; GPS alone {:+.1} %); model in {}",
                 summary["registered"],
                 summary["images"],
                 summary["points"],
@@ -273,6 +273,7 @@ pub fn print_summary(summary: &Value, json: bool) {
                 f("rotation_error_mean_deg"),
                 f("centre_error_percent"),
                 summary["scale_source"].as_str().unwrap_or("?"),
+                f("scale_error_percent"),
                 f("gps_scale_error_percent"),
                 summary["model"].as_str().unwrap_or("?")
             );

@@ -139,13 +139,13 @@ pub fn run(args: &SfmArgs, json_out: bool) -> Result<()> {
         }
         None => None,
     };
-    let mut options = SfmOptions::default();
-    options.pairs = match args.matcher {
+    let pairs = match args.matcher {
         Matcher::Sequential => {
             PairSelection::Sequential { window: args.window, loop_closure: args.loop_closure }
         }
         Matcher::Exhaustive => PairSelection::Exhaustive,
     };
+    let mut options = SfmOptions { pairs, ..SfmOptions::default() };
     options.features.max_features = args.max_features;
     options.features.contrast_threshold = args.contrast_threshold;
     options.features.root_sift = !args.no_root_sift;

@@ -58,7 +58,7 @@ impl BundleOptions {
         if !self.loss.is_valid() {
             return Err(Error::option("loss", "scale must be positive"));
         }
-        if self.max_iterations == 0 || !(self.initial_lambda > 0.0) {
+        if self.max_iterations == 0 || !(self.initial_lambda.is_finite() && self.initial_lambda > 0.0) {
             return Err(Error::option("max_iterations/initial_lambda", "must be positive"));
         }
         Ok(())

@@ -95,6 +95,9 @@ impl Reduced {
     }
 }
 
+/// A moving parameter of one observation: its global index, its row of W and of W V⁻¹.
+type CompactRow = (usize, Vector3<f64>, Vector3<f64>);
+
 /// The `(local, global)` indices of the parameters that move.
 fn compact(slots: &Slots) -> Vec<(usize, usize)> {
     slots.iter().enumerate().filter_map(|(k, s)| s.map(|g| (k, g))).collect()
@@ -286,7 +289,7 @@ impl Problem {
                     }
                     if self.points_vary {
                         // Compact rows of W and of W V⁻¹ over the moving parameters of each observation.
-                        let rows: Vec<Vec<(usize, Vector3<f64>, Vector3<f64>)>> = block
+                        let rows: Vec<Vec<CompactRow>> = block
                             .w
                             .iter()
                             .map(|(sl, w)| {
