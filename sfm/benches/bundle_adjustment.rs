@@ -8,6 +8,8 @@ use heapscan_sfm::synthetic::{SyntheticOptions, synthetic_problem};
 fn bench(c: &mut Criterion) {
     let options = SyntheticOptions { cameras: 50, points: 20_000, ..SyntheticOptions::default() };
     let (start, _) = synthetic_problem(&options);
+    let observations: usize = start.points.values().map(|p| p.track.len()).sum();
+    eprintln!("{} cameras, {} points, {observations} observations", start.images.len(), start.points.len());
     let config = BundleConfig::global(&start);
     let one = BundleOptions { max_iterations: 1, ..BundleOptions::default() };
     let mut group = c.benchmark_group("bundle_adjustment");

@@ -374,10 +374,11 @@ pub fn reconstruct(
         .filter(|(_, _, _, g)| g.config != TwoViewConfig::Degenerate)
         .map(|(i, j, _, geometry)| VerifiedPair { i, j, geometry })
         .collect();
-    let counts: Vec<usize> = rec.images.iter().map(|im| im.keypoints.len()).collect();
+    let keypoints: Vec<Vec<nalgebra::Point2<f64>>> =
+        rec.images.iter().map(|im| im.keypoints.clone()).collect();
     let track_input: Vec<((usize, usize), Vec<crate::matching::Match>)> =
         verified.iter().map(|p| ((p.i, p.j), p.geometry.inliers.clone())).collect();
-    let tracks = build_tracks(&counts, &track_input);
+    let tracks = build_tracks(&keypoints, &track_input);
 
     let t2 = Instant::now();
     let mut mapper_options = options.mapper.clone();
@@ -517,4 +518,41 @@ pub fn write_model(rec: &Reconstruction, dir: &Path) -> Result<()> {
     cloud.colors = Some(rec.points.values().map(|p| p.rgb).collect());
     cloud.write(&dir.join("points3D.ply"), CloudFormat::PlyBinary)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn png(dir: &Path, name: &str, w: u32, h: u32, seed: u32) -> PathBuf {
+        let img = image::RgbImage::from_fn(w, h, |x, y| {
+            let v = (x.wrapping_mul(31) ^ y.wrapping_mul(17) ^ seed).wrapping_mul(2_654_435_761) >> 24;
+            image::Rgb([v as u8, (v / 2) as u8, 255 - v as u8])
+        });
+        let path = dir.join(name);
+        img.save(&path).unwrap();
+        path
+    }
+
+    #[test]
+    fn bad_duplicate_and_odd_sized_photos_are_reported_and_the_rest_kept() {
+        let dir = tempfile::tempdir().unwrap();
+        let a = png(dir.path(), "a.png", 64, 48, 1);
+        std::fs::copy(&a, dir.path().join("b.png")).unwrap();
+        png(dir.path(), "c.png", 80, 40, 2);
+        std::fs::write(dir.path().join("d.jpg"), b"not a jpeg").unwrap();
+        std::fs::write(dir.path().join("notes.txt"), b"ignored").unwrap();
+        let (photos, warnings) = read_photo_dir(dir.path()).unwrap();
+        let names: Vec<&str> = photos.iter().map(|p| p.name.as_str()).collect();
+        assert_eq!(names, ["a.png", "c.png"]);
+        let all = warnings.join("\n");
+        assert!(all.contains("b.png") && all.contains("same pixels as a.png"), "{all}");
+        assert!(all.contains("d.jpg"), "{all}");
+        // Neither PNG has EXIF: the focal length prior is announced for each.
+        assert_eq!(warnings.iter().filter(|w| w.contains("no focal length")).count(), 2, "{all}");
+        assert!(read_photo_dir(&dir.path().join("missing")).unwrap_err().to_string().contains("missing"));
+        // One photo is not a reconstruction.
+        let err = reconstruct(&photos[..1], None, &SfmOptions::default(), &|_, _, _| {}).unwrap_err();
+        assert!(err.to_string().contains("at least two"), "{err}");
+    }
 }

@@ -91,6 +91,9 @@ pub struct SfmArgs {
     /// Known intrinsics (Open3D JSON or ROS camera_info YAML) for photos of their size, held fixed.
     #[arg(long)]
     intrinsics: Option<PathBuf>,
+    /// Largest reprojection error (px) of an observation kept in the model.
+    #[arg(long, default_value_t = 4.0)]
+    max_error: f64,
     /// Hold the focal length from EXIF.
     #[arg(long)]
     fix_focal: bool,
@@ -164,6 +167,7 @@ pub fn run(args: &SfmArgs, json_out: bool) -> Result<()> {
     options.mapper.refine_distortion = !args.no_distortion;
     options.mapper.refine_principal_point = args.refine_principal_point;
     options.marker_size_m = args.marker_size;
+    options.mapper.triangulation.max_error_px = args.max_error;
     if let Some(path) = &args.intrinsics {
         options.known_intrinsics = Some(heapscan_pointcloud::CameraIntrinsics::read(path)?);
     }
