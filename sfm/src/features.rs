@@ -183,13 +183,31 @@ pub fn detect(
             message: "unexpected descriptor size".into(),
         });
     }
-    let mut out = Features { keypoints: Vec::with_capacity(keypoints.len()), descriptors: raw.to_vec() };
-    for kp in keypoints.iter() {
+    // The affine simulation warps the mask with the image, so a keypoint can land just outside it: the mask
+    // is applied again here, on the keypoint's pixel.
+    let inside = |x: f32, y: f32| {
+        mask.is_none_or(|m| {
+            let (u, v) = (x.round(), y.round());
+            u >= 0.0
+                && v >= 0.0
+                && u < width as f32
+                && v < height as f32
+                && m[v as usize * width as usize + u as usize]
+        })
+    };
+    let mut out = Features {
+        keypoints: Vec::with_capacity(keypoints.len()),
+        descriptors: Vec::with_capacity(raw.len()),
+    };
+    for (kp, d) in keypoints.iter().zip(raw.chunks_exact(DESCRIPTOR_LEN)) {
         let p = kp.pt();
+        if !inside(p.x, p.y) {
+            continue;
+        }
         out.keypoints.push(Keypoint { x: p.x, y: p.y, size: kp.size(), angle: kp.angle() });
-    }
-    for d in out.descriptors.chunks_exact_mut(DESCRIPTOR_LEN) {
-        normalise(d, options.root_sift);
+        let start = out.descriptors.len();
+        out.descriptors.extend_from_slice(d);
+        normalise(&mut out.descriptors[start..], options.root_sift);
     }
     Ok(out)
 }
@@ -268,7 +286,7 @@ mod tests {
         let mask: Vec<bool> = (0..w * h).map(|k| k % w < 80).collect();
         let f = detect(&img, w, h, Some(&mask), &FeatureOptions::default()).unwrap();
         assert!(!f.is_empty());
-        assert!(f.keypoints.iter().all(|k| k.x < 80.0 + 8.0), "keypoints outside the mask");
+        assert!(f.keypoints.iter().all(|k| k.x.round() < 80.0), "keypoints outside the mask");
         assert!(detect(&img, w, h, Some(&mask[1..]), &FeatureOptions::default()).is_err());
         assert!(detect(&img[1..], w, h, None, &FeatureOptions::default()).is_err());
     }
