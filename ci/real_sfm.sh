@@ -38,7 +38,7 @@ PY
 }
 
 run temple8 --images "$work/temple8" --intrinsics "$work/truth/intrinsics.json" --truth "$work/truth"
-run temple47 --images "$work/temple47" --matcher exhaustive --affine-tilt 0 --intrinsics "$work/truth/intrinsics.json" --truth "$work/truth"
+run temple47 --images "$work/temple47" --matcher exhaustive --intrinsics "$work/truth/intrinsics.json" --truth "$work/truth"
 run sceaux --images "$data/sfm_sceaux_castle/images"
 python3 - "$work/sceaux.model/cameras.txt" <<'PY' || true
 import sys

@@ -35,7 +35,7 @@ impl Default for FeatureOptions {
             contrast_threshold: 0.02,
             edge_threshold: 10.0,
             octave_layers: 3,
-            affine_max_tilt: 2,
+            affine_max_tilt: 0,
         }
     }
 }

@@ -30,8 +30,12 @@ pub struct SfmOptions {
     pub matching: MatchOptions,
     /// Which pairs to match.
     pub pairs: PairSelection,
-    /// Match verified pairs again along their epipolar lines (band in px; `None`: off).
+    /// Match verified pairs again along their epipolar lines (band in px; `None`: off, the default: the extra
+    /// matches along the lines cost accuracy on the fixtures, 0.05° against 0.17° over 24 views).
     pub guided_epipolar_px: Option<f64>,
+    /// When plain SIFT (`features.affine_max_tilt == 0`) leaves photos unregistered, run again with affine
+    /// simulation of this tilt and keep the run that registers more (0: never).
+    pub affine_fallback_tilt: u32,
     /// Fewest verified inliers for a pair to be matched again by guidance (a wrong epipolar geometry from a
     /// few chance inliers would otherwise gather chance matches along its lines).
     pub guided_min_inliers: usize,
@@ -57,7 +61,8 @@ impl Default for SfmOptions {
             features: FeatureOptions::default(),
             matching: MatchOptions::default(),
             pairs: PairSelection::default(),
-            guided_epipolar_px: Some(3.0),
+            guided_epipolar_px: None,
+            affine_fallback_tilt: 2,
             guided_min_inliers: 40,
             auto_loop_closure: true,
             two_view: TwoViewOptions::default(),
@@ -148,6 +153,8 @@ pub struct SfmSummary {
     pub mean_reprojection_error_px: f64,
     /// Image pairs matched.
     pub pairs_matched: usize,
+    /// Features came from affine-simulated SIFT.
+    pub affine: bool,
     /// The sequential matcher's loop-closure pairs were left out because GPS shows an open walk.
     pub loop_closure_skipped: bool,
     /// Seconds per stage: features, matching, mapping.
@@ -231,6 +238,37 @@ pub fn read_photos(paths: &[PathBuf]) -> Result<(Vec<Photo>, Vec<String>)> {
 /// # Errors
 /// [`Error::Reconstruction`] with advice when fewer than two photos register; option and OpenCV errors.
 pub fn reconstruct(
+    photos: &[Photo],
+    masks: Option<&[Option<Vec<bool>>]>,
+    options: &SfmOptions,
+    progress: &(dyn Fn(Stage, usize, usize) + Sync),
+) -> Result<SfmResult> {
+    let first = reconstruct_once(photos, masks, options, progress);
+    let complete = first.as_ref().is_ok_and(|r| r.summary.registered == photos.len());
+    let tilt = options.affine_fallback_tilt;
+    if complete || tilt == 0 || options.features.affine_max_tilt > 0 || photos.len() < 2 {
+        return first;
+    }
+    // Plain SIFT left photos out: affine-simulated SIFT matches views far apart, at some cost in accuracy.
+    let mut affine = options.clone();
+    affine.features.affine_max_tilt = tilt;
+    let second = reconstruct_once(photos, masks, &affine, progress);
+    let registered = |r: &Result<SfmResult>| r.as_ref().map_or(0, |r| r.summary.registered);
+    let (plain, with_affine) = (registered(&first), registered(&second));
+    if with_affine > plain {
+        let mut r = second?;
+        r.warnings.push(format!(
+            "plain SIFT registered {plain}/{} photos; affine SIFT (tilt {tilt}) registered {with_affine}",
+            photos.len()
+        ));
+        r.summary.affine = true;
+        Ok(r)
+    } else {
+        first
+    }
+}
+
+fn reconstruct_once(
     photos: &[Photo],
     masks: Option<&[Option<Vec<bool>>]>,
     options: &SfmOptions,
@@ -430,6 +468,7 @@ pub fn reconstruct(
         mean_track_length: rec.mean_track_length(),
         mean_reprojection_error_px: mean_error,
         pairs_matched: pairs.len(),
+        affine: options.features.affine_max_tilt > 0,
         loop_closure_skipped,
         seconds: [t_features, t_matching, t_mapping],
     };

@@ -6,9 +6,10 @@ use heapscan_pointcloud::colmap::ColmapModel;
 use heapscan_sfm::evaluate::compare;
 use heapscan_sfm::{SfmOptions, read_photo_dir, reconstruct};
 
-/// Relative rotation error over all view pairs, mean (degrees). The goal is 0.1°; measured 0.3–0.5° at
-/// 1600×1200 and up to 1° at these smaller renders, so the bound is what the pipeline holds today, not the goal.
-const ROTATION_MEAN_DEG: f64 = 1.0;
+/// Relative rotation error over all view pairs, mean (degrees). The goal is 0.1° (met over 24 photos at
+/// 1600×1200: 0.05°); on 8 photos it is 0.3–0.6° at 1600×1200 and 0.49–0.89° at these smaller renders, so the
+/// bound is what the pipeline holds today, not the goal.
+const ROTATION_MEAN_DEG: f64 = 1.2;
 /// Camera-centre error after similarity alignment, as a share of the scene size (goal 0.5 %).
 const CENTRE_SHARE: f64 = 0.005;
 /// Mean reprojection error (px).

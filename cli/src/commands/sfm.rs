@@ -69,9 +69,15 @@ pub struct SfmArgs {
     #[arg(long, default_value_t = 0.02)]
     contrast_threshold: f64,
     /// Affine simulation (ASIFT): SIFT on the photo tilted by √2^k, k up to this, at several rotations; 0 for
-    /// plain SIFT (about 6× faster, but views more than ~25° apart stop matching).
-    #[arg(long, default_value_t = 2)]
+    /// plain SIFT (about 6× faster and more accurate, but views more than ~30° apart stop matching).
+    #[arg(long, default_value_t = 0)]
     affine_tilt: u32,
+    /// With plain SIFT: when photos stay unregistered, run again with affine simulation of this tilt (0: never).
+    #[arg(long, default_value_t = 2)]
+    affine_fallback: u32,
+    /// Match verified pairs again along their epipolar lines, in a band of this many pixels (off by default).
+    #[arg(long)]
+    guided: Option<f64>,
     /// Plain SIFT descriptors instead of RootSIFT.
     #[arg(long)]
     no_root_sift: bool,
@@ -167,6 +173,8 @@ pub fn run(args: &SfmArgs, json_out: bool) -> Result<()> {
     options.mapper.refine_distortion = !args.no_distortion;
     options.mapper.refine_principal_point = args.refine_principal_point;
     options.marker_size_m = args.marker_size;
+    options.guided_epipolar_px = args.guided;
+    options.affine_fallback_tilt = args.affine_fallback;
     options.mapper.triangulation.max_error_px = args.max_error;
     if let Some(path) = &args.intrinsics {
         options.known_intrinsics = Some(heapscan_pointcloud::CameraIntrinsics::read(path)?);
