@@ -4,7 +4,7 @@
 //! border and a light surround required), the pattern's rotation fixing which corner is which; the same
 //! pattern seen in two or more registered photos is triangulated, and its mean side gives the scale.
 
-use nalgebra::{Matrix3, Point2, Point3, Vector2, Vector3};
+use nalgebra::{Matrix3, Point2, Vector2, Vector3};
 use opencv::core::{Mat, Point, Point2f, Size, TermCriteria, Vector};
 use opencv::prelude::*;
 
@@ -336,11 +336,6 @@ pub fn measure_marker(rec: &Reconstruction, photos: &[Photo], size_m: f64) -> Re
         }
     }
     Ok(best)
-}
-
-/// The corners of a marker seen in a photo, for pictures and tests.
-pub fn corner_points(d: &MarkerDetection) -> [Point3<f64>; 4] {
-    d.corners.map(|c| Point3::new(c.x, c.y, 0.0))
 }
 
 #[cfg(test)]
