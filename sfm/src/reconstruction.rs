@@ -157,16 +157,9 @@ impl Reconstruction {
 
     /// Largest angle (degrees) between the rays to a point from the centres of the registered images seeing it.
     pub fn triangulation_angle_deg(&self, point: &Point3D) -> f64 {
-        let centres: Vec<Point3<f64>> =
-            point.track.iter().filter_map(|o| self.images[o.image].centre()).collect();
-        let mut best = 0.0f64;
-        for i in 0..centres.len() {
-            for j in i + 1..centres.len() {
-                let (a, b) = (centres[i] - point.point_in_world, centres[j] - point.point_in_world);
-                best = best.max(a.angle(&b).to_degrees());
-            }
-        }
-        best
+        let poses: Vec<Isometry3<f64>> =
+            point.track.iter().filter_map(|o| self.images[o.image].cam_from_world).collect();
+        crate::triangulation::max_angle_deg(&point.point_in_world, &poses)
     }
 
     /// Removes observations with a reprojection error above `max_error_px` or behind the camera, and points
