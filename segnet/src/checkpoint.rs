@@ -1,0 +1,360 @@
+//! Reading detector checkpoints (PyTorch `.pth` through candle's pickle reader, or safetensors) and mapping the
+//! torchvision and mmdetection key layouts onto one internal layout.
+//!
+//! Internal names: `backbone.{conv1,bn1,layerS.B.{convK,bnK,downsample.0,downsample.1}}`, `fpn.{lateral,output}.I`,
+//! `rpn.{conv,cls,reg}`, `box.S.{fc1,fc2,cls,reg}`, `mask.S.{convK,upsample,logits}`.
+
+use crate::{Error, Result};
+use candle_core::{Device, Tensor};
+use std::cell::RefCell;
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+
+/// The framework whose key names and test-time conventions a checkpoint follows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Layout {
+    /// torchvision's `maskrcnn_resnet50_fpn` (`backbone.body.*`, `rpn.head.*`, `roi_heads.*`).
+    Torchvision,
+    /// mmdetection's `mask_rcnn_r50_fpn` / `cascade_mask_rcnn_r50_fpn` (`backbone.*`, `neck.*`, `rpn_head.*`,
+    /// `roi_head.*`).
+    Mmdetection,
+}
+
+impl std::fmt::Display for Layout {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Layout::Torchvision => "torchvision",
+            Layout::Mmdetection => "mmdetection",
+        })
+    }
+}
+
+/// The tensors of a checkpoint under internal names, with bookkeeping of what the architecture used.
+#[derive(Debug)]
+pub struct Weights {
+    path: PathBuf,
+    layout: Layout,
+    tensors: BTreeMap<String, Tensor>,
+    original: BTreeMap<String, String>,
+    used: RefCell<BTreeSet<String>>,
+    missing: RefCell<Vec<String>>,
+}
+
+/// Keys that carry no weights (BatchNorm's counter).
+fn ignorable(key: &str) -> bool {
+    key.ends_with("num_batches_tracked")
+}
+
+impl Weights {
+    /// Reads a checkpoint; `.safetensors` by extension, anything else as a PyTorch zip checkpoint (a plain state
+    /// dict, or mmdetection's `{"meta", "state_dict"}`).
+    ///
+    /// # Errors
+    /// [`Error::Checkpoint`] when the file cannot be read or holds no tensors; [`Error::KeyMismatch`] when its
+    /// keys follow neither layout.
+    pub fn read(path: &Path) -> Result<Self> {
+        let fail = |reason: String| Error::Checkpoint { path: path.to_path_buf(), reason };
+        if !path.is_file() {
+            return Err(fail("no such file".into()));
+        }
+        let is_safetensors = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("safetensors"));
+        let raw: Vec<(String, Tensor)> = if is_safetensors {
+            candle_core::safetensors::load(path, &Device::Cpu)
+                .map_err(|e| fail(format!("not a readable safetensors file: {e}")))?
+                .into_iter()
+                .collect()
+        } else {
+            let read = |key| {
+                std::panic::catch_unwind(|| candle_core::pickle::read_all_with_key(path, key))
+                    .map_err(|_| fail("the PyTorch reader failed on this file".into()))
+            };
+            match read(Some("state_dict"))? {
+                Ok(t) if !t.is_empty() => t,
+                _ => read(None)?.map_err(|e| fail(format!("not a readable PyTorch checkpoint: {e}")))?,
+            }
+        };
+        Self::from_tensors(path, raw)
+    }
+
+    /// Builds the store from named tensors in either layout (`path` names the source in errors).
+    ///
+    /// # Errors
+    /// As [`Weights::read`].
+    pub fn from_tensors(path: &Path, raw: Vec<(String, Tensor)>) -> Result<Self> {
+        let raw: Vec<(String, Tensor)> = raw.into_iter().filter(|(k, _)| !ignorable(k)).collect();
+        if raw.is_empty() {
+            return Err(Error::Checkpoint { path: path.to_path_buf(), reason: "holds no tensors".into() });
+        }
+        let layout = if raw.iter().any(|(k, _)| k.starts_with("backbone.body.")) {
+            Layout::Torchvision
+        } else if raw.iter().any(|(k, _)| k.starts_with("neck.") || k.starts_with("roi_head.")) {
+            Layout::Mmdetection
+        } else {
+            let mut sample: Vec<String> = raw.iter().map(|(k, _)| k.clone()).collect();
+            sample.sort();
+            sample.truncate(20);
+            return Err(Error::KeyMismatch {
+                path: path.to_path_buf(),
+                layout: "unknown".into(),
+                reason: "keys follow neither torchvision's Mask R-CNN nor mmdetection's (Cascade) Mask R-CNN".into(),
+                missing: vec!["backbone.body.* or neck.*".into()],
+                unexpected: sample,
+            });
+        };
+        let mut tensors = BTreeMap::new();
+        let mut original = BTreeMap::new();
+        for (key, t) in raw {
+            let name = match layout {
+                Layout::Torchvision => torchvision_name(&key),
+                Layout::Mmdetection => mmdetection_name(&key),
+            }
+            .unwrap_or_else(|| format!("?{key}"));
+            original.insert(name.clone(), key);
+            tensors.insert(name, t.to_dtype(candle_core::DType::F32)?);
+        }
+        Ok(Weights {
+            path: path.to_path_buf(),
+            layout,
+            tensors,
+            original,
+            used: RefCell::new(BTreeSet::new()),
+            missing: RefCell::new(Vec::new()),
+        })
+    }
+
+    /// The recognised layout.
+    pub fn layout(&self) -> Layout {
+        self.layout
+    }
+
+    /// Whether an internal key is present.
+    pub fn contains(&self, name: &str) -> bool {
+        self.tensors.contains_key(name)
+    }
+
+    /// The tensor under an internal key; a missing key is remembered for the final report.
+    ///
+    /// # Errors
+    /// [`Error::KeyMismatch`] naming the key.
+    pub fn get(&self, name: &str) -> Result<Tensor> {
+        match self.tensors.get(name) {
+            Some(t) => {
+                self.used.borrow_mut().insert(name.to_string());
+                Ok(t.clone())
+            }
+            None => {
+                self.missing.borrow_mut().push(self.external(name));
+                Err(self.mismatch("a weight is missing"))
+            }
+        }
+    }
+
+    /// The tensor under an internal key, checked against a shape.
+    ///
+    /// # Errors
+    /// As [`Weights::get`], or [`Error::WeightShape`].
+    pub fn get_shaped(&self, name: &str, shape: &[usize]) -> Result<Tensor> {
+        let t = self.get(name)?;
+        if t.dims() != shape {
+            return Err(Error::WeightShape { name: self.external(name), expected: shape.to_vec(), found: t.dims().to_vec() });
+        }
+        Ok(t)
+    }
+
+    /// The number of indexed children under `prefix` (`prefix.0.…`, `prefix.1.…`, …).
+    pub fn count_children(&self, prefix: &str) -> usize {
+        let p = format!("{prefix}.");
+        let mut n = 0;
+        while self.tensors.keys().any(|k| k.starts_with(&format!("{p}{n}."))) {
+            n += 1;
+        }
+        n
+    }
+
+    /// The error for a checkpoint whose keys do not fit: the missing keys so far and every unused key.
+    pub fn mismatch(&self, reason: &str) -> Error {
+        let used = self.used.borrow();
+        let unexpected: Vec<String> =
+            self.tensors.keys().filter(|k| !used.contains(*k)).map(|k| self.external(k)).take(20).collect();
+        Error::KeyMismatch {
+            path: self.path.clone(),
+            layout: self.layout.to_string(),
+            reason: reason.to_string(),
+            missing: self.missing.borrow().iter().take(20).cloned().collect(),
+            unexpected,
+        }
+    }
+
+    /// After building: an error if any key was missing or is left unused.
+    ///
+    /// # Errors
+    /// [`Error::KeyMismatch`].
+    pub fn finish(&self) -> Result<()> {
+        let used = self.used.borrow();
+        if self.missing.borrow().is_empty() && self.tensors.keys().all(|k| used.contains(k)) {
+            Ok(())
+        } else {
+            Err(self.mismatch("the checkpoint does not match the architecture its keys describe"))
+        }
+    }
+
+    /// The checkpoint's own name for an internal key (the internal name when the key is missing).
+    fn external(&self, name: &str) -> String {
+        self.original.get(name).cloned().unwrap_or_else(|| format!("{name} (internal name)"))
+    }
+}
+
+/// Replaces a key's leading `from` segments (`*` matches one index segment, kept) by `to` (`*` inserts it).
+fn rewrite(key: &str, rules: &[(&str, &str)]) -> Option<String> {
+    let segments: Vec<&str> = key.split('.').collect();
+    for (from, to) in rules {
+        let pattern: Vec<&str> = from.split('.').collect();
+        if segments.len() <= pattern.len() {
+            continue;
+        }
+        let mut wild = Vec::new();
+        let matched = pattern.iter().zip(&segments).all(|(p, s)| {
+            if *p == "*" {
+                wild.push(*s);
+                s.parse::<usize>().is_ok()
+            } else {
+                p == s
+            }
+        });
+        if !matched {
+            continue;
+        }
+        let mut wild = wild.into_iter();
+        let head: Vec<String> = to
+            .split('.')
+            .map(|t| if t == "*" { wild.next().unwrap_or("0").to_string() } else { t.to_string() })
+            .collect();
+        let tail = &segments[pattern.len()..];
+        return Some(format!("{}.{}", head.join("."), tail.join(".")));
+    }
+    None
+}
+
+fn torchvision_name(key: &str) -> Option<String> {
+    // The mask head's numbered convs: old `mask_fcn1..4`, new `0..3.0` (Conv2dNormActivation).
+    if let Some(rest) = key.strip_prefix("roi_heads.mask_head.mask_fcn") {
+        let (k, tail) = rest.split_once('.')?;
+        let k: usize = k.parse().ok()?;
+        return Some(format!("mask.0.conv{}.{tail}", k.checked_sub(1)?));
+    }
+    if let Some(rest) = key.strip_prefix("roi_heads.mask_head.") {
+        let (k, tail) = rest.split_once('.')?;
+        let tail = tail.strip_prefix("0.")?;
+        return Some(format!("mask.0.conv{k}.{tail}"));
+    }
+    rewrite(
+        key,
+        &[
+            ("backbone.body", "backbone"),
+            ("backbone.fpn.inner_blocks.*.0", "fpn.lateral.*"),
+            ("backbone.fpn.inner_blocks.*", "fpn.lateral.*"),
+            ("backbone.fpn.layer_blocks.*.0", "fpn.output.*"),
+            ("backbone.fpn.layer_blocks.*", "fpn.output.*"),
+            ("rpn.head.conv.0.0", "rpn.conv"),
+            ("rpn.head.conv", "rpn.conv"),
+            ("rpn.head.cls_logits", "rpn.cls"),
+            ("rpn.head.bbox_pred", "rpn.reg"),
+            ("roi_heads.box_head.fc6", "box.0.fc1"),
+            ("roi_heads.box_head.fc7", "box.0.fc2"),
+            ("roi_heads.box_predictor.cls_score", "box.0.cls"),
+            ("roi_heads.box_predictor.bbox_pred", "box.0.reg"),
+            ("roi_heads.mask_predictor.conv5_mask", "mask.0.upsample"),
+            ("roi_heads.mask_predictor.mask_fcn_logits", "mask.0.logits"),
+        ],
+    )
+}
+
+fn mmdetection_name(key: &str) -> Option<String> {
+    if key.starts_with("backbone.") {
+        return Some(key.to_string());
+    }
+    if let Some(rest) = key.strip_prefix("roi_head.mask_head.") {
+        // Cascade: `roi_head.mask_head.S.convs.K.conv.*`; single stage: `roi_head.mask_head.convs.K.conv.*`.
+        let (stage, rest) = match rest.split_once('.') {
+            Some((s, r)) if s.parse::<usize>().is_ok() => (s, r),
+            _ => ("0", rest),
+        };
+        if let Some(r) = rest.strip_prefix("convs.") {
+            let (k, tail) = r.split_once('.')?;
+            let tail = tail.strip_prefix("conv.")?;
+            return Some(format!("mask.{stage}.conv{k}.{tail}"));
+        }
+        let (name, tail) = rest.split_once('.')?;
+        let name = match name {
+            "upsample" => "upsample",
+            "conv_logits" => "logits",
+            _ => return None,
+        };
+        return Some(format!("mask.{stage}.{name}.{tail}"));
+    }
+    if let Some(rest) = key.strip_prefix("roi_head.bbox_head.") {
+        let (stage, rest) = match rest.split_once('.') {
+            Some((s, r)) if s.parse::<usize>().is_ok() => (s, r),
+            _ => ("0", rest),
+        };
+        let renamed = rewrite(
+            rest,
+            &[("shared_fcs.0", "fc1"), ("shared_fcs.1", "fc2"), ("fc_cls", "cls"), ("fc_reg", "reg")],
+        )?;
+        return Some(format!("box.{stage}.{renamed}"));
+    }
+    rewrite(
+        key,
+        &[
+            ("neck.lateral_convs.*.conv", "fpn.lateral.*"),
+            ("neck.fpn_convs.*.conv", "fpn.output.*"),
+            ("rpn_head.rpn_conv", "rpn.conv"),
+            ("rpn_head.rpn_cls", "rpn.cls"),
+            ("rpn_head.rpn_reg", "rpn.reg"),
+        ],
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn torchvision_keys_old_and_new() {
+        let cases = [
+            ("backbone.body.layer1.0.conv1.weight", "backbone.layer1.0.conv1.weight"),
+            ("backbone.fpn.inner_blocks.2.0.weight", "fpn.lateral.2.weight"),
+            ("backbone.fpn.inner_blocks.2.bias", "fpn.lateral.2.bias"),
+            ("backbone.fpn.layer_blocks.0.0.bias", "fpn.output.0.bias"),
+            ("rpn.head.conv.0.0.weight", "rpn.conv.weight"),
+            ("rpn.head.conv.weight", "rpn.conv.weight"),
+            ("roi_heads.box_head.fc7.bias", "box.0.fc2.bias"),
+            ("roi_heads.mask_head.mask_fcn3.weight", "mask.0.conv2.weight"),
+            ("roi_heads.mask_head.3.0.bias", "mask.0.conv3.bias"),
+            ("roi_heads.mask_predictor.mask_fcn_logits.weight", "mask.0.logits.weight"),
+        ];
+        for (k, want) in cases {
+            assert_eq!(torchvision_name(k).as_deref(), Some(want), "{k}");
+        }
+        assert_eq!(torchvision_name("roi_heads.keypoint_head.0.weight"), None);
+    }
+
+    #[test]
+    fn mmdetection_keys_cascade_and_single() {
+        let cases = [
+            ("backbone.layer2.0.downsample.1.running_var", "backbone.layer2.0.downsample.1.running_var"),
+            ("neck.lateral_convs.3.conv.weight", "fpn.lateral.3.weight"),
+            ("neck.fpn_convs.0.conv.bias", "fpn.output.0.bias"),
+            ("rpn_head.rpn_reg.weight", "rpn.reg.weight"),
+            ("roi_head.bbox_head.2.shared_fcs.1.weight", "box.2.fc2.weight"),
+            ("roi_head.bbox_head.fc_cls.bias", "box.0.cls.bias"),
+            ("roi_head.mask_head.1.convs.3.conv.weight", "mask.1.conv3.weight"),
+            ("roi_head.mask_head.conv_logits.bias", "mask.0.logits.bias"),
+            ("roi_head.mask_head.2.upsample.weight", "mask.2.upsample.weight"),
+        ];
+        for (k, want) in cases {
+            assert_eq!(mmdetection_name(k).as_deref(), Some(want), "{k}");
+        }
+    }
+}

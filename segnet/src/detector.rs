@@ -1,0 +1,535 @@
+//! The whole detector: backbone, FPN, RPN, one or three box stages, mask heads, and the test-time logic
+//! (proposal selection, cascade refinement, per-class NMS, mask paste-back) of the framework a checkpoint came from.
+
+use crate::boxes::{self, BoxXyxy};
+use crate::checkpoint::{Layout, Weights};
+use crate::conventions::Conventions;
+use crate::model::fpn::Fpn;
+use crate::model::heads::{BoxHead, BoxHeadOutput, MaskHead, RpnHead, RpnLevelOutput};
+use crate::model::resnet::ResNet;
+use crate::nms::{batched_nms, by_decreasing_score};
+use crate::paste::{SoftMask, paste_mask};
+use crate::resize::{InputTransform, NetworkInput};
+use crate::roi_align::{FeatureMap, RoiAlignOptions, roi_align};
+use crate::{Error, Result};
+use candle_core::{Device, Tensor};
+use heapscan_pointcloud::ColorImage;
+use std::path::Path;
+
+/// Test-time settings, defaulted to mmdetection's and torchvision's (they agree).
+#[derive(Debug, Clone, PartialEq)]
+pub struct DetectorOptions {
+    /// Input normalisation and resizing.
+    pub transform: InputTransform,
+    /// Proposals kept per level before NMS (1000).
+    pub rpn_pre_nms_top_n: usize,
+    /// Proposals kept after NMS (1000).
+    pub rpn_post_nms_top_n: usize,
+    /// RPN NMS IoU (0.7).
+    pub rpn_nms_threshold: f32,
+    /// Detections need a class score above this (0.05).
+    pub score_threshold: f32,
+    /// Per-class NMS IoU (0.5).
+    pub nms_threshold: f32,
+    /// Detections kept per image (100).
+    pub max_detections: usize,
+    /// Mask probability at which a pixel is in the mask (0.5).
+    pub mask_threshold: f32,
+}
+
+impl Default for DetectorOptions {
+    fn default() -> Self {
+        DetectorOptions {
+            transform: InputTransform::default(),
+            rpn_pre_nms_top_n: 1000,
+            rpn_post_nms_top_n: 1000,
+            rpn_nms_threshold: 0.7,
+            score_threshold: 0.05,
+            nms_threshold: 0.5,
+            max_detections: 100,
+            mask_threshold: 0.5,
+        }
+    }
+}
+
+impl DetectorOptions {
+    /// Rejects settings that make no sense.
+    ///
+    /// # Errors
+    /// [`Error::InvalidOption`].
+    pub fn validate(&self) -> Result<()> {
+        let bad = |option, reason: &str| Err(Error::InvalidOption { option, reason: reason.into() });
+        if self.transform.min_size == 0 || self.transform.max_size < self.transform.min_size {
+            return bad("min_size", "must be positive and at most max_size");
+        }
+        if self.transform.std.iter().any(|s| *s <= 0.0) {
+            return bad("std", "must be positive");
+        }
+        for (option, v) in [("rpn_nms_threshold", self.rpn_nms_threshold), ("nms_threshold", self.nms_threshold)] {
+            if !(0.0..=1.0).contains(&v) {
+                return bad(option, "must lie in [0, 1]");
+            }
+        }
+        if !(0.0..=1.0).contains(&self.mask_threshold) || !(0.0..=1.0).contains(&self.score_threshold) {
+            return bad("score_threshold/mask_threshold", "must lie in [0, 1]");
+        }
+        if self.rpn_pre_nms_top_n == 0 || self.rpn_post_nms_top_n == 0 || self.max_detections == 0 {
+            return bad("top_n", "proposal and detection counts must be positive");
+        }
+        Ok(())
+    }
+}
+
+/// One detected instance, in original image pixels.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Detection {
+    /// Box `[x1, y1, x2, y2]`.
+    pub bbox: BoxXyxy,
+    /// Class probability.
+    pub score: f32,
+    /// Foreground class, 0-based (torchvision's label minus one).
+    pub class_index: usize,
+    /// The pasted soft mask (when the model has a mask head).
+    pub mask: Option<SoftMask>,
+}
+
+/// A box stage's input and output, kept for parity checks.
+#[derive(Debug, Clone)]
+pub struct StageTrace {
+    /// The RoIs the stage pooled (resized-image pixels).
+    pub rois: Vec<BoxXyxy>,
+    /// Its head's outputs.
+    pub output: BoxHeadOutput,
+}
+
+/// Intermediate results of one image.
+#[derive(Debug, Clone)]
+pub struct Trace {
+    /// The transformed input.
+    pub input: NetworkInput,
+    /// C2–C5.
+    pub backbone: Vec<Tensor>,
+    /// P2–P6.
+    pub fpn: Vec<Tensor>,
+    /// RPN proposals (resized-image pixels) and their objectness probabilities.
+    pub proposals: Vec<(BoxXyxy, f32)>,
+    /// Each box stage.
+    pub stages: Vec<StageTrace>,
+}
+
+/// A Mask R-CNN or Cascade Mask R-CNN loaded from a checkpoint.
+#[derive(Debug)]
+pub struct Detector {
+    layout: Layout,
+    conventions: Conventions,
+    options: DetectorOptions,
+    backbone: ResNet,
+    fpn: Fpn,
+    rpn: RpnHead,
+    box_heads: Vec<BoxHead>,
+    mask_heads: Vec<MaskHead>,
+    classes: usize,
+    class_agnostic: bool,
+}
+
+impl Detector {
+    /// Loads a checkpoint (`.pth` or `.safetensors`) in torchvision's or mmdetection's layout.
+    ///
+    /// # Errors
+    /// Unreadable files, unknown layouts, and missing, unexpected or mis-shaped weights, naming the file.
+    pub fn load(path: &Path, options: DetectorOptions) -> Result<Self> {
+        Self::from_weights(&Weights::read(path)?, options)
+    }
+
+    /// Builds the detector from a weight store; the architecture (depth, widths, stages, classes) is read off it.
+    ///
+    /// # Errors
+    /// As [`Detector::load`].
+    pub fn from_weights(w: &Weights, options: DetectorOptions) -> Result<Self> {
+        options.validate()?;
+        let layout = w.layout();
+        // Build every part so that the error lists all missing keys, not just the first.
+        let backbone = ResNet::load(w);
+        let fpn = Fpn::load(w);
+        let rpn = RpnHead::load(w);
+        let stages = w.count_children("box").max(1);
+        let box_heads: Result<Vec<BoxHead>> = (0..stages).map(|s| BoxHead::load(w, s)).collect();
+        let mask_stages = w.count_children("mask");
+        let mask_heads: Result<Vec<MaskHead>> = (0..mask_stages).map(|s| MaskHead::load(w, s)).collect();
+        let (backbone, fpn, rpn, box_heads, mask_heads) = match (backbone, fpn, rpn, box_heads, mask_heads) {
+            (Ok(a), Ok(b), Ok(c), Ok(d), Ok(e)) => (a, b, c, d, e),
+            _ => return Err(w.mismatch("weights are missing")),
+        };
+        w.finish()?;
+        let outputs = box_heads[0].classifier_outputs();
+        if outputs < 2 {
+            return Err(w.mismatch("the classifier needs background and at least one class"));
+        }
+        let classes = outputs - 1;
+        let reg = box_heads[0].regressor_outputs();
+        let class_agnostic = reg == 4;
+        let reg_classes = if layout == Layout::Torchvision { classes + 1 } else { classes };
+        if !class_agnostic && reg != 4 * reg_classes {
+            return Err(w.mismatch(&format!("box regressor has {reg} outputs for {classes} classes")));
+        }
+        for (s, h) in box_heads.iter().enumerate() {
+            if h.classifier_outputs() != outputs || h.regressor_outputs() != reg {
+                return Err(w.mismatch(&format!("box stage {s} has other class counts than stage 0")));
+            }
+        }
+        let mask_outputs = if layout == Layout::Torchvision { classes + 1 } else { classes };
+        if let Some(m) = mask_heads.iter().find(|m| m.outputs() != mask_outputs) {
+            return Err(w.mismatch(&format!("mask head has {} outputs, expected {mask_outputs}", m.outputs())));
+        }
+        if fpn.in_channels().len() != 4 {
+            return Err(w.mismatch("the FPN must take the four ResNet stages"));
+        }
+        let conventions = Conventions::for_layout(layout, box_heads.len());
+        if rpn.anchors_per_location() != conventions.anchors.per_location() {
+            return Err(w.mismatch("the RPN must have three anchors (ratios 0.5, 1, 2) per location"));
+        }
+        Ok(Detector { layout, conventions, options, backbone, fpn, rpn, box_heads, mask_heads, classes, class_agnostic })
+    }
+
+    /// The checkpoint's layout.
+    pub fn layout(&self) -> Layout {
+        self.layout
+    }
+
+    /// Foreground classes.
+    pub fn classes(&self) -> usize {
+        self.classes
+    }
+
+    /// Box stages (1 for Mask R-CNN, 3 for the cascade).
+    pub fn stages(&self) -> usize {
+        self.box_heads.len()
+    }
+
+    /// Whether the model predicts masks.
+    pub fn has_masks(&self) -> bool {
+        !self.mask_heads.is_empty()
+    }
+
+    /// Blocks per ResNet stage.
+    pub fn backbone_depths(&self) -> Vec<usize> {
+        self.backbone.depths()
+    }
+
+    /// The test-time settings.
+    pub fn options(&self) -> &DetectorOptions {
+        &self.options
+    }
+
+    /// The framework conventions in use.
+    pub fn conventions(&self) -> &Conventions {
+        &self.conventions
+    }
+
+    /// Detects instances in an RGB image.
+    ///
+    /// # Errors
+    /// An image too small for the network, or a tensor failure.
+    pub fn detect(&self, image: &ColorImage) -> Result<Vec<Detection>> {
+        Ok(self.detect_traced(image)?.0)
+    }
+
+    /// As [`Detector::detect`], with the intermediate results.
+    ///
+    /// # Errors
+    /// As [`Detector::detect`].
+    pub fn detect_traced(&self, image: &ColorImage) -> Result<(Vec<Detection>, Trace)> {
+        let (w, h) = (image.width() as usize, image.height() as usize);
+        if w < 2 || h < 2 {
+            return Err(Error::InvalidImage { what: "input".into(), reason: format!("{w}×{h} is too small") });
+        }
+        let mut rgb = vec![0.0f32; 3 * w * h];
+        for (i, p) in image.as_slice().iter().enumerate() {
+            for c in 0..3 {
+                rgb[c * w * h + i] = p[c] as f32 / 255.0;
+            }
+        }
+        self.detect_normalised(&rgb, h, w)
+    }
+
+    /// Detects in a `[3, h, w]` RGB image with values in [0, 1].
+    ///
+    /// # Errors
+    /// As [`Detector::detect`].
+    pub fn detect_normalised(&self, rgb: &[f32], h: usize, w: usize) -> Result<(Vec<Detection>, Trace)> {
+        let input = self.options.transform.apply(rgb, h, w);
+        let (ph, pw) = input.padded;
+        let x = Tensor::from_slice(&input.data, (1, 3, ph, pw), &Device::Cpu)?;
+        let backbone = self.backbone.forward(&x)?;
+        let fpn = self.fpn.forward(&backbone)?;
+        let rpn: Vec<RpnLevelOutput> = fpn.iter().map(|p| self.rpn.forward(p)).collect::<Result<_>>()?;
+        let proposals = self.proposals(&rpn, &input);
+        let maps = FeatureMaps::new(&fpn[..4])?;
+        let (raw, stages) = self.box_stages(&maps, &proposals, &input)?;
+        let detections = self.finish_detections(&maps, raw, &input)?;
+        Ok((detections, Trace { input, backbone, fpn, proposals, stages }))
+    }
+
+    /// RPN proposals from the heads' outputs: per-level top-k, decoding, clipping, small-box removal, NMS per
+    /// level, the best `rpn_post_nms_top_n` overall.
+    pub fn proposals(&self, rpn: &[RpnLevelOutput], input: &NetworkInput) -> Vec<(BoxXyxy, f32)> {
+        let (rh, rw) = (input.resized.0 as f32, input.resized.1 as f32);
+        let mut boxes = Vec::new();
+        let mut scores = Vec::new();
+        let mut levels = Vec::new();
+        for (level, out) in rpn.iter().enumerate() {
+            let anchors = self.conventions.anchors.grid(level, out.height, out.width, input.padded.0, input.padded.1);
+            let mut order = by_decreasing_score(&out.objectness, 0..out.objectness.len());
+            order.truncate(self.options.rpn_pre_nms_top_n);
+            for i in order {
+                let b = self.conventions.rpn_coder.decode(&anchors[i], &out.deltas[i]);
+                let b = boxes::clip(&b, rw, rh);
+                if !self.conventions.rpn_min_size.keeps(b[2] - b[0], b[3] - b[1]) {
+                    continue;
+                }
+                boxes.push(b);
+                scores.push(sigmoid(out.objectness[i]));
+                levels.push(level);
+            }
+        }
+        let mut keep = batched_nms(&boxes, &scores, &levels, self.options.rpn_nms_threshold);
+        keep.truncate(self.options.rpn_post_nms_top_n);
+        keep.into_iter().map(|i| (boxes[i], scores[i])).collect()
+    }
+
+    /// Runs one box stage on RoIs.
+    ///
+    /// # Errors
+    /// Tensor failures.
+    pub fn box_stage(&self, stage: usize, maps: &FeatureMaps, rois: &[BoxXyxy]) -> Result<BoxHeadOutput> {
+        let pooled = maps.pool(rois, &self.conventions.box_pool, &self.conventions)?;
+        self.box_heads[stage].forward(&pooled)
+    }
+
+    /// The class logit columns (foreground classes in order) and the background column.
+    fn columns(&self) -> (usize, usize) {
+        if self.conventions.background_first { (1, 0) } else { (0, self.classes) }
+    }
+
+    /// Deltas of class `c` (0-based foreground) from a row.
+    fn class_deltas(&self, row: &[f32], c: usize) -> [f32; 4] {
+        let j = if self.class_agnostic {
+            0
+        } else if self.conventions.background_first {
+            c + 1
+        } else {
+            c
+        };
+        [row[4 * j], row[4 * j + 1], row[4 * j + 2], row[4 * j + 3]]
+    }
+
+    /// The box stages: the cascade refines RoIs stage by stage with the stage's argmax class; the final scores
+    /// are the softmax of the stages' mean logits (mmdetection), the final boxes the last stage's decoding.
+    /// Returns detections (before masks) in resized-image pixels, or original pixels when rescaled before NMS.
+    fn box_stages(
+        &self,
+        maps: &FeatureMaps,
+        proposals: &[(BoxXyxy, f32)],
+        input: &NetworkInput,
+    ) -> Result<(Vec<(BoxXyxy, f32, usize)>, Vec<StageTrace>)> {
+        let (rh, rw) = (input.resized.0 as f32, input.resized.1 as f32);
+        let mut rois: Vec<BoxXyxy> = proposals.iter().map(|p| p.0).collect();
+        let mut traces = Vec::with_capacity(self.box_heads.len());
+        let (first, _) = self.columns();
+        let n_stages = self.box_heads.len();
+        let mut mean_logits = vec![vec![0.0f32; self.classes + 1]; rois.len()];
+        for s in 0..n_stages {
+            let out = if rois.is_empty() {
+                BoxHeadOutput { logits: Vec::new(), deltas: Vec::new() }
+            } else {
+                self.box_stage(s, maps, &rois)?
+            };
+            for (acc, l) in mean_logits.iter_mut().zip(&out.logits) {
+                for (a, v) in acc.iter_mut().zip(l) {
+                    *a += v / n_stages as f32;
+                }
+            }
+            let stage_rois = rois.clone();
+            if s + 1 < n_stages {
+                let coder = self.conventions.stage_coders[s];
+                rois = stage_rois
+                    .iter()
+                    .zip(out.logits.iter().zip(&out.deltas))
+                    .map(|(r, (l, d))| {
+                        let label = argmax(&l[first..first + self.classes]);
+                        boxes::clip(&coder.decode(r, &self.class_deltas(d, label)), rw, rh)
+                    })
+                    .collect();
+            }
+            traces.push(StageTrace { rois: stage_rois, output: out });
+        }
+        // mmdetection averages the stages' raw logits (sum / n, as above); a single stage is its own mean.
+        let last = &traces[n_stages - 1];
+        let coder = self.conventions.stage_coders[n_stages - 1];
+        let (sx, sy) = scale_to_original(input);
+        let mut cand_boxes = Vec::new();
+        let mut cand_scores = Vec::new();
+        let mut cand_classes = Vec::new();
+        for (i, r) in last.rois.iter().enumerate() {
+            let probs = softmax(&mean_logits[i]);
+            for c in 0..self.classes {
+                let score = probs[first + c];
+                let mut b = boxes::clip(&coder.decode(r, &self.class_deltas(&last.output.deltas[i], c)), rw, rh);
+                if self.conventions.rescale_before_nms {
+                    b = [b[0] / sx, b[1] / sy, b[2] / sx, b[3] / sy];
+                }
+                if score <= self.options.score_threshold {
+                    continue;
+                }
+                if let Some(m) = self.conventions.min_detection_size
+                    && !(b[2] - b[0] >= m && b[3] - b[1] >= m)
+                {
+                    continue;
+                }
+                cand_boxes.push(b);
+                cand_scores.push(score);
+                cand_classes.push(c);
+            }
+        }
+        let mut keep = batched_nms(&cand_boxes, &cand_scores, &cand_classes, self.options.nms_threshold);
+        keep.truncate(self.options.max_detections);
+        Ok((keep.into_iter().map(|i| (cand_boxes[i], cand_scores[i], cand_classes[i])).collect(), traces))
+    }
+
+    /// Masks for the final boxes and the boxes in original pixels.
+    fn finish_detections(
+        &self,
+        maps: &FeatureMaps,
+        raw: Vec<(BoxXyxy, f32, usize)>,
+        input: &NetworkInput,
+    ) -> Result<Vec<Detection>> {
+        let (sx, sy) = scale_to_original(input);
+        // Boxes in resized pixels (for pooling) and in original pixels (for the result).
+        let (resized, original): (Vec<BoxXyxy>, Vec<BoxXyxy>) = raw
+            .iter()
+            .map(|(b, _, _)| {
+                if self.conventions.rescale_before_nms {
+                    (boxes::scale(b, sx, sy), *b)
+                } else {
+                    (*b, self.to_original(b, input))
+                }
+            })
+            .unzip();
+        let masks = if self.mask_heads.is_empty() || raw.is_empty() {
+            vec![None; raw.len()]
+        } else {
+            let pooled = maps.pool(&resized, &self.conventions.mask_pool, &self.conventions)?;
+            let mut probs: Option<Tensor> = None;
+            for head in &self.mask_heads {
+                let p = head.forward(&pooled)?;
+                probs = Some(match probs {
+                    Some(acc) => (acc + p)?,
+                    None => p,
+                });
+            }
+            let probs = match probs {
+                Some(p) => (p / self.mask_heads.len() as f64)?,
+                None => return Err(Error::InvalidOption { option: "mask", reason: "no mask head".into() }),
+            };
+            let (_, _, m, _) = probs.dims4()?;
+            let offset = usize::from(self.conventions.background_first);
+            let (oh, ow) = input.original;
+            raw.iter()
+                .enumerate()
+                .map(|(k, (_, _, c))| {
+                    let mask: Vec<f32> = probs.get(k)?.get(c + offset)?.flatten_all()?.to_vec1()?;
+                    Ok(Some(paste_mask(&mask, m, &original[k], ow, oh, self.conventions.paste)))
+                })
+                .collect::<Result<Vec<_>>>()?
+        };
+        Ok(raw
+            .into_iter()
+            .zip(original)
+            .zip(masks)
+            .map(|(((_, score, class_index), bbox), mask)| Detection { bbox, score, class_index, mask })
+            .collect())
+    }
+
+    /// torchvision's `resize_boxes`: x times original / resized width, y likewise.
+    fn to_original(&self, b: &BoxXyxy, input: &NetworkInput) -> BoxXyxy {
+        let rx = input.original.1 as f32 / input.resized.1 as f32;
+        let ry = input.original.0 as f32 / input.resized.0 as f32;
+        boxes::scale(b, rx, ry)
+    }
+}
+
+/// mmdetection's scale factor (resized / original, per axis).
+fn scale_to_original(input: &NetworkInput) -> (f32, f32) {
+    (input.resized.1 as f32 / input.original.1 as f32, input.resized.0 as f32 / input.original.0 as f32)
+}
+
+/// P2–P5 as plain arrays for RoIAlign.
+#[derive(Debug, Clone)]
+pub struct FeatureMaps {
+    levels: Vec<(Vec<f32>, usize, usize, usize)>,
+}
+
+impl FeatureMaps {
+    /// Copies `[1, C, H, W]` maps out of their tensors.
+    ///
+    /// # Errors
+    /// Tensor failures.
+    pub fn new(maps: &[Tensor]) -> Result<Self> {
+        let levels = maps
+            .iter()
+            .map(|t| {
+                let (_, c, h, w) = t.dims4()?;
+                Ok((t.flatten_all()?.to_vec1::<f32>()?, c, h, w))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(FeatureMaps { levels })
+    }
+
+    /// Multi-level RoIAlign: each RoI pooled from its level (stride 4 · 2^level) into `[K, C, S, S]`.
+    ///
+    /// # Errors
+    /// Tensor failures.
+    pub fn pool(&self, rois: &[BoxXyxy], options: &RoiAlignOptions, conventions: &Conventions) -> Result<Tensor> {
+        let (oh, ow) = options.output_size;
+        let c = self.levels[0].1;
+        let per = c * oh * ow;
+        let mut out = vec![0.0f32; rois.len() * per];
+        let assigned: Vec<usize> =
+            rois.iter().map(|r| conventions.levels.level(boxes::area(r), self.levels.len())).collect();
+        for (level, (data, channels, h, w)) in self.levels.iter().enumerate() {
+            let idx: Vec<usize> = (0..rois.len()).filter(|&i| assigned[i] == level).collect();
+            if idx.is_empty() {
+                continue;
+            }
+            let subset: Vec<BoxXyxy> = idx.iter().map(|&i| rois[i]).collect();
+            let o = RoiAlignOptions { spatial_scale: 1.0 / (4u32 << level) as f32, ..*options };
+            let pooled = roi_align(FeatureMap { data, channels: *channels, height: *h, width: *w }, &subset, &o);
+            for (j, &i) in idx.iter().enumerate() {
+                out[i * per..(i + 1) * per].copy_from_slice(&pooled[j * per..(j + 1) * per]);
+            }
+        }
+        Ok(Tensor::from_vec(out, (rois.len(), c, oh, ow), &Device::Cpu)?)
+    }
+}
+
+fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+fn softmax(x: &[f32]) -> Vec<f32> {
+    let m = x.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let e: Vec<f32> = x.iter().map(|v| (v - m).exp()).collect();
+    let s: f32 = e.iter().sum();
+    e.into_iter().map(|v| v / s).collect()
+}
+
+/// Index of the largest value, the first on ties (as `torch.argmax`).
+fn argmax(x: &[f32]) -> usize {
+    let mut best = 0;
+    for (i, v) in x.iter().enumerate() {
+        if *v > x[best] {
+            best = i;
+        }
+    }
+    best
+}
