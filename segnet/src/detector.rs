@@ -16,6 +16,9 @@ use candle_core::{Device, Tensor};
 use heapscan_pointcloud::ColorImage;
 use std::path::Path;
 
+/// Side of the mask heads' output.
+pub const MASK_SIZE: usize = 28;
+
 /// Test-time settings, defaulted to mmdetection's and torchvision's (they agree).
 #[derive(Debug, Clone, PartialEq)]
 pub struct DetectorOptions {
@@ -191,6 +194,55 @@ impl Detector {
         Ok(Detector { layout, conventions, options, backbone, fpn, rpn, box_heads, mask_heads, classes, class_agnostic })
     }
 
+    /// C2–C5 and P2–P6 of a transformed input `[1, 3, H, W]`.
+    ///
+    /// # Errors
+    /// Tensor failures.
+    pub fn features(&self, x: &Tensor) -> Result<(Vec<Tensor>, Vec<Tensor>)> {
+        let backbone = self.backbone.forward(x)?;
+        let fpn = self.fpn.forward(&backbone)?;
+        Ok((backbone, fpn))
+    }
+
+    /// The RPN head on every level.
+    ///
+    /// # Errors
+    /// Tensor failures.
+    pub fn rpn_outputs(&self, fpn: &[Tensor]) -> Result<Vec<RpnLevelOutput>> {
+        fpn.iter().map(|p| self.rpn.forward(p)).collect()
+    }
+
+    /// 28 × 28 mask probabilities of each box (resized-image pixels) for its class, averaged over the mask heads
+    /// (mmdetection's cascade averages its three stages' sigmoid outputs).
+    ///
+    /// # Errors
+    /// Tensor failures, or a model without mask heads.
+    pub fn mask_probabilities(&self, maps: &FeatureMaps, rois: &[BoxXyxy], classes: &[usize]) -> Result<Vec<Vec<f32>>> {
+        if self.mask_heads.is_empty() {
+            return Err(Error::InvalidOption { option: "masks", reason: "the model has no mask head".into() });
+        }
+        if rois.is_empty() {
+            return Ok(Vec::new());
+        }
+        let pooled = maps.pool(rois, &self.conventions.mask_pool, &self.conventions)?;
+        let mut sum: Option<Tensor> = None;
+        for head in &self.mask_heads {
+            let p = head.forward(&pooled)?;
+            sum = Some(match sum {
+                Some(acc) => (acc + p)?,
+                None => p,
+            });
+        }
+        let Some(sum) = sum else { return Ok(Vec::new()) };
+        let probs = (sum / self.mask_heads.len() as f64)?;
+        let offset = usize::from(self.conventions.background_first);
+        classes
+            .iter()
+            .enumerate()
+            .map(|(k, c)| Ok(probs.get(k)?.get(c + offset)?.flatten_all()?.to_vec1::<f32>()?))
+            .collect()
+    }
+
     /// The checkpoint's layout.
     pub fn layout(&self) -> Layout {
         self.layout
@@ -260,9 +312,8 @@ impl Detector {
         let input = self.options.transform.apply(rgb, h, w);
         let (ph, pw) = input.padded;
         let x = Tensor::from_slice(&input.data, (1, 3, ph, pw), &Device::Cpu)?;
-        let backbone = self.backbone.forward(&x)?;
-        let fpn = self.fpn.forward(&backbone)?;
-        let rpn: Vec<RpnLevelOutput> = fpn.iter().map(|p| self.rpn.forward(p)).collect::<Result<_>>()?;
+        let (backbone, fpn) = self.features(&x)?;
+        let rpn = self.rpn_outputs(&fpn)?;
         let proposals = self.proposals(&rpn, &input);
         let maps = FeatureMaps::new(&fpn[..4])?;
         let (raw, stages) = self.box_stages(&maps, &proposals, &input)?;
@@ -418,29 +469,14 @@ impl Detector {
         let masks = if self.mask_heads.is_empty() || raw.is_empty() {
             vec![None; raw.len()]
         } else {
-            let pooled = maps.pool(&resized, &self.conventions.mask_pool, &self.conventions)?;
-            let mut probs: Option<Tensor> = None;
-            for head in &self.mask_heads {
-                let p = head.forward(&pooled)?;
-                probs = Some(match probs {
-                    Some(acc) => (acc + p)?,
-                    None => p,
-                });
-            }
-            let probs = match probs {
-                Some(p) => (p / self.mask_heads.len() as f64)?,
-                None => return Err(Error::InvalidOption { option: "mask", reason: "no mask head".into() }),
-            };
-            let (_, _, m, _) = probs.dims4()?;
-            let offset = usize::from(self.conventions.background_first);
+            let classes: Vec<usize> = raw.iter().map(|d| d.2).collect();
+            let probs = self.mask_probabilities(maps, &resized, &classes)?;
             let (oh, ow) = input.original;
-            raw.iter()
-                .enumerate()
-                .map(|(k, (_, _, c))| {
-                    let mask: Vec<f32> = probs.get(k)?.get(c + offset)?.flatten_all()?.to_vec1()?;
-                    Ok(Some(paste_mask(&mask, m, &original[k], ow, oh, self.conventions.paste)))
-                })
-                .collect::<Result<Vec<_>>>()?
+            probs
+                .iter()
+                .zip(&original)
+                .map(|(p, b)| Some(paste_mask(p, MASK_SIZE, b, ow, oh, self.conventions.paste)))
+                .collect()
         };
         Ok(raw
             .into_iter()
