@@ -64,7 +64,14 @@ impl AnchorOptions {
 
     /// All anchors of a level on a `feature_h × feature_w` grid of a `padded_h × padded_w` input: row-major over
     /// locations, the base anchors within each location (the order of the heads' flattened outputs).
-    pub fn grid(&self, level: usize, feature_h: usize, feature_w: usize, padded_h: usize, padded_w: usize) -> Vec<BoxXyxy> {
+    pub fn grid(
+        &self,
+        level: usize,
+        feature_h: usize,
+        feature_w: usize,
+        padded_h: usize,
+        padded_w: usize,
+    ) -> Vec<BoxXyxy> {
         let (stride_y, stride_x) = match &self.strides {
             Some(s) => (s[level], s[level]),
             None => (padded_h / feature_h.max(1), padded_w / feature_w.max(1)),

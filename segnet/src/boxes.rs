@@ -144,7 +144,8 @@ mod tests {
         assert!((tv[2] - tv[0] - 1000.0 / 16.0).abs() < 1e-3);
         // torchvision clamps only from above: a huge negative dh shrinks the box to nothing.
         assert!(tv[3] - tv[1] < 1e-6);
-        let mm = BoxCoder::Mmdetection { means: [0.0; 4], stds: [1.0; 4] }.decode(&r, &[0.0, 0.0, 100.0, -100.0]);
+        let mm =
+            BoxCoder::Mmdetection { means: [0.0; 4], stds: [1.0; 4] }.decode(&r, &[0.0, 0.0, 100.0, -100.0]);
         assert!((mm[3] - mm[1] - 16.0 / 1000.0).abs() < 1e-5);
     }
 }

@@ -97,7 +97,8 @@ impl Weights {
             return Err(Error::KeyMismatch {
                 path: path.to_path_buf(),
                 layout: "unknown".into(),
-                reason: "keys follow neither torchvision's Mask R-CNN nor mmdetection's (Cascade) Mask R-CNN".into(),
+                reason: "keys follow neither torchvision's Mask R-CNN nor mmdetection's (Cascade) Mask R-CNN"
+                    .into(),
                 missing: vec!["backbone.body.* or neck.*".into()],
                 unexpected: sample,
             });
@@ -144,7 +145,7 @@ impl Weights {
                 Ok(t.clone())
             }
             None => {
-                self.missing.borrow_mut().push(self.external(name));
+                self.missing.borrow_mut().push(external_name(self.layout, name));
                 Err(self.mismatch("a weight is missing"))
             }
         }
@@ -157,7 +158,11 @@ impl Weights {
     pub fn get_shaped(&self, name: &str, shape: &[usize]) -> Result<Tensor> {
         let t = self.get(name)?;
         if t.dims() != shape {
-            return Err(Error::WeightShape { name: self.external(name), expected: shape.to_vec(), found: t.dims().to_vec() });
+            return Err(Error::WeightShape {
+                name: self.external(name),
+                expected: shape.to_vec(),
+                found: t.dims().to_vec(),
+            });
         }
         Ok(t)
     }
@@ -172,11 +177,21 @@ impl Weights {
         n
     }
 
-    /// The error for a checkpoint whose keys do not fit: the missing keys so far and every unused key.
+    /// The error for a checkpoint whose keys do not fit: the missing keys so far, and the keys that no part of
+    /// either architecture uses (all unused keys, once every part has been built).
     pub fn mismatch(&self, reason: &str) -> Error {
+        self.mismatch_listing(reason, false)
+    }
+
+    fn mismatch_listing(&self, reason: &str, all_unused: bool) -> Error {
         let used = self.used.borrow();
-        let unexpected: Vec<String> =
-            self.tensors.keys().filter(|k| !used.contains(*k)).map(|k| self.external(k)).take(20).collect();
+        let unexpected: Vec<String> = self
+            .tensors
+            .keys()
+            .filter(|k| if all_unused { !used.contains(*k) } else { k.starts_with('?') })
+            .map(|k| self.external(k))
+            .take(20)
+            .collect();
         Error::KeyMismatch {
             path: self.path.clone(),
             layout: self.layout.to_string(),
@@ -195,14 +210,65 @@ impl Weights {
         if self.missing.borrow().is_empty() && self.tensors.keys().all(|k| used.contains(k)) {
             Ok(())
         } else {
-            Err(self.mismatch("the checkpoint does not match the architecture its keys describe"))
+            Err(self
+                .mismatch_listing("the checkpoint does not match the architecture its keys describe", true))
         }
     }
 
-    /// The checkpoint's own name for an internal key (the internal name when the key is missing).
+    /// The checkpoint's own name for an internal key.
     fn external(&self, name: &str) -> String {
-        self.original.get(name).cloned().unwrap_or_else(|| format!("{name} (internal name)"))
+        self.original.get(name).cloned().unwrap_or_else(|| external_name(self.layout, name))
     }
+}
+
+/// The key a checkpoint of `layout` would use for an internal name (the current torchvision generation).
+pub fn external_name(layout: Layout, internal: &str) -> String {
+    // The mask head's numbered convolutions carry their index in the segment name (`conv2`).
+    let (stage_conv, internal) = match internal.split('.').collect::<Vec<_>>().as_slice() {
+        ["mask", stage, conv, tail @ ..]
+            if conv.starts_with("conv") && conv[4..].parse::<usize>().is_ok() =>
+        {
+            (Some((stage.to_string(), conv[4..].to_string())), tail.join("."))
+        }
+        _ => (None, internal.to_string()),
+    };
+    if let Some((stage, k)) = stage_conv {
+        return match layout {
+            Layout::Torchvision => format!("roi_heads.mask_head.{k}.0.{internal}"),
+            Layout::Mmdetection => format!("roi_head.mask_head.{stage}.convs.{k}.conv.{internal}"),
+        };
+    }
+    let rules: &[(&str, &str)] = match layout {
+        Layout::Torchvision => &[
+            ("backbone", "backbone.body"),
+            ("fpn.lateral.*", "backbone.fpn.inner_blocks.*.0"),
+            ("fpn.output.*", "backbone.fpn.layer_blocks.*.0"),
+            ("rpn.conv", "rpn.head.conv.0.0"),
+            ("rpn.cls", "rpn.head.cls_logits"),
+            ("rpn.reg", "rpn.head.bbox_pred"),
+            ("box.0.fc1", "roi_heads.box_head.fc6"),
+            ("box.0.fc2", "roi_heads.box_head.fc7"),
+            ("box.0.cls", "roi_heads.box_predictor.cls_score"),
+            ("box.0.reg", "roi_heads.box_predictor.bbox_pred"),
+            ("mask.0.upsample", "roi_heads.mask_predictor.conv5_mask"),
+            ("mask.0.logits", "roi_heads.mask_predictor.mask_fcn_logits"),
+        ],
+        Layout::Mmdetection => &[
+            ("backbone", "backbone"),
+            ("fpn.lateral.*", "neck.lateral_convs.*.conv"),
+            ("fpn.output.*", "neck.fpn_convs.*.conv"),
+            ("rpn.conv", "rpn_head.rpn_conv"),
+            ("rpn.cls", "rpn_head.rpn_cls"),
+            ("rpn.reg", "rpn_head.rpn_reg"),
+            ("box.*.fc1", "roi_head.bbox_head.*.shared_fcs.0"),
+            ("box.*.fc2", "roi_head.bbox_head.*.shared_fcs.1"),
+            ("box.*.cls", "roi_head.bbox_head.*.fc_cls"),
+            ("box.*.reg", "roi_head.bbox_head.*.fc_reg"),
+            ("mask.*.upsample", "roi_head.mask_head.*.upsample"),
+            ("mask.*.logits", "roi_head.mask_head.*.conv_logits"),
+        ],
+    };
+    rewrite(&internal, rules).unwrap_or(internal)
 }
 
 /// Replaces a key's leading `from` segments (`*` matches one index segment, kept) by `to` (`*` inserts it).
@@ -338,6 +404,26 @@ mod tests {
             assert_eq!(torchvision_name(k).as_deref(), Some(want), "{k}");
         }
         assert_eq!(torchvision_name("roi_heads.keypoint_head.0.weight"), None);
+    }
+
+    #[test]
+    fn external_names_invert_the_mapping() {
+        for (layout, key) in [
+            (Layout::Torchvision, "backbone.body.layer3.1.bn2.weight"),
+            (Layout::Torchvision, "backbone.fpn.inner_blocks.1.0.bias"),
+            (Layout::Torchvision, "roi_heads.mask_head.2.0.weight"),
+            (Layout::Torchvision, "roi_heads.box_predictor.bbox_pred.weight"),
+            (Layout::Mmdetection, "roi_head.bbox_head.1.shared_fcs.0.weight"),
+            (Layout::Mmdetection, "roi_head.mask_head.2.convs.3.conv.bias"),
+            (Layout::Mmdetection, "neck.fpn_convs.3.conv.weight"),
+        ] {
+            let internal = match layout {
+                Layout::Torchvision => torchvision_name(key),
+                Layout::Mmdetection => mmdetection_name(key),
+            }
+            .unwrap();
+            assert_eq!(external_name(layout, &internal), key);
+        }
     }
 
     #[test]

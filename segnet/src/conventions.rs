@@ -76,7 +76,8 @@ pub struct Conventions {
 }
 
 /// mmdetection's `cascade_mask_rcnn_r50_fpn` target standard deviations per stage.
-pub const CASCADE_STDS: [[f32; 4]; 3] = [[0.1, 0.1, 0.2, 0.2], [0.05, 0.05, 0.1, 0.1], [0.033, 0.033, 0.067, 0.067]];
+pub const CASCADE_STDS: [[f32; 4]; 3] =
+    [[0.1, 0.1, 0.2, 0.2], [0.05, 0.05, 0.1, 0.1], [0.033, 0.033, 0.067, 0.067]];
 
 impl Conventions {
     /// The conventions of a layout with `stages` box stages.

@@ -68,7 +68,9 @@ impl DetectorOptions {
         if self.transform.std.iter().any(|s| *s <= 0.0) {
             return bad("std", "must be positive");
         }
-        for (option, v) in [("rpn_nms_threshold", self.rpn_nms_threshold), ("nms_threshold", self.nms_threshold)] {
+        for (option, v) in
+            [("rpn_nms_threshold", self.rpn_nms_threshold), ("nms_threshold", self.nms_threshold)]
+        {
             if !(0.0..=1.0).contains(&v) {
                 return bad(option, "must lie in [0, 1]");
             }
@@ -94,6 +96,14 @@ pub struct Detection {
     pub class_index: usize,
     /// The pasted soft mask (when the model has a mask head).
     pub mask: Option<SoftMask>,
+}
+
+/// A detection before its mask, in the pixels the final NMS ran in.
+#[derive(Debug, Clone, Copy)]
+struct RawDetection {
+    bbox: BoxXyxy,
+    score: f32,
+    class_index: usize,
 }
 
 /// A box stage's input and output, kept for parity checks.
@@ -161,7 +171,16 @@ impl Detector {
         let mask_heads: Result<Vec<MaskHead>> = (0..mask_stages).map(|s| MaskHead::load(w, s)).collect();
         let (backbone, fpn, rpn, box_heads, mask_heads) = match (backbone, fpn, rpn, box_heads, mask_heads) {
             (Ok(a), Ok(b), Ok(c), Ok(d), Ok(e)) => (a, b, c, d, e),
-            _ => return Err(w.mismatch("weights are missing")),
+            (a, b, c, d, e) => {
+                // A mis-shaped weight (or a tensor failure) is reported as it is; missing keys all together.
+                let errors = [a.err(), b.err(), c.err(), d.err(), e.err()];
+                if let Some(other) =
+                    errors.into_iter().flatten().find(|e| !matches!(e, Error::KeyMismatch { .. }))
+                {
+                    return Err(other);
+                }
+                return Err(w.mismatch("weights are missing"));
+            }
         };
         w.finish()?;
         let outputs = box_heads[0].classifier_outputs();
@@ -182,7 +201,9 @@ impl Detector {
         }
         let mask_outputs = if layout == Layout::Torchvision { classes + 1 } else { classes };
         if let Some(m) = mask_heads.iter().find(|m| m.outputs() != mask_outputs) {
-            return Err(w.mismatch(&format!("mask head has {} outputs, expected {mask_outputs}", m.outputs())));
+            return Err(
+                w.mismatch(&format!("mask head has {} outputs, expected {mask_outputs}", m.outputs()))
+            );
         }
         if fpn.in_channels().len() != 4 {
             return Err(w.mismatch("the FPN must take the four ResNet stages"));
@@ -191,7 +212,18 @@ impl Detector {
         if rpn.anchors_per_location() != conventions.anchors.per_location() {
             return Err(w.mismatch("the RPN must have three anchors (ratios 0.5, 1, 2) per location"));
         }
-        Ok(Detector { layout, conventions, options, backbone, fpn, rpn, box_heads, mask_heads, classes, class_agnostic })
+        Ok(Detector {
+            layout,
+            conventions,
+            options,
+            backbone,
+            fpn,
+            rpn,
+            box_heads,
+            mask_heads,
+            classes,
+            class_agnostic,
+        })
     }
 
     /// C2–C5 and P2–P6 of a transformed input `[1, 3, H, W]`.
@@ -217,9 +249,17 @@ impl Detector {
     ///
     /// # Errors
     /// Tensor failures, or a model without mask heads.
-    pub fn mask_probabilities(&self, maps: &FeatureMaps, rois: &[BoxXyxy], classes: &[usize]) -> Result<Vec<Vec<f32>>> {
+    pub fn mask_probabilities(
+        &self,
+        maps: &FeatureMaps,
+        rois: &[BoxXyxy],
+        classes: &[usize],
+    ) -> Result<Vec<Vec<f32>>> {
         if self.mask_heads.is_empty() {
-            return Err(Error::InvalidOption { option: "masks", reason: "the model has no mask head".into() });
+            return Err(Error::InvalidOption {
+                option: "masks",
+                reason: "the model has no mask head".into(),
+            });
         }
         if rois.is_empty() {
             return Ok(Vec::new());
@@ -293,7 +333,10 @@ impl Detector {
     pub fn detect_traced(&self, image: &ColorImage) -> Result<(Vec<Detection>, Trace)> {
         let (w, h) = (image.width() as usize, image.height() as usize);
         if w < 2 || h < 2 {
-            return Err(Error::InvalidImage { what: "input".into(), reason: format!("{w}×{h} is too small") });
+            return Err(Error::InvalidImage {
+                what: "input".into(),
+                reason: format!("{w}×{h} is too small"),
+            });
         }
         let mut rgb = vec![0.0f32; 3 * w * h];
         for (i, p) in image.as_slice().iter().enumerate() {
@@ -329,7 +372,8 @@ impl Detector {
         let mut scores = Vec::new();
         let mut levels = Vec::new();
         for (level, out) in rpn.iter().enumerate() {
-            let anchors = self.conventions.anchors.grid(level, out.height, out.width, input.padded.0, input.padded.1);
+            let anchors =
+                self.conventions.anchors.grid(level, out.height, out.width, input.padded.0, input.padded.1);
             let mut order = by_decreasing_score(&out.objectness, 0..out.objectness.len());
             order.truncate(self.options.rpn_pre_nms_top_n);
             for i in order {
@@ -382,7 +426,7 @@ impl Detector {
         maps: &FeatureMaps,
         proposals: &[(BoxXyxy, f32)],
         input: &NetworkInput,
-    ) -> Result<(Vec<(BoxXyxy, f32, usize)>, Vec<StageTrace>)> {
+    ) -> Result<(Vec<RawDetection>, Vec<StageTrace>)> {
         let (rh, rw) = (input.resized.0 as f32, input.resized.1 as f32);
         let mut rois: Vec<BoxXyxy> = proposals.iter().map(|p| p.0).collect();
         let mut traces = Vec::with_capacity(self.box_heads.len());
@@ -425,7 +469,8 @@ impl Detector {
             let probs = softmax(&mean_logits[i]);
             for c in 0..self.classes {
                 let score = probs[first + c];
-                let mut b = boxes::clip(&coder.decode(r, &self.class_deltas(&last.output.deltas[i], c)), rw, rh);
+                let mut b =
+                    boxes::clip(&coder.decode(r, &self.class_deltas(&last.output.deltas[i], c)), rw, rh);
                 if self.conventions.rescale_before_nms {
                     b = [b[0] / sx, b[1] / sy, b[2] / sx, b[3] / sy];
                 }
@@ -444,32 +489,40 @@ impl Detector {
         }
         let mut keep = batched_nms(&cand_boxes, &cand_scores, &cand_classes, self.options.nms_threshold);
         keep.truncate(self.options.max_detections);
-        Ok((keep.into_iter().map(|i| (cand_boxes[i], cand_scores[i], cand_classes[i])).collect(), traces))
+        let raw = keep
+            .into_iter()
+            .map(|i| RawDetection {
+                bbox: cand_boxes[i],
+                score: cand_scores[i],
+                class_index: cand_classes[i],
+            })
+            .collect();
+        Ok((raw, traces))
     }
 
     /// Masks for the final boxes and the boxes in original pixels.
     fn finish_detections(
         &self,
         maps: &FeatureMaps,
-        raw: Vec<(BoxXyxy, f32, usize)>,
+        raw: Vec<RawDetection>,
         input: &NetworkInput,
     ) -> Result<Vec<Detection>> {
         let (sx, sy) = scale_to_original(input);
         // Boxes in resized pixels (for pooling) and in original pixels (for the result).
         let (resized, original): (Vec<BoxXyxy>, Vec<BoxXyxy>) = raw
             .iter()
-            .map(|(b, _, _)| {
+            .map(|d| {
                 if self.conventions.rescale_before_nms {
-                    (boxes::scale(b, sx, sy), *b)
+                    (boxes::scale(&d.bbox, sx, sy), d.bbox)
                 } else {
-                    (*b, self.to_original(b, input))
+                    (d.bbox, self.to_original(&d.bbox, input))
                 }
             })
             .unzip();
         let masks = if self.mask_heads.is_empty() || raw.is_empty() {
             vec![None; raw.len()]
         } else {
-            let classes: Vec<usize> = raw.iter().map(|d| d.2).collect();
+            let classes: Vec<usize> = raw.iter().map(|d| d.class_index).collect();
             let probs = self.mask_probabilities(maps, &resized, &classes)?;
             let (oh, ow) = input.original;
             probs
@@ -482,7 +535,7 @@ impl Detector {
             .into_iter()
             .zip(original)
             .zip(masks)
-            .map(|(((_, score, class_index), bbox), mask)| Detection { bbox, score, class_index, mask })
+            .map(|((d, bbox), mask)| Detection { bbox, score: d.score, class_index: d.class_index, mask })
             .collect())
     }
 
@@ -525,7 +578,12 @@ impl FeatureMaps {
     ///
     /// # Errors
     /// Tensor failures.
-    pub fn pool(&self, rois: &[BoxXyxy], options: &RoiAlignOptions, conventions: &Conventions) -> Result<Tensor> {
+    pub fn pool(
+        &self,
+        rois: &[BoxXyxy],
+        options: &RoiAlignOptions,
+        conventions: &Conventions,
+    ) -> Result<Tensor> {
         let (oh, ow) = options.output_size;
         let c = self.levels[0].1;
         let per = c * oh * ow;
@@ -539,7 +597,8 @@ impl FeatureMaps {
             }
             let subset: Vec<BoxXyxy> = idx.iter().map(|&i| rois[i]).collect();
             let o = RoiAlignOptions { spatial_scale: 1.0 / (4u32 << level) as f32, ..*options };
-            let pooled = roi_align(FeatureMap { data, channels: *channels, height: *h, width: *w }, &subset, &o);
+            let pooled =
+                roi_align(FeatureMap { data, channels: *channels, height: *h, width: *w }, &subset, &o);
             for (j, &i) in idx.iter().enumerate() {
                 out[i * per..(i + 1) * per].copy_from_slice(&pooled[j * per..(j + 1) * per]);
             }

@@ -38,7 +38,8 @@ pub fn by_decreasing_score(scores: &[f32], indices: impl Iterator<Item = usize>)
 }
 
 fn suppress(boxes: &[BoxXyxy], order: &[usize], iou_threshold: f32) -> Vec<usize> {
-    let areas: Vec<f32> = order.iter().map(|&i| (boxes[i][2] - boxes[i][0]) * (boxes[i][3] - boxes[i][1])).collect();
+    let areas: Vec<f32> =
+        order.iter().map(|&i| (boxes[i][2] - boxes[i][0]) * (boxes[i][3] - boxes[i][1])).collect();
     let mut suppressed = vec![false; order.len()];
     let mut keep = Vec::new();
     for a in 0..order.len() {
@@ -72,7 +73,12 @@ mod tests {
     #[test]
     fn hand_computed_suppression() {
         // Box 1 overlaps box 0 with IoU 81/119 = 0.68; box 2 is apart; box 3 overlaps box 1 only.
-        let boxes = [[0.0, 0.0, 10.0, 10.0], [1.0, 1.0, 10.0, 10.0], [20.0, 20.0, 30.0, 30.0], [5.0, 5.0, 14.0, 14.0]];
+        let boxes = [
+            [0.0, 0.0, 10.0, 10.0],
+            [1.0, 1.0, 10.0, 10.0],
+            [20.0, 20.0, 30.0, 30.0],
+            [5.0, 5.0, 14.0, 14.0],
+        ];
         let scores = [0.9, 0.95, 0.5, 0.6];
         // At 0.5: 1 (0.95) keeps, suppresses 0 (IoU 0.81) ; 3 vs 1: inter 25, union 81+81-25=137 → 0.18 kept.
         assert_eq!(nms(&boxes, &scores, 0.5), vec![1, 3, 2]);

@@ -55,7 +55,14 @@ impl SoftMask {
 }
 
 /// Pastes `mask` (`m × m` probabilities) at `bbox` into an `image_w × image_h` image.
-pub fn paste_mask(mask: &[f32], m: usize, bbox: &BoxXyxy, image_w: usize, image_h: usize, mode: PasteMode) -> SoftMask {
+pub fn paste_mask(
+    mask: &[f32],
+    m: usize,
+    bbox: &BoxXyxy,
+    image_w: usize,
+    image_h: usize,
+    mode: PasteMode,
+) -> SoftMask {
     match mode {
         PasteMode::Torchvision => paste_torchvision(mask, m, bbox, image_w, image_h),
         PasteMode::Mmdetection => paste_mmdetection(mask, m, bbox, image_w, image_h),

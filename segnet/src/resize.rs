@@ -5,7 +5,14 @@
 ///
 /// The source coordinate of output pixel `d` is `(d + 0.5)·in/out − 0.5`, clamped at 0; the upper neighbour is
 /// clamped at the last pixel: PyTorch's definition, so a mask pasted or an image resized here equals PyTorch's.
-pub fn resize_bilinear(src: &[f32], channels: usize, h: usize, w: usize, out_h: usize, out_w: usize) -> Vec<f32> {
+pub fn resize_bilinear(
+    src: &[f32],
+    channels: usize,
+    h: usize,
+    w: usize,
+    out_h: usize,
+    out_w: usize,
+) -> Vec<f32> {
     let ys = axis_taps(h, out_h);
     let xs = axis_taps(w, out_w);
     let mut out = vec![0.0f32; channels * out_h * out_w];
@@ -96,7 +103,8 @@ impl InputTransform {
             }
         }
         let (rh, rw) = self.resized_size(h, w);
-        let resized = if (rh, rw) == (h, w) { normalised } else { resize_bilinear(&normalised, 3, h, w, rh, rw) };
+        let resized =
+            if (rh, rw) == (h, w) { normalised } else { resize_bilinear(&normalised, 3, h, w, rh, rw) };
         let d = self.size_divisible.max(1);
         let (ph, pw) = (rh.div_ceil(d) * d, rw.div_ceil(d) * d);
         let mut data = vec![0.0f32; 3 * ph * pw];

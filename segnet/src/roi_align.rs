@@ -69,8 +69,10 @@ fn roi_align_one(f: FeatureMap<'_>, roi: &BoxXyxy, o: &RoiAlignOptions, dst: &mu
     }
     let bin_h = roi_h / ph_n as f32;
     let bin_w = roi_w / pw_n as f32;
-    let grid_h = if o.sampling_ratio > 0 { o.sampling_ratio } else { (roi_h / ph_n as f32).ceil().max(0.0) as usize };
-    let grid_w = if o.sampling_ratio > 0 { o.sampling_ratio } else { (roi_w / pw_n as f32).ceil().max(0.0) as usize };
+    let grid_h =
+        if o.sampling_ratio > 0 { o.sampling_ratio } else { (roi_h / ph_n as f32).ceil().max(0.0) as usize };
+    let grid_w =
+        if o.sampling_ratio > 0 { o.sampling_ratio } else { (roi_w / pw_n as f32).ceil().max(0.0) as usize };
     let count = (grid_h * grid_w).max(1) as f32;
     let (height, width) = (f.height, f.width);
     let mut taps = Vec::with_capacity(ph_n * pw_n * grid_h * grid_w);
@@ -93,7 +95,10 @@ fn roi_align_one(f: FeatureMap<'_>, roi: &BoxXyxy, o: &RoiAlignOptions, dst: &mu
         for (bin, value) in out.iter_mut().enumerate() {
             let mut acc = 0.0f32;
             for t in &taps[bin * per_bin..(bin + 1) * per_bin] {
-                acc += t.w[0] * src[t.pos[0]] + t.w[1] * src[t.pos[1]] + t.w[2] * src[t.pos[2]] + t.w[3] * src[t.pos[3]];
+                acc += t.w[0] * src[t.pos[0]]
+                    + t.w[1] * src[t.pos[1]]
+                    + t.w[2] * src[t.pos[2]]
+                    + t.w[3] * src[t.pos[3]];
             }
             *value = acc / count;
         }
@@ -149,7 +154,8 @@ mod tests {
         let f = FeatureMap { data: &data, channels: 1, height: 4, width: 5 };
         // RoI x 1..3, y 0.5..2.5 at scale 1, 2×2 bins of 1×1, 2 samples per axis at bin offsets 0.25 and 0.75:
         // bin centres x = 1.5, 2.5 and y = 1.0, 2.0.
-        let o = RoiAlignOptions { output_size: (2, 2), spatial_scale: 1.0, sampling_ratio: 2, aligned: false };
+        let o =
+            RoiAlignOptions { output_size: (2, 2), spatial_scale: 1.0, sampling_ratio: 2, aligned: false };
         let out = roi_align(f, &[[1.0, 0.5, 3.0, 2.5]], &o);
         assert_eq!(out, vec![11.5, 12.5, 21.5, 22.5]);
         // aligned shifts everything by -0.5.
@@ -161,7 +167,8 @@ mod tests {
     fn small_rois_grow_to_one_pixel_unless_aligned_and_scale_applies() {
         let data = ramp();
         let f = FeatureMap { data: &data, channels: 1, height: 4, width: 5 };
-        let o = RoiAlignOptions { output_size: (1, 1), spatial_scale: 0.5, sampling_ratio: 1, aligned: false };
+        let o =
+            RoiAlignOptions { output_size: (1, 1), spatial_scale: 0.5, sampling_ratio: 1, aligned: false };
         // Image box (2, 2)-(2.4, 2.2) → feature (1, 1)-(1.2, 1.1), widened to 1×1: one sample at (1.5, 1.5).
         let out = roi_align(f, &[[2.0, 2.0, 2.4, 2.2]], &o);
         assert!((out[0] - 16.5).abs() < 1e-5, "{out:?}");
@@ -171,7 +178,8 @@ mod tests {
     fn borders_clamp_and_far_samples_are_zero() {
         let data = ramp();
         let f = FeatureMap { data: &data, channels: 1, height: 4, width: 5 };
-        let o = RoiAlignOptions { output_size: (1, 1), spatial_scale: 1.0, sampling_ratio: 1, aligned: false };
+        let o =
+            RoiAlignOptions { output_size: (1, 1), spatial_scale: 1.0, sampling_ratio: 1, aligned: false };
         // One sample at (-0.5, -0.5): inside the -1 margin, clamped to the corner value 0.
         assert_eq!(roi_align(f, &[[-1.0, -1.0, 0.0, 0.0]], &o), vec![0.0]);
         // One sample at (x 4.5, y 3.5): past the last pixel but within the margin, clamped to f(3, 4) = 34.
@@ -185,7 +193,8 @@ mod tests {
         // A constant map pools to the constant whatever the sample count, and a ramp to its centre value.
         let data = ramp();
         let f = FeatureMap { data: &data, channels: 1, height: 4, width: 5 };
-        let o = RoiAlignOptions { output_size: (1, 1), spatial_scale: 1.0, sampling_ratio: 0, aligned: false };
+        let o =
+            RoiAlignOptions { output_size: (1, 1), spatial_scale: 1.0, sampling_ratio: 0, aligned: false };
         // RoI 3 × 2.5 → grid 3 × 3 samples; mean position x = 2.5, y = 1.75.
         let out = roi_align(f, &[[1.0, 0.5, 4.0, 3.0]], &o);
         assert!((out[0] - 20.0).abs() < 1e-5, "{out:?}");

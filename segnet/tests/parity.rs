@@ -27,9 +27,13 @@ struct Golden {
 
 impl Golden {
     fn load(name: &str) -> Self {
-        let t = candle_core::safetensors::load(goldens().join(format!("{name}_outputs.safetensors")), &Device::Cpu)
-            .expect("goldens");
-        let tol = serde_json::from_str(&std::fs::read_to_string(goldens().join("tolerances.json")).unwrap()).unwrap();
+        let t = candle_core::safetensors::load(
+            goldens().join(format!("{name}_outputs.safetensors")),
+            &Device::Cpu,
+        )
+        .expect("goldens");
+        let tol = serde_json::from_str(&std::fs::read_to_string(goldens().join("tolerances.json")).unwrap())
+            .unwrap();
         Golden { t, tol }
     }
     fn tol(&self, key: &str) -> f32 {
@@ -53,7 +57,12 @@ impl Golden {
     /// The network input as the goldens saw it.
     fn input(&self) -> NetworkInput {
         let s = self.sizes();
-        NetworkInput { data: self.flat("input"), original: (s[0], s[1]), resized: (s[2], s[3]), padded: (s[4], s[5]) }
+        NetworkInput {
+            data: self.flat("input"),
+            original: (s[0], s[1]),
+            resized: (s[2], s[3]),
+            padded: (s[4], s[5]),
+        }
     }
     fn maps(&self) -> FeatureMaps {
         let p: Vec<Tensor> = (2..=5).map(|l| self.get(&format!("p{l}")).unsqueeze(0).unwrap()).collect();
@@ -63,7 +72,10 @@ impl Golden {
 
 fn options() -> DetectorOptions {
     // The goldens' transform: short side 150 → 192.
-    DetectorOptions { transform: InputTransform { min_size: 192, max_size: 1000, ..Default::default() }, ..Default::default() }
+    DetectorOptions {
+        transform: InputTransform { min_size: 192, max_size: 1000, ..Default::default() },
+        ..Default::default()
+    }
 }
 
 fn detector(name: &str) -> Detector {
@@ -139,7 +151,9 @@ fn matched_fraction(ours: &[BoxXyxy], golden: &[BoxXyxy], px: f32) -> f32 {
     let hits = golden
         .iter()
         .enumerate()
-        .filter(|(i, g)| ours.get(*i).is_some_and(|o| box_diff(o, g) <= px) || ours.iter().any(|o| box_diff(o, g) <= px))
+        .filter(|(i, g)| {
+            ours.get(*i).is_some_and(|o| box_diff(o, g) <= px) || ours.iter().any(|o| box_diff(o, g) <= px)
+        })
         .count();
     hits as f32 / golden.len().max(1) as f32
 }
@@ -152,10 +166,19 @@ fn proposals_match(name: &str) {
     let ours: Vec<BoxXyxy> = d.proposals(&rpn, &g.input()).into_iter().map(|p| p.0).collect();
     let golden = g.boxes("proposals");
     let frac = matched_fraction(&ours, &golden, g.tol("proposal_px"));
-    let same_rank = ours.iter().zip(&golden).take_while(|(a, b)| box_diff(a, b) <= g.tol("proposal_px")).count();
-    println!("{name} proposals: {} ours, {} golden, {:.4} matched, first {same_rank} in the same order", ours.len(), golden.len(), frac);
+    let same_rank =
+        ours.iter().zip(&golden).take_while(|(a, b)| box_diff(a, b) <= g.tol("proposal_px")).count();
+    println!(
+        "{name} proposals: {} ours, {} golden, {:.4} matched, first {same_rank} in the same order",
+        ours.len(),
+        golden.len(),
+        frac
+    );
     assert!(frac >= g.tol("proposal_match_fraction"), "{frac}");
-    assert!((ours.len() as i64 - golden.len() as i64).abs() as f32 <= golden.len() as f32 * (1.0 - g.tol("proposal_match_fraction")));
+    assert!(
+        (ours.len() as i64 - golden.len() as i64).abs() as f32
+            <= golden.len() as f32 * (1.0 - g.tol("proposal_match_fraction"))
+    );
 }
 
 fn box_stages_match(name: &str) {
@@ -178,7 +201,8 @@ fn masks_match(name: &str) {
     let d = detector(name);
     let maps = g.maps();
     let boxes = g.boxes("det_boxes_resized");
-    let labels: Vec<usize> = g.get("det_labels").to_vec1::<i64>().unwrap().into_iter().map(|v| v as usize).collect();
+    let labels: Vec<usize> =
+        g.get("det_labels").to_vec1::<i64>().unwrap().into_iter().map(|v| v as usize).collect();
     let probs = d.mask_probabilities(&maps, &boxes, &labels).unwrap();
     let ours: Vec<f32> = probs.iter().flatten().copied().collect();
     let e = max_abs_diff(&ours, &g.flat("mask_probs"));
@@ -210,22 +234,25 @@ fn detections_match_end_to_end(name: &str) {
     let dets = d.detect(&image()).unwrap();
     let boxes = g.boxes("det_boxes");
     let scores = g.flat("det_scores");
-    let labels: Vec<usize> = g.get("det_labels").to_vec1::<i64>().unwrap().into_iter().map(|v| v as usize).collect();
+    let labels: Vec<usize> =
+        g.get("det_labels").to_vec1::<i64>().unwrap().into_iter().map(|v| v as usize).collect();
     let (bt, st) = (g.tol("box_px"), g.tol("score_abs"));
     let matched = (0..boxes.len())
         .filter(|&i| {
             dets.iter().any(|o| {
-                o.class_index == labels[i] && box_diff(&o.bbox, &boxes[i]) <= bt && (o.score - scores[i]).abs() <= st
+                o.class_index == labels[i]
+                    && box_diff(&o.bbox, &boxes[i]) <= bt
+                    && (o.score - scores[i]).abs() <= st
             })
         })
         .count();
     let frac = matched as f32 / boxes.len().max(1) as f32;
-    let same_rank = dets
-        .iter()
-        .zip(&boxes)
-        .take_while(|(o, b)| box_diff(&o.bbox, b) <= bt)
-        .count();
-    println!("{name} detections: {} ours, {} golden, {frac:.3} matched, first {same_rank} in the same order", dets.len(), boxes.len());
+    let same_rank = dets.iter().zip(&boxes).take_while(|(o, b)| box_diff(&o.bbox, b) <= bt).count();
+    println!(
+        "{name} detections: {} ours, {} golden, {frac:.3} matched, first {same_rank} in the same order",
+        dets.len(),
+        boxes.len()
+    );
     assert!(frac >= g.tol("detection_match_fraction"), "{frac}");
     assert!(same_rank >= 10, "the best detections come in the same order: {same_rank}");
     // The best detection's mask agrees pixel for pixel with the golden's (probabilities within tolerance).

@@ -21,8 +21,10 @@ impl Fpn {
     /// Missing weights.
     pub fn load(w: &Weights) -> Result<Self> {
         let n = w.count_children("fpn.lateral").max(1);
-        let lateral = (0..n).map(|i| Conv::load(w, &format!("fpn.lateral.{i}"), 1, 0)).collect::<Result<Vec<_>>>()?;
-        let output = (0..n).map(|i| Conv::load(w, &format!("fpn.output.{i}"), 1, 1)).collect::<Result<Vec<_>>>()?;
+        let lateral =
+            (0..n).map(|i| Conv::load(w, &format!("fpn.lateral.{i}"), 1, 0)).collect::<Result<Vec<_>>>()?;
+        let output =
+            (0..n).map(|i| Conv::load(w, &format!("fpn.output.{i}"), 1, 1)).collect::<Result<Vec<_>>>()?;
         Ok(Fpn { lateral, output })
     }
 

@@ -56,7 +56,8 @@ impl RpnHead {
         let a = self.anchors_per_location();
         let (_, _, height, width) = t.dims4()?;
         // [1, A, H, W] → [H, W, A]; [1, 4A, H, W] → [H, W, A, 4].
-        let objectness = self.cls.forward(&t)?.squeeze(0)?.permute((1, 2, 0))?.flatten_all()?.to_vec1::<f32>()?;
+        let objectness =
+            self.cls.forward(&t)?.squeeze(0)?.permute((1, 2, 0))?.flatten_all()?.to_vec1::<f32>()?;
         let deltas_flat = self
             .reg
             .forward(&t)?
@@ -126,7 +127,10 @@ impl BoxHead {
         let x = pooled.flatten_from(1)?;
         let x = self.fc1.forward(&x)?.relu()?;
         let x = self.fc2.forward(&x)?.relu()?;
-        Ok(BoxHeadOutput { logits: self.cls.forward(&x)?.to_vec2()?, deltas: self.reg.forward(&x)?.to_vec2()? })
+        Ok(BoxHeadOutput {
+            logits: self.cls.forward(&x)?.to_vec2()?,
+            deltas: self.reg.forward(&x)?.to_vec2()?,
+        })
     }
 }
 

@@ -34,7 +34,13 @@ impl Conv {
     ///
     /// # Errors
     /// Missing or mis-shaped weights.
-    pub fn load_with_frozen_bn(w: &Weights, conv: &str, bn: &str, stride: usize, padding: usize) -> Result<Self> {
+    pub fn load_with_frozen_bn(
+        w: &Weights,
+        conv: &str,
+        bn: &str,
+        stride: usize,
+        padding: usize,
+    ) -> Result<Self> {
         let weight = w.get(&format!("{conv}.weight"))?;
         let out = weight.dim(0)?;
         let gamma = w.get_shaped(&format!("{bn}.weight"), &[out])?;

@@ -18,7 +18,9 @@ enum Block {
 impl Block {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let (out, downsample) = match self {
-            Block::Basic { conv1, conv2, downsample } => (conv2.forward(&conv1.forward(x)?.relu()?)?, downsample),
+            Block::Basic { conv1, conv2, downsample } => {
+                (conv2.forward(&conv1.forward(x)?.relu()?)?, downsample)
+            }
             Block::Bottleneck { conv1, conv2, conv3, downsample } => {
                 let y = conv1.forward(x)?.relu()?;
                 let y = conv2.forward(&y)?.relu()?;
@@ -60,21 +62,57 @@ impl ResNet {
                 let p = format!("{prefix}.{b}");
                 let stride = if b == 0 { first_stride } else { 1 };
                 let downsample = if w.contains(&format!("{p}.downsample.0.weight")) {
-                    Some(Conv::load_with_frozen_bn(w, &format!("{p}.downsample.0"), &format!("{p}.downsample.1"), stride, 0)?)
+                    Some(Conv::load_with_frozen_bn(
+                        w,
+                        &format!("{p}.downsample.0"),
+                        &format!("{p}.downsample.1"),
+                        stride,
+                        0,
+                    )?)
                 } else {
                     None
                 };
                 let block = if w.contains(&format!("{p}.conv3.weight")) {
                     Block::Bottleneck {
-                        conv1: Conv::load_with_frozen_bn(w, &format!("{p}.conv1"), &format!("{p}.bn1"), 1, 0)?,
-                        conv2: Conv::load_with_frozen_bn(w, &format!("{p}.conv2"), &format!("{p}.bn2"), stride, 1)?,
-                        conv3: Conv::load_with_frozen_bn(w, &format!("{p}.conv3"), &format!("{p}.bn3"), 1, 0)?,
+                        conv1: Conv::load_with_frozen_bn(
+                            w,
+                            &format!("{p}.conv1"),
+                            &format!("{p}.bn1"),
+                            1,
+                            0,
+                        )?,
+                        conv2: Conv::load_with_frozen_bn(
+                            w,
+                            &format!("{p}.conv2"),
+                            &format!("{p}.bn2"),
+                            stride,
+                            1,
+                        )?,
+                        conv3: Conv::load_with_frozen_bn(
+                            w,
+                            &format!("{p}.conv3"),
+                            &format!("{p}.bn3"),
+                            1,
+                            0,
+                        )?,
                         downsample,
                     }
                 } else {
                     Block::Basic {
-                        conv1: Conv::load_with_frozen_bn(w, &format!("{p}.conv1"), &format!("{p}.bn1"), stride, 1)?,
-                        conv2: Conv::load_with_frozen_bn(w, &format!("{p}.conv2"), &format!("{p}.bn2"), 1, 1)?,
+                        conv1: Conv::load_with_frozen_bn(
+                            w,
+                            &format!("{p}.conv1"),
+                            &format!("{p}.bn1"),
+                            stride,
+                            1,
+                        )?,
+                        conv2: Conv::load_with_frozen_bn(
+                            w,
+                            &format!("{p}.conv2"),
+                            &format!("{p}.bn2"),
+                            1,
+                            1,
+                        )?,
                         downsample,
                     }
                 };
@@ -97,7 +135,13 @@ impl ResNet {
     pub fn forward(&self, x: &Tensor) -> Result<Vec<Tensor>> {
         // Max pooling 3×3 / 2 with one pixel of padding: after the ReLU every value is ≥ 0, so zero padding is
         // the same as PyTorch's −∞ padding.
-        let mut x = self.stem.forward(x)?.relu()?.pad_with_zeros(2, 1, 1)?.pad_with_zeros(3, 1, 1)?.max_pool2d_with_stride(3, 2)?;
+        let mut x = self
+            .stem
+            .forward(x)?
+            .relu()?
+            .pad_with_zeros(2, 1, 1)?
+            .pad_with_zeros(3, 1, 1)?
+            .max_pool2d_with_stride(3, 2)?;
         let mut out = Vec::with_capacity(4);
         for stage in &self.stages {
             for block in stage {

@@ -1,0 +1,141 @@
+//! Checkpoint reading: safetensors and both torchvision key generations give the same detector; files that do
+//! not fit give errors that name the file and the keys.
+#![allow(clippy::expect_used, clippy::unwrap_used)]
+
+use candle_core::Tensor;
+use heapscan_pointcloud::ColorImage;
+use heapscan_segnet::resize::InputTransform;
+use heapscan_segnet::{Detector, DetectorOptions, Error};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+fn goldens() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../ci/segnet_parity/goldens")
+}
+
+fn options() -> DetectorOptions {
+    DetectorOptions {
+        transform: InputTransform { min_size: 192, max_size: 1000, ..Default::default() },
+        ..Default::default()
+    }
+}
+
+fn torchvision_tensors() -> HashMap<String, Tensor> {
+    candle_core::pickle::read_all(goldens().join("torchvision_maskrcnn.pth")).unwrap().into_iter().collect()
+}
+
+fn save(dir: &Path, name: &str, tensors: &HashMap<String, Tensor>) -> PathBuf {
+    let path = dir.join(name);
+    candle_core::safetensors::save(tensors, &path).unwrap();
+    path
+}
+
+fn image() -> ColorImage {
+    ColorImage::read(&goldens().join("image.png")).unwrap()
+}
+
+fn summary(d: &Detector) -> Vec<(usize, [f32; 4], f32)> {
+    d.detect(&image()).unwrap().into_iter().map(|x| (x.class_index, x.bbox, x.score)).collect()
+}
+
+#[test]
+fn safetensors_and_old_torchvision_keys_give_the_same_detections() {
+    let dir = tempfile::tempdir().unwrap();
+    let reference = summary(&Detector::load(&goldens().join("torchvision_maskrcnn.pth"), options()).unwrap());
+    assert_eq!(reference.len(), 100);
+    let tensors = torchvision_tensors();
+    let st = save(dir.path(), "model.safetensors", &tensors);
+    assert_eq!(summary(&Detector::load(&st, options()).unwrap()), reference);
+    // torchvision before 0.13 named the RPN conv and the mask convs differently, and the FPN blocks without `.0`.
+    let renamed: HashMap<String, Tensor> = tensors
+        .into_iter()
+        .map(|(k, t)| {
+            let k = k
+                .replace("rpn.head.conv.0.0.", "rpn.head.conv.")
+                .replace("backbone.fpn.inner_blocks.0.0.", "backbone.fpn.inner_blocks.0.");
+            let k = match k.strip_prefix("roi_heads.mask_head.") {
+                Some(rest) => {
+                    let (i, tail) = rest.split_once('.').unwrap();
+                    let i: usize = i.parse().unwrap();
+                    format!("roi_heads.mask_head.mask_fcn{}.{}", i + 1, tail.strip_prefix("0.").unwrap())
+                }
+                None => k,
+            };
+            (k, t)
+        })
+        .collect();
+    assert!(renamed.contains_key("roi_heads.mask_head.mask_fcn4.weight"));
+    let old = save(dir.path(), "old.safetensors", &renamed);
+    assert_eq!(summary(&Detector::load(&old, options()).unwrap()), reference);
+}
+
+#[test]
+fn missing_unexpected_and_misshaped_weights_are_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut tensors = torchvision_tensors();
+    tensors.remove("roi_heads.box_head.fc6.weight");
+    let path = save(dir.path(), "missing.safetensors", &tensors);
+    let err = Detector::load(&path, options()).unwrap_err();
+    let msg = err.to_string();
+    assert!(matches!(err, Error::KeyMismatch { .. }), "{msg}");
+    assert!(msg.contains("missing.safetensors") && msg.contains("roi_heads.box_head.fc6.weight"), "{msg}");
+
+    let mut tensors = torchvision_tensors();
+    tensors.insert(
+        "roi_heads.keypoint_head.0.weight".into(),
+        Tensor::zeros(3, candle_core::DType::F32, &candle_core::Device::Cpu).unwrap(),
+    );
+    let path = save(dir.path(), "extra.safetensors", &tensors);
+    let msg = Detector::load(&path, options()).unwrap_err().to_string();
+    assert!(msg.contains("unexpected keys") && msg.contains("roi_heads.keypoint_head.0.weight"), "{msg}");
+
+    let mut tensors = torchvision_tensors();
+    let key = "backbone.body.layer2.0.bn1.running_var";
+    tensors.insert(key.into(), Tensor::ones(5, candle_core::DType::F32, &candle_core::Device::Cpu).unwrap());
+    let path = save(dir.path(), "shape.safetensors", &tensors);
+    let err = Detector::load(&path, options()).unwrap_err();
+    assert!(matches!(&err, Error::WeightShape { name, .. } if name == key), "{err}");
+}
+
+#[test]
+fn other_architectures_truncated_and_wrong_type_files_fail_cleanly() {
+    let dir = tempfile::tempdir().unwrap();
+    // A classifier's state dict.
+    let mut other = HashMap::new();
+    other.insert(
+        "encoder.layer.0.weight".to_string(),
+        Tensor::zeros((4, 4), candle_core::DType::F32, &candle_core::Device::Cpu).unwrap(),
+    );
+    let path = save(dir.path(), "bert.safetensors", &other);
+    let msg = Detector::load(&path, options()).unwrap_err().to_string();
+    assert!(msg.contains("bert.safetensors") && msg.contains("neither torchvision"), "{msg}");
+    // Truncated checkpoints, both formats.
+    for (name, src) in [
+        ("cut.pth", goldens().join("torchvision_maskrcnn.pth")),
+        ("cut.safetensors", save(dir.path(), "full.safetensors", &torchvision_tensors())),
+    ] {
+        let bytes = std::fs::read(src).unwrap();
+        let cut = dir.path().join(name);
+        std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+        let err = Detector::load(&cut, options()).unwrap_err();
+        assert!(matches!(err, Error::Checkpoint { .. }), "{name}: {err}");
+        assert!(err.to_string().contains(name));
+    }
+    // A PNG named like a checkpoint; a missing file.
+    let fake = dir.path().join("model.pth");
+    std::fs::copy(goldens().join("image.png"), &fake).unwrap();
+    assert!(matches!(Detector::load(&fake, options()), Err(Error::Checkpoint { .. })));
+    assert!(matches!(Detector::load(&dir.path().join("none.pth"), options()), Err(Error::Checkpoint { .. })));
+}
+
+#[test]
+fn zero_detections_bad_images_and_bad_options() {
+    let path = goldens().join("mmdet_cascade.pth");
+    let strict = DetectorOptions { score_threshold: 1.0, ..options() };
+    let d = Detector::load(&path, strict).unwrap();
+    assert!(d.detect(&image()).unwrap().is_empty());
+    let tiny = ColorImage::from_pixels(1, 1, vec![[0, 0, 0]]).unwrap();
+    assert!(matches!(d.detect(&tiny), Err(Error::InvalidImage { .. })));
+    let bad = DetectorOptions { nms_threshold: 1.5, ..options() };
+    assert!(matches!(Detector::load(&path, bad), Err(Error::InvalidOption { .. })));
+}
