@@ -49,6 +49,8 @@ enum Command {
     Downsample(commands::cloud_ops::DownsampleArgs),
     /// Surface from an oriented point cloud: screened Poisson or ball pivoting.
     Mesh(Box<commands::mesh::MeshArgs>),
+    /// Instance segmentation of RGB images with a (Cascade) Mask R-CNN checkpoint: COCO results and overlays.
+    Detect(Box<commands::detect::DetectArgs>),
     /// Cameras and sparse points from overlapping photos (incremental SfM), as a COLMAP model.
     Sfm(Box<commands::sfm::SfmArgs>),
     /// Volume, area and topology of meshes (PLY, OBJ, STL, OFF), optionally repaired.
@@ -69,6 +71,7 @@ fn main() -> ExitCode {
         Command::Convert(args) => commands::convert::run(args, cli.json),
         Command::Mesh(args) => commands::mesh::run(args, cli.json),
         Command::Sfm(args) => commands::sfm::run(args, cli.json),
+        Command::Detect(args) => commands::detect::run(args, cli.json),
         Command::Measure(args) => commands::measure::run(args, cli.json),
         Command::Normals(args) => commands::cloud_ops::normals(args, cli.json),
         Command::Downsample(args) => commands::cloud_ops::downsample(args, cli.json),

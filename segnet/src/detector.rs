@@ -10,7 +10,7 @@ use crate::model::resnet::ResNet;
 use crate::nms::{batched_nms, by_decreasing_score};
 use crate::paste::{SoftMask, paste_mask};
 use crate::resize::{InputTransform, NetworkInput};
-use crate::roi_align::{FeatureMap, RoiAlignOptions, roi_align};
+use crate::roi_align::{FeatureMap, RoiAlignOptions, roi_align_hwc};
 use crate::{Error, Result};
 use candle_core::{Device, Tensor};
 use heapscan_pointcloud::ColorImage;
@@ -552,14 +552,14 @@ fn scale_to_original(input: &NetworkInput) -> (f32, f32) {
     (input.resized.1 as f32 / input.original.1 as f32, input.resized.0 as f32 / input.original.0 as f32)
 }
 
-/// P2–P5 as plain arrays for RoIAlign.
+/// P2–P5 as plain channel-last arrays for RoIAlign.
 #[derive(Debug, Clone)]
 pub struct FeatureMaps {
     levels: Vec<(Vec<f32>, usize, usize, usize)>,
 }
 
 impl FeatureMaps {
-    /// Copies `[1, C, H, W]` maps out of their tensors.
+    /// Copies `[1, C, H, W]` maps out of their tensors, channel-last.
     ///
     /// # Errors
     /// Tensor failures.
@@ -568,7 +568,8 @@ impl FeatureMaps {
             .iter()
             .map(|t| {
                 let (_, c, h, w) = t.dims4()?;
-                Ok((t.flatten_all()?.to_vec1::<f32>()?, c, h, w))
+                let hwc = t.squeeze(0)?.permute((1, 2, 0))?.flatten_all()?.to_vec1::<f32>()?;
+                Ok((hwc, c, h, w))
             })
             .collect::<Result<Vec<_>>>()?;
         Ok(FeatureMaps { levels })
@@ -598,7 +599,7 @@ impl FeatureMaps {
             let subset: Vec<BoxXyxy> = idx.iter().map(|&i| rois[i]).collect();
             let o = RoiAlignOptions { spatial_scale: 1.0 / (4u32 << level) as f32, ..*options };
             let pooled =
-                roi_align(FeatureMap { data, channels: *channels, height: *h, width: *w }, &subset, &o);
+                roi_align_hwc(FeatureMap { data, channels: *channels, height: *h, width: *w }, &subset, &o);
             for (j, &i) in idx.iter().enumerate() {
                 out[i * per..(i + 1) * per].copy_from_slice(&pooled[j * per..(j + 1) * per]);
             }

@@ -32,6 +32,7 @@ pub mod detector;
 mod error;
 pub mod model;
 pub mod nms;
+pub mod overlay;
 pub mod paste;
 pub mod resize;
 pub mod roi_align;

@@ -54,7 +54,8 @@ pub fn roi_align(features: FeatureMap<'_>, rois: &[BoxXyxy], options: &RoiAlignO
     out
 }
 
-fn roi_align_one(f: FeatureMap<'_>, roi: &BoxXyxy, o: &RoiAlignOptions, dst: &mut [f32]) {
+/// The sample taps of one RoI, bin-major, and the samples per bin and the divisor.
+fn roi_taps(roi: &BoxXyxy, o: &RoiAlignOptions, height: usize, width: usize) -> (Vec<Tap>, usize, f32) {
     let (ph_n, pw_n) = o.output_size;
     let offset = if o.aligned { 0.5 } else { 0.0 };
     let start_w = roi[0] * o.spatial_scale - offset;
@@ -74,7 +75,6 @@ fn roi_align_one(f: FeatureMap<'_>, roi: &BoxXyxy, o: &RoiAlignOptions, dst: &mu
     let grid_w =
         if o.sampling_ratio > 0 { o.sampling_ratio } else { (roi_w / pw_n as f32).ceil().max(0.0) as usize };
     let count = (grid_h * grid_w).max(1) as f32;
-    let (height, width) = (f.height, f.width);
     let mut taps = Vec::with_capacity(ph_n * pw_n * grid_h * grid_w);
     for ph in 0..ph_n {
         for pw in 0..pw_n {
@@ -87,8 +87,13 @@ fn roi_align_one(f: FeatureMap<'_>, roi: &BoxXyxy, o: &RoiAlignOptions, dst: &mu
             }
         }
     }
-    let per_bin = grid_h * grid_w;
-    let plane = height * width;
+    (taps, grid_h * grid_w, count)
+}
+
+fn roi_align_one(f: FeatureMap<'_>, roi: &BoxXyxy, o: &RoiAlignOptions, dst: &mut [f32]) {
+    let (ph_n, pw_n) = o.output_size;
+    let (taps, per_bin, count) = roi_taps(roi, o, f.height, f.width);
+    let plane = f.height * f.width;
     for c in 0..f.channels {
         let src = &f.data[c * plane..(c + 1) * plane];
         let out = &mut dst[c * ph_n * pw_n..(c + 1) * ph_n * pw_n];
@@ -103,6 +108,33 @@ fn roi_align_one(f: FeatureMap<'_>, roi: &BoxXyxy, o: &RoiAlignOptions, dst: &mu
             *value = acc / count;
         }
     }
+}
+
+/// As [`roi_align`], for a channel-last map (`data[(y·W + x)·C + c]`): the same values, summed in the same order,
+/// with the channel loop innermost (contiguous), which is several times faster for wide maps.
+pub fn roi_align_hwc(features: FeatureMap<'_>, rois: &[BoxXyxy], options: &RoiAlignOptions) -> Vec<f32> {
+    let (ph_n, pw_n) = options.output_size;
+    let c = features.channels;
+    let bins = ph_n * pw_n;
+    let per_roi = c * bins;
+    let mut out = vec![0.0f32; rois.len() * per_roi];
+    out.par_chunks_mut(per_roi.max(1)).zip(rois.par_iter()).for_each(|(dst, roi)| {
+        let (taps, per_bin, count) = roi_taps(roi, options, features.height, features.width);
+        let mut acc = vec![0.0f32; c];
+        for bin in 0..bins {
+            acc.fill(0.0);
+            for t in &taps[bin * per_bin..(bin + 1) * per_bin] {
+                let [p0, p1, p2, p3] = t.pos.map(|p| &features.data[p * c..(p + 1) * c]);
+                for (k, a) in acc.iter_mut().enumerate() {
+                    *a += t.w[0] * p0[k] + t.w[1] * p1[k] + t.w[2] * p2[k] + t.w[3] * p3[k];
+                }
+            }
+            for (k, a) in acc.iter().enumerate() {
+                dst[k * bins + bin] = a / count;
+            }
+        }
+    });
+    out
 }
 
 fn tap(y: f32, x: f32, height: usize, width: usize) -> Tap {
@@ -186,6 +218,27 @@ mod tests {
         assert_eq!(roi_align(f, &[[4.0, 3.0, 5.0, 4.0]], &o), vec![34.0]);
         // Beyond the margin: zero.
         assert_eq!(roi_align(f, &[[6.5, 6.5, 7.5, 7.5]], &o), vec![0.0]);
+    }
+
+    #[test]
+    fn channel_last_layout_gives_identical_values() {
+        let (c, h, w) = (5, 9, 11);
+        let chw: Vec<f32> = (0..c * h * w).map(|i| ((i * 7919) % 101) as f32 / 10.0).collect();
+        let mut hwc = vec![0.0; chw.len()];
+        for ch in 0..c {
+            for p in 0..h * w {
+                hwc[p * c + ch] = chw[ch * h * w + p];
+            }
+        }
+        let rois = [[0.5, 1.0, 7.5, 6.0], [-2.0, 3.0, 30.0, 17.0], [4.0, 4.0, 4.2, 4.1]];
+        for o in [
+            RoiAlignOptions { output_size: (7, 7), spatial_scale: 0.5, sampling_ratio: 0, aligned: true },
+            RoiAlignOptions { output_size: (3, 2), spatial_scale: 1.0, sampling_ratio: 2, aligned: false },
+        ] {
+            let a = roi_align(FeatureMap { data: &chw, channels: c, height: h, width: w }, &rois, &o);
+            let b = roi_align_hwc(FeatureMap { data: &hwc, channels: c, height: h, width: w }, &rois, &o);
+            assert_eq!(a, b);
+        }
     }
 
     #[test]

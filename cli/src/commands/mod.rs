@@ -4,6 +4,7 @@ pub mod cloud;
 pub mod cloud_ops;
 pub mod convert;
 pub mod demo;
+pub mod detect;
 pub mod fixtures;
 pub mod geodesic;
 pub mod info;

@@ -52,7 +52,7 @@ impl RpnHead {
     /// # Errors
     /// Shape mismatch.
     pub fn forward(&self, p: &Tensor) -> Result<RpnLevelOutput> {
-        let t = self.conv.forward(p)?.relu()?;
+        let t = self.conv.forward_relu(p)?;
         let a = self.anchors_per_location();
         let (_, _, height, width) = t.dims4()?;
         // [1, A, H, W] → [H, W, A]; [1, 4A, H, W] → [H, W, A, 4].
@@ -125,8 +125,8 @@ impl BoxHead {
     /// Shape mismatch.
     pub fn forward(&self, pooled: &Tensor) -> Result<BoxHeadOutput> {
         let x = pooled.flatten_from(1)?;
-        let x = self.fc1.forward(&x)?.relu()?;
-        let x = self.fc2.forward(&x)?.relu()?;
+        let x = self.fc1.forward_relu(&x)?;
+        let x = self.fc2.forward_relu(&x)?;
         Ok(BoxHeadOutput {
             logits: self.cls.forward(&x)?.to_vec2()?,
             deltas: self.reg.forward(&x)?.to_vec2()?,
@@ -173,11 +173,16 @@ impl MaskHead {
     pub fn forward(&self, pooled: &Tensor) -> Result<Tensor> {
         let mut x = pooled.clone();
         for c in &self.convs {
-            x = c.forward(&x)?.relu()?;
+            x = c.forward_relu(&x)?;
         }
-        let n = self.upsample_bias.dim(0)?;
-        let x = x.conv_transpose2d(&self.upsample_weight, 0, 0, 2, 1)?;
-        let x = x.broadcast_add(&self.upsample_bias.reshape((1, n, 1, 1))?)?.relu()?;
+        let x = if self.upsample_weight.dims()[2..] == [2, 2] {
+            super::gemm_ops::deconv2x2_gemm(&x, &self.upsample_weight, &self.upsample_bias, true)?
+        } else {
+            let n = self.upsample_bias.dim(0)?;
+            x.conv_transpose2d(&self.upsample_weight, 0, 0, 2, 1)?
+                .broadcast_add(&self.upsample_bias.reshape((1, n, 1, 1))?)?
+                .relu()?
+        };
         Ok(candle_nn::ops::sigmoid(&self.logits.forward(&x)?)?)
     }
 }

@@ -1,6 +1,7 @@
 //! The network's layers in candle, built from a [`Weights`](crate::checkpoint::Weights) store.
 
 pub mod fpn;
+pub mod gemm_ops;
 pub mod heads;
 pub mod resnet;
 
@@ -12,7 +13,7 @@ use candle_core::{D, Tensor};
 #[derive(Debug, Clone)]
 pub struct Conv {
     weight: Tensor,
-    bias: Option<Tensor>,
+    bias: Tensor,
     stride: usize,
     padding: usize,
 }
@@ -25,8 +26,13 @@ impl Conv {
     pub fn load(w: &Weights, name: &str, stride: usize, padding: usize) -> Result<Self> {
         let weight = w.get(&format!("{name}.weight"))?;
         let bias_key = format!("{name}.bias");
-        let bias = if w.contains(&bias_key) { Some(w.get(&bias_key)?) } else { None };
-        Ok(Conv { weight, bias, stride, padding })
+        let out = weight.dim(0)?;
+        let bias = if w.contains(&bias_key) {
+            w.get_shaped(&bias_key, &[out])?
+        } else {
+            Tensor::zeros(out, candle_core::DType::F32, weight.device())?
+        };
+        Ok(Conv { weight: weight.contiguous()?, bias, stride, padding })
     }
 
     /// A bias-free convolution `conv` followed by the frozen BatchNorm `bn` (torchvision's `FrozenBatchNorm2d`,
@@ -48,9 +54,9 @@ impl Conv {
         let mean = w.get_shaped(&format!("{bn}.running_mean"), &[out])?;
         let var = w.get_shaped(&format!("{bn}.running_var"), &[out])?;
         let scale = gamma.mul(&(var + 1e-5)?.sqrt()?.recip()?)?;
-        let weight = weight.broadcast_mul(&scale.reshape((out, 1, 1, 1))?)?;
+        let weight = weight.broadcast_mul(&scale.reshape((out, 1, 1, 1))?)?.contiguous()?;
         let bias = beta.sub(&mean.mul(&scale)?)?;
-        Ok(Conv { weight, bias: Some(bias), stride, padding })
+        Ok(Conv { weight, bias, stride, padding })
     }
 
     /// Output channels.
@@ -68,18 +74,22 @@ impl Conv {
     /// # Errors
     /// Shape mismatch.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let y = x.conv2d(&self.weight, self.padding, self.stride, 1, 1)?;
-        Ok(match &self.bias {
-            Some(b) => y.broadcast_add(&b.reshape((1, b.dim(0)?, 1, 1))?)?,
-            None => y,
-        })
+        Ok(gemm_ops::conv2d_gemm(x, &self.weight, &self.bias, self.stride, self.padding, false)?)
+    }
+
+    /// The convolution followed by ReLU (fused).
+    ///
+    /// # Errors
+    /// Shape mismatch.
+    pub fn forward_relu(&self, x: &Tensor) -> Result<Tensor> {
+        Ok(gemm_ops::conv2d_gemm(x, &self.weight, &self.bias, self.stride, self.padding, true)?)
     }
 }
 
 /// A fully connected layer `y = x·Wᵀ + b`.
 #[derive(Debug, Clone)]
 pub struct Linear {
-    weight_t: Tensor,
+    weight: Tensor,
     bias: Tensor,
 }
 
@@ -92,17 +102,17 @@ impl Linear {
         let weight = w.get(&format!("{name}.weight"))?;
         let out = weight.dim(0)?;
         let bias = w.get_shaped(&format!("{name}.bias"), &[out])?;
-        Ok(Linear { weight_t: weight.t()?.contiguous()?, bias })
+        Ok(Linear { weight: weight.contiguous()?, bias })
     }
 
     /// Output features.
     pub fn out_features(&self) -> usize {
-        self.weight_t.dims()[1]
+        self.weight.dims()[0]
     }
 
     /// Input features.
     pub fn in_features(&self) -> usize {
-        self.weight_t.dims()[0]
+        self.weight.dims()[1]
     }
 
     /// Applies the layer to `[K, in]`.
@@ -110,7 +120,15 @@ impl Linear {
     /// # Errors
     /// Shape mismatch.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        Ok(x.matmul(&self.weight_t)?.broadcast_add(&self.bias)?)
+        Ok(gemm_ops::linear_gemm(x, &self.weight, &self.bias, false)?)
+    }
+
+    /// The layer followed by ReLU (fused).
+    ///
+    /// # Errors
+    /// Shape mismatch.
+    pub fn forward_relu(&self, x: &Tensor) -> Result<Tensor> {
+        Ok(gemm_ops::linear_gemm(x, &self.weight, &self.bias, true)?)
     }
 }
 

@@ -31,7 +31,7 @@ impl Block {
             Some(d) => d.forward(x)?,
             None => x.clone(),
         };
-        Ok((out + identity)?.relu()?)
+        Ok(super::gemm_ops::add_relu(&out, &identity)?)
     }
 }
 

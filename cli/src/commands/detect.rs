@@ -1,0 +1,259 @@
+//! `heapscan detect`: instance segmentation of RGB images with a Mask R-CNN or Cascade Mask R-CNN checkpoint
+//! (torchvision or mmdetection layout, `.pth` or safetensors); COCO results JSON with RLE masks and overlays.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use heapscan_pointcloud::coco::{CocoAnnotation, CocoDataset, Segmentation};
+use heapscan_pointcloud::io::write_atomic;
+use heapscan_pointcloud::{ColorImage, Mask};
+use heapscan_segnet::overlay::overlay;
+use heapscan_segnet::resize::InputTransform;
+use heapscan_segnet::{Detection, Detector, DetectorOptions};
+use serde_json::json;
+
+use crate::progress::bar;
+
+/// Arguments of `heapscan detect`.
+#[derive(Args)]
+pub struct DetectArgs {
+    /// Checkpoint: torchvision `maskrcnn_resnet50_fpn` or mmdetection (cascade) Mask R-CNN, `.pth` or
+    /// `.safetensors`.
+    #[arg(long)]
+    model: PathBuf,
+    /// An image (PNG, JPEG, PNM) or a folder of them.
+    #[arg(long)]
+    image: PathBuf,
+    /// Output folder: detections.json (COCO results, RLE masks), report.json, `<image>_overlay.png`.
+    #[arg(long)]
+    out: PathBuf,
+    /// Class names in the checkpoint's order, comma-separated (else `class 0`, `class 1`, …).
+    #[arg(long, value_delimiter = ',')]
+    class_names: Vec<String>,
+    /// A COCO file listing the images: its image ids and category ids are used in detections.json.
+    #[arg(long)]
+    coco: Option<PathBuf>,
+    /// Short side the image is resized to (800 in both frameworks' test configs).
+    #[arg(long, default_value_t = 800)]
+    min_size: usize,
+    /// Longest side allowed after resizing.
+    #[arg(long, default_value_t = 1333)]
+    max_size: usize,
+    /// Detections need a score above this.
+    #[arg(long, default_value_t = 0.05)]
+    score_threshold: f32,
+    /// Per-class NMS IoU.
+    #[arg(long, default_value_t = 0.5)]
+    nms: f32,
+    /// Detections kept per image.
+    #[arg(long, default_value_t = 100)]
+    max_detections: usize,
+    /// Mask probability threshold.
+    #[arg(long, default_value_t = 0.5)]
+    mask_threshold: f32,
+    /// Overlays draw detections scoring at least this.
+    #[arg(long, default_value_t = 0.3)]
+    overlay_score: f32,
+    /// Run each image this many times and report the median time (benchmarking).
+    #[arg(long, default_value_t = 1)]
+    repeat: usize,
+    /// No overlay pictures.
+    #[arg(long)]
+    no_overlay: bool,
+}
+
+const IMAGE_EXTENSIONS: [&str; 6] = ["png", "jpg", "jpeg", "ppm", "pgm", "pnm"];
+
+fn list_images(path: &Path) -> Result<Vec<PathBuf>> {
+    if path.is_file() {
+        return Ok(vec![path.to_path_buf()]);
+    }
+    if !path.is_dir() {
+        bail!("{}: no such image or folder", path.display());
+    }
+    let mut files: Vec<PathBuf> = std::fs::read_dir(path)
+        .with_context(|| format!("{}: cannot list", path.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.extension()
+                .and_then(|e| e.to_str())
+                .is_some_and(|e| IMAGE_EXTENSIONS.contains(&e.to_ascii_lowercase().as_str()))
+        })
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        bail!("{}: no PNG, JPEG or PNM images", path.display());
+    }
+    Ok(files)
+}
+
+/// Median of a non-empty list.
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n == 0 {
+        0.0
+    } else if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// COCO result entries of one image's detections (category ids 1-based in model order unless a COCO file maps
+/// them).
+fn results(
+    image_id: u64,
+    dets: &[Detection],
+    w: u32,
+    h: u32,
+    threshold: f32,
+    categories: &[u64],
+) -> Vec<CocoAnnotation> {
+    dets.iter()
+        .map(|d| {
+            let mask = d.mask.as_ref().map(|m| m.binarise(threshold, w, h)).unwrap_or_else(|| {
+                let mut m = Mask::new(w, h);
+                let [x0, y0, x1, y1] = d.bbox.map(|v| v.round().max(0.0) as u32);
+                for v in y0..y1.min(h) {
+                    for u in x0..x1.min(w) {
+                        m.set(u, v, true);
+                    }
+                }
+                m
+            });
+            let category_id = categories.get(d.class_index).copied().unwrap_or(d.class_index as u64 + 1);
+            let [x0, y0, x1, y1] = d.bbox;
+            CocoAnnotation {
+                id: 0,
+                image_id,
+                category_id,
+                segmentation: Segmentation::from_mask(&mask),
+                area: mask.count() as f64,
+                bbox: [f64::from(x0), f64::from(y0), f64::from(x1 - x0), f64::from(y1 - y0)],
+                iscrowd: 0,
+                score: Some(f64::from(d.score)),
+            }
+        })
+        .collect()
+}
+
+/// Runs `heapscan detect`.
+pub fn run(args: &DetectArgs, json_out: bool) -> Result<()> {
+    let options = DetectorOptions {
+        transform: InputTransform { min_size: args.min_size, max_size: args.max_size, ..Default::default() },
+        score_threshold: args.score_threshold,
+        nms_threshold: args.nms,
+        max_detections: args.max_detections,
+        mask_threshold: args.mask_threshold,
+        ..Default::default()
+    };
+    let started = Instant::now();
+    let detector = Detector::load(&args.model, options)?;
+    let load_s = started.elapsed().as_secs_f64();
+    let images = list_images(&args.image)?;
+    let coco = args.coco.as_deref().map(CocoDataset::read).transpose()?;
+    let mut names = args.class_names.clone();
+    let mut categories: Vec<u64> = Vec::new();
+    if let Some(c) = &coco {
+        if names.is_empty() {
+            names = c.categories.iter().map(|k| k.name.clone()).collect();
+        }
+        categories = c.categories.iter().map(|k| k.id).collect();
+        if categories.len() != detector.classes() {
+            bail!(
+                "{}: lists {} categories, the model has {} classes",
+                args.coco.as_deref().unwrap_or(Path::new("")).display(),
+                categories.len(),
+                detector.classes()
+            );
+        }
+    }
+    if !names.is_empty() && names.len() != detector.classes() {
+        bail!("--class-names gives {} names, the model has {} classes", names.len(), detector.classes());
+    }
+    std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
+    let pb = bar(images.len() as u64, "detect");
+    let mut all = Vec::new();
+    let mut per_image = Vec::new();
+    let mut times = Vec::new();
+    for (i, path) in images.iter().enumerate() {
+        let image = ColorImage::read(path)?;
+        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let image_id = match &coco {
+            Some(c) => c
+                .images
+                .iter()
+                .find(|im| Path::new(&im.file_name).file_name().is_some_and(|f| f.to_string_lossy() == name))
+                .map(|im| im.id)
+                .with_context(|| format!("{}: image not listed in the COCO file", path.display()))?,
+            None => i as u64 + 1,
+        };
+        let mut runs = Vec::with_capacity(args.repeat.max(1));
+        let mut dets = Vec::new();
+        for _ in 0..args.repeat.max(1) {
+            let t = Instant::now();
+            dets = detector.detect(&image).with_context(|| format!("{}", path.display()))?;
+            runs.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        let ms = median(runs);
+        times.push(ms);
+        let entries =
+            results(image_id, &dets, image.width(), image.height(), args.mask_threshold, &categories);
+        if !args.no_overlay {
+            let shown: Vec<Detection> =
+                dets.iter().filter(|d| d.score >= args.overlay_score).cloned().collect();
+            let pic = overlay(&image, &shown, &names, args.mask_threshold)?;
+            let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+            pic.write_png(&args.out.join(format!("{stem}_overlay.png")))?;
+        }
+        per_image.push(json!({
+            "file": path.display().to_string(), "image_id": image_id, "ms": ms,
+            "detections": dets.len(),
+            "above_overlay_score": dets.iter().filter(|d| d.score >= args.overlay_score).count(),
+        }));
+        all.extend(entries);
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    for (k, a) in all.iter_mut().enumerate() {
+        a.id = k as u64 + 1;
+    }
+    let det_path = args.out.join("detections.json");
+    write_atomic(&det_path, |w| serde_json::to_writer(w, &all).map_err(std::io::Error::other))?;
+    let report = json!({
+        "model": args.model.display().to_string(),
+        "layout": detector.layout().to_string(),
+        "stages": detector.stages(),
+        "classes": detector.classes(),
+        "class_names": names,
+        "backbone_blocks": detector.backbone_depths(),
+        "load_s": load_s,
+        "images": per_image,
+        "median_ms": median(times.clone()),
+        "detections": all.len(),
+    });
+    write_atomic(&args.out.join("report.json"), |w| {
+        serde_json::to_writer_pretty(w, &report).map_err(std::io::Error::other)
+    })?;
+    if json_out {
+        outln!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        outln!(
+            "{} ({}, {} stage{}, {} classes): {} image{}, {} detections, median {:.1} ms per image",
+            args.model.display(),
+            detector.layout(),
+            detector.stages(),
+            if detector.stages() == 1 { "" } else { "s" },
+            detector.classes(),
+            images.len(),
+            if images.len() == 1 { "" } else { "s" },
+            all.len(),
+            median(times)
+        );
+        outln!("wrote {}", det_path.display());
+    }
+    Ok(())
+}
