@@ -33,9 +33,9 @@ fn main() {
         let t2 = t.elapsed().as_secs_f64() * 1e3;
         let props = d.proposals(&rpn, &input);
         let t3 = t.elapsed().as_secs_f64() * 1e3;
-        let maps = FeatureMaps::new(&p[..4]).unwrap();
+        let maps = FeatureMaps::from_nchw(&p[..4]).unwrap();
         let rois: Vec<_> = props.iter().map(|p| p.0).collect();
-        let pooled = maps.pool(&rois, &d.conventions().box_pool, d.conventions()).unwrap();
+        let pooled = maps.pool(&rois, &d.conventions().box_pool, d.conventions(), false).unwrap();
         let t4 = t.elapsed().as_secs_f64() * 1e3;
         for s in 0..d.stages() {
             let _ = d.box_stage(s, &maps, &rois).unwrap();

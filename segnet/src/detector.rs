@@ -6,6 +6,7 @@ use crate::checkpoint::{Layout, Weights};
 use crate::conventions::Conventions;
 use crate::model::fpn::Fpn;
 use crate::model::heads::{BoxHead, BoxHeadOutput, MaskHead, RpnHead, RpnLevelOutput};
+use crate::model::nhwc;
 use crate::model::resnet::ResNet;
 use crate::nms::{batched_nms, by_decreasing_score};
 use crate::paste::{SoftMask, paste_mask};
@@ -120,9 +121,9 @@ pub struct StageTrace {
 pub struct Trace {
     /// The transformed input.
     pub input: NetworkInput,
-    /// C2–C5.
+    /// C2–C5, channel-last `[1, H, W, C]`.
     pub backbone: Vec<Tensor>,
-    /// P2–P6.
+    /// P2–P6, channel-last.
     pub fpn: Vec<Tensor>,
     /// RPN proposals (resized-image pixels) and their objectness probabilities.
     pub proposals: Vec<(BoxXyxy, f32)>,
@@ -226,22 +227,29 @@ impl Detector {
         })
     }
 
-    /// C2–C5 and P2–P6 of a transformed input `[1, 3, H, W]`.
+    /// C2–C5 and P2–P6 (`[1, C, H, W]`) of a transformed input `[1, 3, H, W]`.
     ///
     /// # Errors
     /// Tensor failures.
     pub fn features(&self, x: &Tensor) -> Result<(Vec<Tensor>, Vec<Tensor>)> {
+        let (c, p) = self.features_nhwc(&nhwc::to_nhwc(x)?)?;
+        let to_nchw = |v: Vec<Tensor>| v.iter().map(|t| Ok(nhwc::to_nchw(t)?)).collect::<Result<Vec<_>>>();
+        Ok((to_nchw(c)?, to_nchw(p)?))
+    }
+
+    /// C2–C5 and P2–P6 (channel-last) of a channel-last input `[1, H, W, 3]`.
+    fn features_nhwc(&self, x: &Tensor) -> Result<(Vec<Tensor>, Vec<Tensor>)> {
         let backbone = self.backbone.forward(x)?;
         let fpn = self.fpn.forward(&backbone)?;
         Ok((backbone, fpn))
     }
 
-    /// The RPN head on every level.
+    /// The RPN head on every level `[1, C, H, W]`.
     ///
     /// # Errors
     /// Tensor failures.
     pub fn rpn_outputs(&self, fpn: &[Tensor]) -> Result<Vec<RpnLevelOutput>> {
-        fpn.iter().map(|p| self.rpn.forward(p)).collect()
+        fpn.iter().map(|p| self.rpn.forward(&nhwc::to_nhwc(p)?)).collect()
     }
 
     /// 28 × 28 mask probabilities of each box (resized-image pixels) for its class, averaged over the mask heads
@@ -264,7 +272,7 @@ impl Detector {
         if rois.is_empty() {
             return Ok(Vec::new());
         }
-        let pooled = maps.pool(rois, &self.conventions.mask_pool, &self.conventions)?;
+        let pooled = maps.pool(rois, &self.conventions.mask_pool, &self.conventions, true)?;
         let mut sum: Option<Tensor> = None;
         for head in &self.mask_heads {
             let p = head.forward(&pooled)?;
@@ -274,13 +282,18 @@ impl Detector {
             });
         }
         let Some(sum) = sum else { return Ok(Vec::new()) };
-        let probs = (sum / self.mask_heads.len() as f64)?;
+        // [K, 28, 28, classes], channel-last.
+        let (_, mh, mw, channels) = sum.dims4()?;
+        let probs = (sum / self.mask_heads.len() as f64)?.flatten_all()?.to_vec1::<f32>()?;
         let offset = usize::from(self.conventions.background_first);
-        classes
+        let per = mh * mw * channels;
+        Ok(classes
             .iter()
             .enumerate()
-            .map(|(k, c)| Ok(probs.get(k)?.get(c + offset)?.flatten_all()?.to_vec1::<f32>()?))
-            .collect()
+            .map(|(k, c)| {
+                probs[k * per..(k + 1) * per].iter().skip(c + offset).step_by(channels).copied().collect()
+            })
+            .collect())
     }
 
     /// The checkpoint's layout.
@@ -354,9 +367,11 @@ impl Detector {
     pub fn detect_normalised(&self, rgb: &[f32], h: usize, w: usize) -> Result<(Vec<Detection>, Trace)> {
         let input = self.options.transform.apply(rgb, h, w);
         let (ph, pw) = input.padded;
-        let x = Tensor::from_slice(&input.data, (1, 3, ph, pw), &Device::Cpu)?;
-        let (backbone, fpn) = self.features(&x)?;
-        let rpn = self.rpn_outputs(&fpn)?;
+        let plane = ph * pw;
+        let hwc: Vec<f32> = (0..plane * 3).map(|i| input.data[(i % 3) * plane + i / 3]).collect();
+        let x = Tensor::from_vec(hwc, (1, ph, pw, 3), &Device::Cpu)?;
+        let (backbone, fpn) = self.features_nhwc(&x)?;
+        let rpn: Vec<RpnLevelOutput> = fpn.iter().map(|p| self.rpn.forward(p)).collect::<Result<_>>()?;
         let proposals = self.proposals(&rpn, &input);
         let maps = FeatureMaps::new(&fpn[..4])?;
         let (raw, stages) = self.box_stages(&maps, &proposals, &input)?;
@@ -397,7 +412,7 @@ impl Detector {
     /// # Errors
     /// Tensor failures.
     pub fn box_stage(&self, stage: usize, maps: &FeatureMaps, rois: &[BoxXyxy]) -> Result<BoxHeadOutput> {
-        let pooled = maps.pool(rois, &self.conventions.box_pool, &self.conventions)?;
+        let pooled = maps.pool(rois, &self.conventions.box_pool, &self.conventions, false)?;
         self.box_heads[stage].forward(&pooled)
     }
 
@@ -559,7 +574,7 @@ pub struct FeatureMaps {
 }
 
 impl FeatureMaps {
-    /// Copies `[1, C, H, W]` maps out of their tensors, channel-last.
+    /// Copies channel-last `[1, H, W, C]` maps out of their tensors.
     ///
     /// # Errors
     /// Tensor failures.
@@ -567,15 +582,24 @@ impl FeatureMaps {
         let levels = maps
             .iter()
             .map(|t| {
-                let (_, c, h, w) = t.dims4()?;
-                let hwc = t.squeeze(0)?.permute((1, 2, 0))?.flatten_all()?.to_vec1::<f32>()?;
-                Ok((hwc, c, h, w))
+                let (_, h, w, c) = t.dims4()?;
+                Ok((t.flatten_all()?.to_vec1::<f32>()?, c, h, w))
             })
             .collect::<Result<Vec<_>>>()?;
         Ok(FeatureMaps { levels })
     }
 
-    /// Multi-level RoIAlign: each RoI pooled from its level (stride 4 · 2^level) into `[K, C, S, S]`.
+    /// Copies `[1, C, H, W]` maps out of their tensors.
+    ///
+    /// # Errors
+    /// Tensor failures.
+    pub fn from_nchw(maps: &[Tensor]) -> Result<Self> {
+        let hwc = maps.iter().map(|t| Ok(nhwc::to_nhwc(t)?)).collect::<Result<Vec<_>>>()?;
+        Self::new(&hwc)
+    }
+
+    /// Multi-level RoIAlign: each RoI pooled from its level (stride 4 · 2^level) into `[K, C, S, S]`, or
+    /// `[K, S, S, C]` when `channels_last`.
     ///
     /// # Errors
     /// Tensor failures.
@@ -584,6 +608,7 @@ impl FeatureMaps {
         rois: &[BoxXyxy],
         options: &RoiAlignOptions,
         conventions: &Conventions,
+        channels_last: bool,
     ) -> Result<Tensor> {
         let (oh, ow) = options.output_size;
         let c = self.levels[0].1;
@@ -598,13 +623,14 @@ impl FeatureMaps {
             }
             let subset: Vec<BoxXyxy> = idx.iter().map(|&i| rois[i]).collect();
             let o = RoiAlignOptions { spatial_scale: 1.0 / (4u32 << level) as f32, ..*options };
-            let pooled =
-                roi_align_hwc(FeatureMap { data, channels: *channels, height: *h, width: *w }, &subset, &o);
+            let map = FeatureMap { data, channels: *channels, height: *h, width: *w };
+            let pooled = roi_align_hwc(map, &subset, &o, channels_last);
             for (j, &i) in idx.iter().enumerate() {
                 out[i * per..(i + 1) * per].copy_from_slice(&pooled[j * per..(j + 1) * per]);
             }
         }
-        Ok(Tensor::from_vec(out, (rois.len(), c, oh, ow), &Device::Cpu)?)
+        let shape = if channels_last { (rois.len(), oh, ow, c) } else { (rois.len(), c, oh, ow) };
+        Ok(Tensor::from_vec(out, shape, &Device::Cpu)?)
     }
 }
 

@@ -111,8 +111,14 @@ fn roi_align_one(f: FeatureMap<'_>, roi: &BoxXyxy, o: &RoiAlignOptions, dst: &mu
 }
 
 /// As [`roi_align`], for a channel-last map (`data[(y·W + x)·C + c]`): the same values, summed in the same order,
-/// with the channel loop innermost (contiguous), which is several times faster for wide maps.
-pub fn roi_align_hwc(features: FeatureMap<'_>, rois: &[BoxXyxy], options: &RoiAlignOptions) -> Vec<f32> {
+/// with the channel loop innermost (contiguous), which is several times faster for wide maps. The output is
+/// `[K, C, PH, PW]`, or `[K, PH, PW, C]` when `channels_last_output`.
+pub fn roi_align_hwc(
+    features: FeatureMap<'_>,
+    rois: &[BoxXyxy],
+    options: &RoiAlignOptions,
+    channels_last_output: bool,
+) -> Vec<f32> {
     let (ph_n, pw_n) = options.output_size;
     let c = features.channels;
     let bins = ph_n * pw_n;
@@ -129,8 +135,14 @@ pub fn roi_align_hwc(features: FeatureMap<'_>, rois: &[BoxXyxy], options: &RoiAl
                     *a += t.w[0] * p0[k] + t.w[1] * p1[k] + t.w[2] * p2[k] + t.w[3] * p3[k];
                 }
             }
-            for (k, a) in acc.iter().enumerate() {
-                dst[k * bins + bin] = a / count;
+            if channels_last_output {
+                for (d, a) in dst[bin * c..(bin + 1) * c].iter_mut().zip(&acc) {
+                    *d = a / count;
+                }
+            } else {
+                for (k, a) in acc.iter().enumerate() {
+                    dst[k * bins + bin] = a / count;
+                }
             }
         }
     });
@@ -236,8 +248,17 @@ mod tests {
             RoiAlignOptions { output_size: (3, 2), spatial_scale: 1.0, sampling_ratio: 2, aligned: false },
         ] {
             let a = roi_align(FeatureMap { data: &chw, channels: c, height: h, width: w }, &rois, &o);
-            let b = roi_align_hwc(FeatureMap { data: &hwc, channels: c, height: h, width: w }, &rois, &o);
+            let b =
+                roi_align_hwc(FeatureMap { data: &hwc, channels: c, height: h, width: w }, &rois, &o, false);
             assert_eq!(a, b);
+            let last =
+                roi_align_hwc(FeatureMap { data: &hwc, channels: c, height: h, width: w }, &rois, &o, true);
+            let bins = o.output_size.0 * o.output_size.1;
+            for (i, v) in last.iter().enumerate() {
+                let (r, rest) = (i / (bins * c), i % (bins * c));
+                let (bin, ch) = (rest / c, rest % c);
+                assert_eq!(*v, a[r * bins * c + ch * bins + bin]);
+            }
         }
     }
 

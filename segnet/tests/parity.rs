@@ -66,7 +66,7 @@ impl Golden {
     }
     fn maps(&self) -> FeatureMaps {
         let p: Vec<Tensor> = (2..=5).map(|l| self.get(&format!("p{l}")).unsqueeze(0).unwrap()).collect();
-        FeatureMaps::new(&p).unwrap()
+        FeatureMaps::from_nchw(&p).unwrap()
     }
 }
 

@@ -38,7 +38,7 @@ impl Fpn {
         self.lateral.iter().map(Conv::in_channels).collect()
     }
 
-    /// P2–P6 from C2–C5.
+    /// P2–P6 from C2–C5 (channel-last).
     ///
     /// # Errors
     /// Shape mismatch (a backbone of other widths than the FPN's).
@@ -48,11 +48,10 @@ impl Fpn {
         let mut out = vec![self.output[n - 1].forward(&last)?];
         for i in (0..n - 1).rev() {
             let lateral = self.lateral[i].forward(&c[i])?;
-            let (_, _, h, w) = lateral.dims4()?;
-            last = (lateral + last.upsample_nearest2d(h, w)?)?;
+            last = super::nhwc::add_upsampled(&lateral, &last)?;
             out.insert(0, self.output[i].forward(&last)?);
         }
-        let p6 = out[n - 1].max_pool2d_with_stride(1, 2)?;
+        let p6 = super::nhwc::subsample2(&out[n - 1])?;
         out.push(p6);
         Ok(out)
     }

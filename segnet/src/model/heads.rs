@@ -47,24 +47,16 @@ impl RpnHead {
         self.cls.out_channels()
     }
 
-    /// Applies the head to one level `[1, C, H, W]`.
+    /// Applies the head to one channel-last level `[1, H, W, C]`.
     ///
     /// # Errors
     /// Shape mismatch.
     pub fn forward(&self, p: &Tensor) -> Result<RpnLevelOutput> {
         let t = self.conv.forward_relu(p)?;
-        let a = self.anchors_per_location();
-        let (_, _, height, width) = t.dims4()?;
-        // [1, A, H, W] → [H, W, A]; [1, 4A, H, W] → [H, W, A, 4].
-        let objectness =
-            self.cls.forward(&t)?.squeeze(0)?.permute((1, 2, 0))?.flatten_all()?.to_vec1::<f32>()?;
-        let deltas_flat = self
-            .reg
-            .forward(&t)?
-            .reshape((a, 4, height, width))?
-            .permute((2, 3, 0, 1))?
-            .flatten_all()?
-            .to_vec1::<f32>()?;
+        let (_, height, width, _) = t.dims4()?;
+        // Channel-last outputs are already [H, W, A] and [H, W, A, 4].
+        let objectness = self.cls.forward(&t)?.flatten_all()?.to_vec1::<f32>()?;
+        let deltas_flat = self.reg.forward(&t)?.flatten_all()?.to_vec1::<f32>()?;
         let deltas = deltas_flat.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]).collect();
         Ok(RpnLevelOutput { objectness, deltas, height, width })
     }
@@ -155,7 +147,14 @@ impl MaskHead {
             convs.push(Conv::load(w, &format!("{p}.conv{}", convs.len()), 1, 1)?);
         }
         let upsample_weight = w.get(&format!("{p}.upsample.weight"))?;
-        let out = upsample_weight.dim(1)?;
+        let (_, out, kh, kw) = upsample_weight.dims4()?;
+        if (kh, kw) != (2, 2) {
+            return Err(
+                w.mismatch("the mask head's upsampling must be a 2×2 transposed convolution with stride 2")
+            );
+        }
+        // [C, O, 2, 2] → [C, 2, 2, O] for the channel-last product.
+        let upsample_weight = upsample_weight.permute((0, 2, 3, 1))?.contiguous()?;
         let upsample_bias = w.get_shaped(&format!("{p}.upsample.bias"), &[out])?;
         let logits = Conv::load(w, &format!("{p}.logits"), 1, 0)?;
         Ok(MaskHead { convs, upsample_weight, upsample_bias, logits })
@@ -166,7 +165,8 @@ impl MaskHead {
         self.logits.out_channels()
     }
 
-    /// Mask probabilities `[K, classes, 28, 28]` (sigmoid of the logits) from pooled features `[K, C, 14, 14]`.
+    /// Mask probabilities `[K, 28, 28, classes]` (sigmoid of the logits) from channel-last pooled features
+    /// `[K, 14, 14, C]`.
     ///
     /// # Errors
     /// Shape mismatch.
@@ -175,14 +175,7 @@ impl MaskHead {
         for c in &self.convs {
             x = c.forward_relu(&x)?;
         }
-        let x = if self.upsample_weight.dims()[2..] == [2, 2] {
-            super::gemm_ops::deconv2x2_gemm(&x, &self.upsample_weight, &self.upsample_bias, true)?
-        } else {
-            let n = self.upsample_bias.dim(0)?;
-            x.conv_transpose2d(&self.upsample_weight, 0, 0, 2, 1)?
-                .broadcast_add(&self.upsample_bias.reshape((1, n, 1, 1))?)?
-                .relu()?
-        };
+        let x = super::nhwc::deconv2x2(&x, &self.upsample_weight, &self.upsample_bias, true)?;
         Ok(candle_nn::ops::sigmoid(&self.logits.forward(&x)?)?)
     }
 }

@@ -3,19 +3,24 @@
 pub mod fpn;
 pub mod gemm_ops;
 pub mod heads;
+pub mod nhwc;
 pub mod resnet;
+pub mod winograd;
 
 use crate::Result;
 use crate::checkpoint::Weights;
 use candle_core::{D, Tensor};
 
-/// A 2-D convolution with an optional bias (a frozen BatchNorm folded in, when built with one).
+/// A 2-D convolution on channel-last maps, with an optional bias (a frozen BatchNorm folded in, when built with
+/// one). The weight is kept as `[O, kh, kw, C]`.
 #[derive(Debug, Clone)]
 pub struct Conv {
     weight: Tensor,
     bias: Tensor,
     stride: usize,
     padding: usize,
+    /// The Winograd-transformed filter `[16, C, O]` of a 3×3, stride-1, padding-1 convolution.
+    winograd: Option<Tensor>,
 }
 
 impl Conv {
@@ -32,7 +37,7 @@ impl Conv {
         } else {
             Tensor::zeros(out, candle_core::DType::F32, weight.device())?
         };
-        Ok(Conv { weight: weight.contiguous()?, bias, stride, padding })
+        Self::new(weight, bias, stride, padding)
     }
 
     /// A bias-free convolution `conv` followed by the frozen BatchNorm `bn` (torchvision's `FrozenBatchNorm2d`,
@@ -54,9 +59,22 @@ impl Conv {
         let mean = w.get_shaped(&format!("{bn}.running_mean"), &[out])?;
         let var = w.get_shaped(&format!("{bn}.running_var"), &[out])?;
         let scale = gamma.mul(&(var + 1e-5)?.sqrt()?.recip()?)?;
-        let weight = weight.broadcast_mul(&scale.reshape((out, 1, 1, 1))?)?.contiguous()?;
+        let weight = weight.broadcast_mul(&scale.reshape((out, 1, 1, 1))?)?;
         let bias = beta.sub(&mean.mul(&scale)?)?;
-        Ok(Conv { weight, bias, stride, padding })
+        Self::new(weight, bias, stride, padding)
+    }
+
+    /// From a PyTorch-layout weight `[O, C, kh, kw]`.
+    fn new(weight: Tensor, bias: Tensor, stride: usize, padding: usize) -> Result<Self> {
+        let (o, c, kh, kw) = weight.dims4()?;
+        let winograd = if (kh, kw, stride, padding) == (3, 3, 1, 1) {
+            let u = winograd::transform_filter(&weight.flatten_all()?.to_vec1::<f32>()?, o, c);
+            Some(Tensor::from_vec(u, (16, c, o), weight.device())?)
+        } else {
+            None
+        };
+        let weight = weight.permute((0, 2, 3, 1))?.contiguous()?;
+        Ok(Conv { weight, bias: bias.contiguous()?, stride, padding, winograd })
     }
 
     /// Output channels.
@@ -66,15 +84,22 @@ impl Conv {
 
     /// Input channels.
     pub fn in_channels(&self) -> usize {
-        self.weight.dims()[1]
+        self.weight.dims()[3]
     }
 
-    /// Applies the convolution to `[N, C, H, W]`.
+    /// Applies the convolution to `[N, H, W, C]`.
     ///
     /// # Errors
     /// Shape mismatch.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        Ok(gemm_ops::conv2d_gemm(x, &self.weight, &self.bias, self.stride, self.padding, false)?)
+        self.apply(x, false)
+    }
+
+    fn apply(&self, x: &Tensor, relu: bool) -> Result<Tensor> {
+        Ok(match &self.winograd {
+            Some(u) => winograd::conv3x3(x, u, &self.bias, relu)?,
+            None => nhwc::conv2d(x, &self.weight, &self.bias, self.stride, self.padding, relu)?,
+        })
     }
 
     /// The convolution followed by ReLU (fused).
@@ -82,7 +107,7 @@ impl Conv {
     /// # Errors
     /// Shape mismatch.
     pub fn forward_relu(&self, x: &Tensor) -> Result<Tensor> {
-        Ok(gemm_ops::conv2d_gemm(x, &self.weight, &self.bias, self.stride, self.padding, true)?)
+        self.apply(x, true)
     }
 }
 

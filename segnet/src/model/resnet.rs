@@ -128,20 +128,12 @@ impl ResNet {
         self.stages.iter().map(Vec::len).collect()
     }
 
-    /// C2–C5 of a `[1, 3, H, W]` input.
+    /// C2–C5 (channel-last) of a `[1, H, W, 3]` input.
     ///
     /// # Errors
     /// Shape mismatch.
     pub fn forward(&self, x: &Tensor) -> Result<Vec<Tensor>> {
-        // Max pooling 3×3 / 2 with one pixel of padding: after the ReLU every value is ≥ 0, so zero padding is
-        // the same as PyTorch's −∞ padding.
-        let mut x = self
-            .stem
-            .forward(x)?
-            .relu()?
-            .pad_with_zeros(2, 1, 1)?
-            .pad_with_zeros(3, 1, 1)?
-            .max_pool2d_with_stride(3, 2)?;
+        let mut x = super::nhwc::max_pool_3x3_s2(&self.stem.forward_relu(x)?)?;
         let mut out = Vec::with_capacity(4);
         for stage in &self.stages {
             for block in stage {
