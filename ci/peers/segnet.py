@@ -57,7 +57,20 @@ def main():
     ours = json.loads(res.stdout)["median_ms"]
     det = json.loads((work / "ours" / "detections.json").read_text())
     print(f"threads {threads}; torch {torch.__version__}")
-    print(f"detections: torch {len(out['det_scores'])}, heapscan {len(det)}")
+    # The same detections? Each of PyTorch's matched by one of ours of the same class within 0.05 px and 1e-4.
+    matched, worst_px = 0, 0.0
+    for box, label, score in zip(out["det_boxes"].tolist(), out["det_labels"].tolist(), out["det_scores"].tolist()):
+        best = None
+        for d in det:
+            x, y, w, h = d["bbox"]
+            dist = max(abs(x - box[0]), abs(y - box[1]), abs(x + w - box[2]), abs(y + h - box[3]))
+            if d["category_id"] == label + 1 and abs(d["score"] - score) < 1e-4 and (best is None or dist < best):
+                best = dist
+        if best is not None and best < 0.05:
+            matched += 1
+            worst_px = max(worst_px, best)
+    print(f"detections: torch {len(out['det_scores'])}, heapscan {len(det)}, {matched} of torch's matched "
+          f"(largest box difference {worst_px:.4f} px)")
     print(f"cascade R50-FPN 640x480: heapscan {ours:.0f} ms, PyTorch {theirs:.0f} ms per frame (medians of {repeat}); "
           f"ours/theirs {ours / theirs:.2f}")
 

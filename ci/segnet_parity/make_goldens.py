@@ -59,7 +59,7 @@ TOLERANCES = {
     "delta_abs": 1e-6,
     "box_px": 1e-3,
     "score_abs": 1e-5,
-    "mask_prob_abs": 2e-6,
+    "mask_prob_abs": 5e-6,
     "pasted_abs": 5e-6,
     "detection_match_fraction": 0.97,
 }

@@ -1,0 +1,78 @@
+//! `heapscan detect` end to end on the committed parity checkpoint (random weights, mmdetection layout): COCO
+//! results with decodable RLE masks, an overlay, a report; clear errors for files that are not what they claim.
+#![allow(clippy::expect_used, clippy::unwrap_used)]
+
+mod common;
+
+use std::path::{Path, PathBuf};
+
+use common::heapscan;
+use heapscan_pointcloud::coco::CocoAnnotation;
+
+fn goldens() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../ci/segnet_parity/goldens")
+}
+
+fn s(p: &Path) -> String {
+    p.to_str().expect("utf-8").to_string()
+}
+
+#[test]
+fn detect_writes_coco_results_and_an_overlay() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    let model = s(&goldens().join("mmdet_cascade.pth"));
+    let image = s(&goldens().join("image.png"));
+    let args = ["--json", "detect", "--model", &model, "--image", &image, "--out", &s(&out), "--min-size", "192", "--max-size", "1000", "--class-names", "egg,rice,fish"];
+    let o = heapscan(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(report["layout"], "mmdetection");
+    assert_eq!(report["stages"], 3);
+    assert_eq!(report["classes"], 3);
+    assert_eq!(report["detections"], 100);
+    let results: Vec<CocoAnnotation> = serde_json::from_slice(&std::fs::read(out.join("detections.json")).unwrap()).unwrap();
+    assert_eq!(results.len(), 100);
+    let mut last = f64::INFINITY;
+    for r in &results {
+        let score = r.score.unwrap();
+        assert!(score <= last && score > 0.05, "sorted by score above the threshold");
+        last = score;
+        assert!((1..=3).contains(&r.category_id));
+        let mask = r.segmentation.to_mask().unwrap();
+        assert_eq!((mask.width(), mask.height()), (200, 150));
+        assert_eq!(mask.count() as f64, r.area);
+        assert!(r.bbox[2] > 0.0 && r.bbox[3] > 0.0 && r.bbox[0] + r.bbox[2] <= 200.001);
+    }
+    assert_eq!(&std::fs::read(out.join("image_overlay.png")).unwrap()[1..4], b"PNG");
+    assert!(out.join("report.json").exists());
+}
+
+#[test]
+fn detect_names_bad_models_images_and_options() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = s(&tmp.path().join("out"));
+    let model = s(&goldens().join("mmdet_cascade.pth"));
+    let image = s(&goldens().join("image.png"));
+    let fails = |args: &[&str], needle: &str| {
+        let o = heapscan(args);
+        let err = String::from_utf8_lossy(&o.stderr).to_string();
+        assert!(!o.status.success(), "{args:?} should fail");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    };
+    // A picture given as the model.
+    fails(&["detect", "--model", &image, "--image", &image, "--out", &out], "image.png");
+    // A model that does not exist; an empty folder of images.
+    fails(&["detect", "--model", "nope.pth", "--image", &image, "--out", &out], "nope.pth");
+    let empty = tmp.path().join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    fails(&["detect", "--model", &model, "--image", &s(&empty), "--out", &out], "no PNG");
+    // A truncated image.
+    let bad = tmp.path().join("bad.png");
+    let bytes = std::fs::read(goldens().join("image.png")).unwrap();
+    std::fs::write(&bad, &bytes[..bytes.len() / 3]).unwrap();
+    fails(&["detect", "--model", &model, "--image", &s(&bad), "--out", &out], "bad.png");
+    // Class names that do not fit the model.
+    fails(&["detect", "--model", &model, "--image", &image, "--out", &out, "--class-names", "a,b"], "3 classes");
+    fails(&["detect", "--model", &model, "--image", &image, "--out", &out, "--nms", "2"], "nms");
+}
