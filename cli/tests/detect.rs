@@ -23,7 +23,22 @@ fn detect_writes_coco_results_and_an_overlay() {
     let out = tmp.path().join("out");
     let model = s(&goldens().join("mmdet_cascade.pth"));
     let image = s(&goldens().join("image.png"));
-    let args = ["--json", "detect", "--model", &model, "--image", &image, "--out", &s(&out), "--min-size", "192", "--max-size", "1000", "--class-names", "egg,rice,fish"];
+    let args = [
+        "--json",
+        "detect",
+        "--model",
+        &model,
+        "--image",
+        &image,
+        "--out",
+        &s(&out),
+        "--min-size",
+        "192",
+        "--max-size",
+        "1000",
+        "--class-names",
+        "egg,rice,fish",
+    ];
     let o = heapscan(&args);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
@@ -31,7 +46,8 @@ fn detect_writes_coco_results_and_an_overlay() {
     assert_eq!(report["stages"], 3);
     assert_eq!(report["classes"], 3);
     assert_eq!(report["detections"], 100);
-    let results: Vec<CocoAnnotation> = serde_json::from_slice(&std::fs::read(out.join("detections.json")).unwrap()).unwrap();
+    let results: Vec<CocoAnnotation> =
+        serde_json::from_slice(&std::fs::read(out.join("detections.json")).unwrap()).unwrap();
     assert_eq!(results.len(), 100);
     let mut last = f64::INFINITY;
     for r in &results {
@@ -73,6 +89,9 @@ fn detect_names_bad_models_images_and_options() {
     std::fs::write(&bad, &bytes[..bytes.len() / 3]).unwrap();
     fails(&["detect", "--model", &model, "--image", &s(&bad), "--out", &out], "bad.png");
     // Class names that do not fit the model.
-    fails(&["detect", "--model", &model, "--image", &image, "--out", &out, "--class-names", "a,b"], "3 classes");
+    fails(
+        &["detect", "--model", &model, "--image", &image, "--out", &out, "--class-names", "a,b"],
+        "3 classes",
+    );
     fails(&["detect", "--model", &model, "--image", &image, "--out", &out, "--nms", "2"], "nms");
 }

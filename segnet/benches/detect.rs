@@ -107,7 +107,10 @@ fn frame() -> ColorImage {
 
 fn bench(c: &mut Criterion) {
     let weights = Weights::from_tensors(Path::new("synthetic"), cascade_r50(13, 3)).unwrap();
-    let options = DetectorOptions { transform: InputTransform { min_size: 480, max_size: 640, ..Default::default() }, ..Default::default() };
+    let options = DetectorOptions {
+        transform: InputTransform { min_size: 480, max_size: 640, ..Default::default() },
+        ..Default::default()
+    };
     let detector = Detector::from_weights(&weights, options).unwrap();
     let image = frame();
     assert_eq!(detector.detect(&image).unwrap().len(), 100);
