@@ -5,6 +5,7 @@ the channels; FPN, heads and classes shrunk to match), runs them on a seeded syn
 saves the weights, the image and the intermediate outputs beside this script:
 
 - torchvision_maskrcnn.pth: torchvision's own MaskRCNN class (its key layout, its test-time code);
+- torchvision_r18_maskrcnn.pth: the same with a ResNet-18-style trunk (BasicBlocks, 2 per stage);
 - mmdet_cascade.pth: a Cascade Mask R-CNN in mmdetection's key layout (`{"meta", "state_dict"}` as mmdetection
   saves), its test path (mmdetection 2.x CascadeRoIHead.simple_test: unrounded anchors, aligned RoIAlign with
   adaptive sampling, level mapping by finest_scale 56, class-agnostic cascade regression with per-stage target
@@ -34,12 +35,13 @@ from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHe
 from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
 from torchvision.models.detection.rpn import RPNHead
 from torchvision.models.detection.transform import GeneralizedRCNNTransform
-from torchvision.models.resnet import Bottleneck
+from torchvision.models.resnet import BasicBlock, Bottleneck
 from torchvision.ops import FrozenBatchNorm2d, batched_nms, roi_align
 
 STEM = 8
 PLANES = (4, 8, 16, 32)
 DEPTHS = (3, 4, 6, 3)
+BASIC_PLANES = (8, 16, 32, 64)  # the ResNet-18 variant: BasicBlocks, 2 per stage
 FPN_CHANNELS = 16
 REPRESENTATION = 64
 CLASSES = 3  # foreground classes
@@ -66,10 +68,14 @@ TOLERANCES = {
 
 
 class SmallResNet(nn.Module):
-    """torchvision's ResNet layout (conv1, bn1, relu, maxpool, layer1-4 of Bottlenecks) at a reduced width."""
+    """torchvision's ResNet layout (conv1, bn1, relu, maxpool, layer1-4 of Bottlenecks, or of BasicBlocks as in
+    ResNet-18 when `basic`) at a reduced width."""
 
-    def __init__(self):
+    def __init__(self, basic=False):
         super().__init__()
+        if basic:
+            self._basic_layers()
+            return
         self.conv1 = nn.Conv2d(3, STEM, 7, 2, 3, bias=False)
         self.bn1 = FrozenBatchNorm2d(STEM)
         self.relu = nn.ReLU(inplace=True)
@@ -88,6 +94,23 @@ class SmallResNet(nn.Module):
                 inplanes = planes * 4
             setattr(self, f"layer{i + 1}", nn.Sequential(*blocks))
 
+    def _basic_layers(self):
+        self.conv1 = nn.Conv2d(3, STEM, 7, 2, 3, bias=False)
+        self.bn1 = FrozenBatchNorm2d(STEM)
+        self.relu = nn.ReLU(inplace=True)
+        self.maxpool = nn.MaxPool2d(3, 2, 1)
+        inplanes = STEM
+        for i, planes in enumerate(BASIC_PLANES):
+            blocks = []
+            for b in range(2):
+                stride = (1 if i == 0 else 2) if b == 0 else 1
+                down = None
+                if stride != 1 or inplanes != planes:
+                    down = nn.Sequential(nn.Conv2d(inplanes, planes, 1, stride, bias=False), FrozenBatchNorm2d(planes))
+                blocks.append(BasicBlock(inplanes, planes, stride, down, norm_layer=FrozenBatchNorm2d))
+                inplanes = planes
+            setattr(self, f"layer{i + 1}", nn.Sequential(*blocks))
+
     def forward(self, x):
         x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
         out = []
@@ -102,10 +125,11 @@ def randomise(model, gen):
     layers N(0, 1/fan_in), frozen BN with non-trivial statistics and a small scale on each block's last BN (so the
     residual sum does not grow stage after stage), regression outputs 10x smaller (moderate deltas), classifier
     outputs 8x larger."""
+    basic_ends = {f"{n}.bn2" for n, m in model.named_modules() if isinstance(m, BasicBlock)}
     for name, m in model.named_modules():
         if isinstance(m, FrozenBatchNorm2d):
             n = m.weight.shape[0]
-            last = name.endswith("bn3") or name.endswith("downsample.1")
+            last = name.endswith("bn3") or name.endswith("downsample.1") or name in basic_ends
             m.weight.copy_((torch.rand(n, generator=gen) * 0.2 + 0.1) if last else (torch.rand(n, generator=gen) + 0.5))
             m.bias.copy_(torch.randn(n, generator=gen) * 0.1)
             m.running_mean.copy_(torch.randn(n, generator=gen) * 0.1)
@@ -138,9 +162,10 @@ def synthetic_image(seed):
 # ---------------------------------------------------------------- torchvision Mask R-CNN
 
 
-def torchvision_model(gen):
+def torchvision_model(gen, basic=False):
+    channels = list(BASIC_PLANES) if basic else [p * 4 for p in PLANES]
     backbone = BackboneWithFPN(
-        SmallResNet(), {f"layer{i + 1}": str(i) for i in range(4)}, [p * 4 for p in PLANES], FPN_CHANNELS
+        SmallResNet(basic), {f"layer{i + 1}": str(i) for i in range(4)}, channels, FPN_CHANNELS
     )
     model = MaskRCNN(
         backbone,
@@ -430,6 +455,14 @@ def main():
     torch.save({"meta": {"note": "random weights, mmdetection key layout"}, "state_dict": cascade.state_dict()},
                target / "mmdet_cascade.pth")
     save(run_cascade(cascade, img), target / "cascade_outputs.safetensors")
+
+    # ResNet-18 layout (BasicBlocks): weights, features and the final detections only, to keep the goldens small.
+    r18 = torchvision_model(torch.Generator().manual_seed(4), basic=True)
+    torch.save(r18.state_dict(), target / "torchvision_r18_maskrcnn.pth")
+    r18_out = run_torchvision(r18, img)
+    keep = ["input", "c2", "c3", "c4", "c5", "p2", "p3", "p4", "p5", "p6", "det_boxes", "det_scores", "det_labels",
+            "image_sizes"]
+    save({k: r18_out[k] for k in keep}, target / "torchvision_r18_outputs.safetensors")
 
     (target / "tolerances.json").write_text(json.dumps(TOLERANCES, indent=2) + "\n")
     print(f"torch {torch.__version__}; detections: torchvision {len(tv_out['det_scores'])}")

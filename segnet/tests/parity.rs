@@ -79,7 +79,11 @@ fn options() -> DetectorOptions {
 }
 
 fn detector(name: &str) -> Detector {
-    let file = if name == "torchvision" { "torchvision_maskrcnn.pth" } else { "mmdet_cascade.pth" };
+    let file = match name {
+        "torchvision" => "torchvision_maskrcnn.pth",
+        "torchvision_r18" => "torchvision_r18_maskrcnn.pth",
+        _ => "mmdet_cascade.pth",
+    };
     Detector::load(&goldens().join(file), options()).expect("checkpoint loads")
 }
 
@@ -102,13 +106,13 @@ fn box_diff(a: &BoxXyxy, b: &BoxXyxy) -> f32 {
     (0..4).map(|k| (a[k] - b[k]).abs()).fold(0.0, f32::max)
 }
 
-fn architecture_is_read_from_the_checkpoint(name: &str, layout: Layout, stages: usize) {
+fn architecture_is_read_from_the_checkpoint(name: &str, layout: Layout, stages: usize, depths: [usize; 4]) {
     let d = detector(name);
     assert_eq!(d.layout(), layout);
     assert_eq!(d.classes(), 3);
     assert_eq!(d.stages(), stages);
     assert!(d.has_masks());
-    assert_eq!(d.backbone_depths(), vec![3, 4, 6, 3]);
+    assert_eq!(d.backbone_depths(), depths.to_vec());
 }
 
 fn input_transform_matches(name: &str) {
@@ -256,7 +260,7 @@ fn detections_match_end_to_end(name: &str) {
     assert!(frac >= g.tol("detection_match_fraction"), "{frac}");
     assert!(same_rank >= 10, "the best detections come in the same order: {same_rank}");
     // The best detection's mask agrees pixel for pixel with the golden's (probabilities within tolerance).
-    let pasted = g.get("pasted");
+    let Some(pasted) = g.t.get("pasted") else { return };
     let (_, h, w) = pasted.dims3().unwrap();
     let want: Vec<f32> = pasted.get(0).unwrap().flatten_all().unwrap().to_vec1().unwrap();
     let soft = dets[0].mask.as_ref().expect("mask");
@@ -267,11 +271,11 @@ fn detections_match_end_to_end(name: &str) {
 
 #[test]
 fn torchvision_architecture() {
-    architecture_is_read_from_the_checkpoint("torchvision", Layout::Torchvision, 1);
+    architecture_is_read_from_the_checkpoint("torchvision", Layout::Torchvision, 1, [3, 4, 6, 3]);
 }
 #[test]
 fn cascade_architecture() {
-    architecture_is_read_from_the_checkpoint("cascade", Layout::Mmdetection, 3);
+    architecture_is_read_from_the_checkpoint("cascade", Layout::Mmdetection, 3, [3, 4, 6, 3]);
 }
 #[test]
 fn torchvision_input_transform() {
@@ -320,4 +324,16 @@ fn torchvision_end_to_end() {
 #[test]
 fn cascade_end_to_end() {
     detections_match_end_to_end("cascade");
+}
+#[test]
+fn resnet18_architecture() {
+    architecture_is_read_from_the_checkpoint("torchvision_r18", Layout::Torchvision, 1, [2, 2, 2, 2]);
+}
+#[test]
+fn resnet18_backbone_and_fpn() {
+    backbone_and_fpn_match("torchvision_r18");
+}
+#[test]
+fn resnet18_end_to_end() {
+    detections_match_end_to_end("torchvision_r18");
 }
