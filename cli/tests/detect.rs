@@ -95,3 +95,42 @@ fn detect_names_bad_models_images_and_options() {
     );
     fails(&["detect", "--model", &model, "--image", &image, "--out", &out, "--nms", "2"], "nms");
 }
+
+#[test]
+fn detect_eval_scores_the_truth_as_perfect_and_names_inconsistent_results() {
+    let tmp = tempfile::tempdir().unwrap();
+    common::small_rgbd(tmp.path());
+    let gt_path = tmp.path().join("coco.json");
+    let gt = heapscan_pointcloud::coco::CocoDataset::read(&gt_path).unwrap();
+    assert!(!gt.annotations.is_empty());
+    // The truth itself as detections (descending scores): AP and AR are 1 for masks and boxes.
+    let results: Vec<serde_json::Value> = gt
+        .annotations
+        .iter()
+        .enumerate()
+        .map(|(i, a)| {
+            serde_json::json!({"image_id": a.image_id, "category_id": a.category_id, "bbox": a.bbox,
+                "segmentation": a.segmentation, "score": 1.0 - i as f64 * 0.01})
+        })
+        .collect();
+    let res_path = tmp.path().join("results.json");
+    std::fs::write(&res_path, serde_json::to_vec(&results).unwrap()).unwrap();
+    let o = heapscan(&["--json", "detect", "eval", "--coco", &s(&gt_path), "--results", &s(&res_path)]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    for kind in ["segm", "bbox"] {
+        assert_eq!(v[kind]["ap"], 1.0, "{v}");
+        assert_eq!(v[kind]["ar100"], 1.0, "{v}");
+    }
+    // A result on an image the truth does not have.
+    let mut bad = results.clone();
+    bad[0]["image_id"] = serde_json::json!(999);
+    std::fs::write(&res_path, serde_json::to_vec(&bad).unwrap()).unwrap();
+    let o = heapscan(&["detect", "eval", "--coco", &s(&gt_path), "--results", &s(&res_path)]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("results.json") && err.contains("999"), "{err}");
+    // A results file that is not a list.
+    std::fs::write(&res_path, b"{\"a\": 1}").unwrap();
+    let o = heapscan(&["detect", "eval", "--coco", &s(&gt_path), "--results", &s(&res_path)]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("results.json"));
+}

@@ -5,8 +5,9 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use clap::Args;
+use clap::{Args, Subcommand, ValueEnum};
 use heapscan_pointcloud::coco::{CocoAnnotation, CocoDataset, Segmentation};
+use heapscan_pointcloud::coco_eval::{IouType, evaluate, read_results};
 use heapscan_pointcloud::io::write_atomic;
 use heapscan_pointcloud::{ColorImage, Mask};
 use heapscan_segnet::overlay::overlay;
@@ -16,19 +17,61 @@ use serde_json::json;
 
 use crate::progress::bar;
 
-/// Arguments of `heapscan detect`.
+/// Arguments of `heapscan detect`: detection itself, or one of its subcommands.
 #[derive(Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 pub struct DetectArgs {
+    #[command(subcommand)]
+    command: Option<DetectCommand>,
+    #[command(flatten)]
+    run: RunArgs,
+}
+
+/// `heapscan detect` subcommands.
+#[derive(Subcommand)]
+pub enum DetectCommand {
+    /// COCO evaluation of a results file against ground truth, as pycocotools computes it.
+    Eval(EvalArgs),
+}
+
+/// Arguments of `heapscan detect eval`.
+#[derive(Args)]
+pub struct EvalArgs {
+    /// Ground truth: a COCO instances file.
+    #[arg(long)]
+    coco: PathBuf,
+    /// Detections: a COCO results file (e.g. `detections.json` of `heapscan detect`).
+    #[arg(long)]
+    results: PathBuf,
+    /// What to evaluate: masks, boxes, or both.
+    #[arg(long, value_enum, default_value = "both")]
+    iou: IouArg,
+}
+
+/// Which IoU the evaluation uses.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum IouArg {
+    /// Mask IoU.
+    Segm,
+    /// Box IoU.
+    Bbox,
+    /// Both, masks first.
+    Both,
+}
+
+/// Arguments of detection.
+#[derive(Args)]
+pub struct RunArgs {
     /// Checkpoint: torchvision `maskrcnn_resnet50_fpn` or mmdetection (cascade) Mask R-CNN, `.pth` or
     /// `.safetensors`.
-    #[arg(long)]
-    model: PathBuf,
+    #[arg(long, required = true)]
+    model: Option<PathBuf>,
     /// An image (PNG, JPEG, PNM) or a folder of them.
-    #[arg(long)]
-    image: PathBuf,
+    #[arg(long, required = true)]
+    image: Option<PathBuf>,
     /// Output folder: detections.json (COCO results, RLE masks), report.json, `<image>_overlay.png`.
-    #[arg(long)]
-    out: PathBuf,
+    #[arg(long, required = true)]
+    out: Option<PathBuf>,
     /// Class names in the checkpoint's order, comma-separated (else `class 0`, `class 1`, …).
     #[arg(long, value_delimiter = ',')]
     class_names: Vec<String>,
@@ -142,6 +185,57 @@ fn results(
 
 /// Runs `heapscan detect`.
 pub fn run(args: &DetectArgs, json_out: bool) -> Result<()> {
+    match &args.command {
+        Some(DetectCommand::Eval(e)) => eval(e, json_out),
+        None => detect(&args.run, json_out),
+    }
+}
+
+/// `heapscan detect eval`.
+fn eval(args: &EvalArgs, json_out: bool) -> Result<()> {
+    let gt = CocoDataset::read(&args.coco)?;
+    let results = read_results(&args.results)?;
+    let kinds: &[IouType] = match args.iou {
+        IouArg::Segm => &[IouType::Segm],
+        IouArg::Bbox => &[IouType::Bbox],
+        IouArg::Both => &[IouType::Segm, IouType::Bbox],
+    };
+    let mut report = serde_json::Map::new();
+    for &kind in kinds {
+        let stats = evaluate(&gt, &results, kind).with_context(|| format!("{}", args.results.display()))?;
+        let name = if kind == IouType::Segm { "segm" } else { "bbox" };
+        report.insert(name.into(), serde_json::to_value(stats)?);
+        if !json_out {
+            outln!("{name}:");
+            let labels = [
+                "AP @[.50:.95] all  100",
+                "AP @ .50      all  100",
+                "AP @ .75      all  100",
+                "AP @[.50:.95] small  100",
+                "AP @[.50:.95] medium 100",
+                "AP @[.50:.95] large  100",
+                "AR @[.50:.95] all    1",
+                "AR @[.50:.95] all   10",
+                "AR @[.50:.95] all  100",
+                "AR @[.50:.95] small  100",
+                "AR @[.50:.95] medium 100",
+                "AR @[.50:.95] large  100",
+            ];
+            for (label, v) in labels.iter().zip(stats.as_array()) {
+                outln!("  {label:<26} {v:.3}");
+            }
+        }
+    }
+    if json_out {
+        outln!("{}", serde_json::to_string_pretty(&serde_json::Value::Object(report))?);
+    }
+    Ok(())
+}
+
+fn detect(args: &RunArgs, json_out: bool) -> Result<()> {
+    let (Some(model), Some(image), Some(out)) = (&args.model, &args.image, &args.out) else {
+        bail!("detect needs --model, --image and --out");
+    };
     let options = DetectorOptions {
         transform: InputTransform { min_size: args.min_size, max_size: args.max_size, ..Default::default() },
         score_threshold: args.score_threshold,
@@ -151,9 +245,9 @@ pub fn run(args: &DetectArgs, json_out: bool) -> Result<()> {
         ..Default::default()
     };
     let started = Instant::now();
-    let detector = Detector::load(&args.model, options)?;
+    let detector = Detector::load(model, options)?;
     let load_s = started.elapsed().as_secs_f64();
-    let images = list_images(&args.image)?;
+    let images = list_images(image)?;
     let coco = args.coco.as_deref().map(CocoDataset::read).transpose()?;
     let mut names = args.class_names.clone();
     let mut categories: Vec<u64> = Vec::new();
@@ -174,7 +268,7 @@ pub fn run(args: &DetectArgs, json_out: bool) -> Result<()> {
     if !names.is_empty() && names.len() != detector.classes() {
         bail!("--class-names gives {} names, the model has {} classes", names.len(), detector.classes());
     }
-    std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
+    std::fs::create_dir_all(out).with_context(|| format!("{}: cannot create", out.display()))?;
     let pb = bar(images.len() as u64, "detect");
     let mut all = Vec::new();
     let mut per_image = Vec::new();
@@ -207,7 +301,7 @@ pub fn run(args: &DetectArgs, json_out: bool) -> Result<()> {
                 dets.iter().filter(|d| d.score >= args.overlay_score).cloned().collect();
             let pic = overlay(&image, &shown, &names, args.mask_threshold)?;
             let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-            pic.write_png(&args.out.join(format!("{stem}_overlay.png")))?;
+            pic.write_png(&out.join(format!("{stem}_overlay.png")))?;
         }
         per_image.push(json!({
             "file": path.display().to_string(), "image_id": image_id, "ms": ms,
@@ -221,10 +315,10 @@ pub fn run(args: &DetectArgs, json_out: bool) -> Result<()> {
     for (k, a) in all.iter_mut().enumerate() {
         a.id = k as u64 + 1;
     }
-    let det_path = args.out.join("detections.json");
+    let det_path = out.join("detections.json");
     write_atomic(&det_path, |w| serde_json::to_writer(w, &all).map_err(std::io::Error::other))?;
     let report = json!({
-        "model": args.model.display().to_string(),
+        "model": model.display().to_string(),
         "layout": detector.layout().to_string(),
         "stages": detector.stages(),
         "classes": detector.classes(),
@@ -235,7 +329,7 @@ pub fn run(args: &DetectArgs, json_out: bool) -> Result<()> {
         "median_ms": median(times.clone()),
         "detections": all.len(),
     });
-    write_atomic(&args.out.join("report.json"), |w| {
+    write_atomic(&out.join("report.json"), |w| {
         serde_json::to_writer_pretty(w, &report).map_err(std::io::Error::other)
     })?;
     if json_out {
@@ -243,7 +337,7 @@ pub fn run(args: &DetectArgs, json_out: bool) -> Result<()> {
     } else {
         outln!(
             "{} ({}, {} stage{}, {} classes): {} image{}, {} detections, median {:.1} ms per image",
-            args.model.display(),
+            model.display(),
             detector.layout(),
             detector.stages(),
             if detector.stages() == 1 { "" } else { "s" },
