@@ -51,6 +51,8 @@ enum Command {
     Mesh(Box<commands::mesh::MeshArgs>),
     /// Instance segmentation of RGB images with a (Cascade) Mask R-CNN checkpoint: COCO results and overlays.
     Detect(Box<commands::detect::DetectArgs>),
+    /// The food paper's frame pipeline: detect → masks → per-class clouds with centroids (PLY, MCAP), fps.
+    Extract(Box<commands::extract::ExtractArgs>),
     /// Cameras and sparse points from overlapping photos (incremental SfM), as a COLMAP model.
     Sfm(Box<commands::sfm::SfmArgs>),
     /// Volume, area and topology of meshes (PLY, OBJ, STL, OFF), optionally repaired.
@@ -72,6 +74,7 @@ fn main() -> ExitCode {
         Command::Mesh(args) => commands::mesh::run(args, cli.json),
         Command::Sfm(args) => commands::sfm::run(args, cli.json),
         Command::Detect(args) => commands::detect::run(args, cli.json),
+        Command::Extract(args) => commands::extract::run(args, cli.json),
         Command::Measure(args) => commands::measure::run(args, cli.json),
         Command::Normals(args) => commands::cloud_ops::normals(args, cli.json),
         Command::Downsample(args) => commands::cloud_ops::downsample(args, cli.json),

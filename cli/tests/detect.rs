@@ -134,3 +134,51 @@ fn detect_eval_scores_the_truth_as_perfect_and_names_inconsistent_results() {
     let o = heapscan(&["detect", "eval", "--coco", &s(&gt_path), "--results", &s(&res_path)]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("results.json"));
 }
+
+#[test]
+fn extract_turns_detections_into_clouds_and_a_recording() {
+    let tmp = tempfile::tempdir().unwrap();
+    common::small_rgbd(tmp.path());
+    let out = tmp.path().join("clouds");
+    let mcap = tmp.path().join("clouds.mcap");
+    let model = s(&goldens().join("mmdet_cascade.pth"));
+    let args = [
+        "--json",
+        "extract",
+        "--model",
+        &model,
+        "--frames",
+        &s(tmp.path()),
+        "--out",
+        &s(&out),
+        "--mcap",
+        &s(&mcap),
+        "--score-threshold",
+        "0.3",
+    ];
+    let o = heapscan(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["frames"], 1);
+    assert!(v["fps"].as_f64().unwrap() > 0.0);
+    // Every instance cloud has at most one point per mask pixel, and the recording starts with MCAP's magic.
+    let frame = &v["per_frame"][0];
+    let instances = frame["instances"].as_array().unwrap();
+    assert!(!instances.is_empty(), "{v}");
+    let mut with_points = 0;
+    for i in instances {
+        let pixels = i["mask_pixels"].as_u64().unwrap();
+        assert!(pixels > 0, "{i}");
+        if let Some(points) = i["summary"]["points"].as_u64() {
+            assert!(points <= pixels, "{i}");
+            with_points += usize::from(points > 0);
+        }
+    }
+    assert!(with_points > 0, "{v}");
+    assert_eq!(&std::fs::read(&mcap).unwrap()[..5], b"\x89MCAP");
+    // A folder without frames.
+    let empty = tmp.path().join("nothing");
+    std::fs::create_dir_all(&empty).unwrap();
+    let o = heapscan(&["extract", "--model", &model, "--frames", &s(&empty), "--out", &s(&out)]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("no frame folders"));
+}

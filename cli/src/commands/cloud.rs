@@ -319,7 +319,12 @@ fn slug(name: &str) -> String {
     name.chars().map(|c| if c.is_ascii_alphanumeric() { c.to_ascii_lowercase() } else { '_' }).collect()
 }
 
-fn write_clouds(dir: &Path, frame: &FrameExtraction, format: CloudFormat, ext: &str) -> Result<usize> {
+pub(crate) fn write_clouds(
+    dir: &Path,
+    frame: &FrameExtraction,
+    format: CloudFormat,
+    ext: &str,
+) -> Result<usize> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let mut n = 0;
     for c in &frame.classes {

@@ -1,0 +1,241 @@
+//! `heapscan extract`: the food paper's whole frame pipeline — detect instances in the colour frame, cut the
+//! registered depth frame with their masks into one cloud per class and per instance with centroids and grasp
+//! data, and write PLY/PCD files and an MCAP recording of ROS 2 messages; frames per second reported.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use heapscan_pointcloud::extract::{Backprojector, ExtractOptions, InstanceMask, extract_depth_frame};
+use heapscan_pointcloud::ros2::{McapRecorder, RecorderOptions};
+use heapscan_pointcloud::{CameraIntrinsics, CloudFormat, ColorImage, DepthImage, DepthPngOptions};
+use heapscan_segnet::resize::InputTransform;
+use heapscan_segnet::{Detection, Detector, DetectorOptions};
+use serde_json::{Value, json};
+
+use crate::commands::cloud::write_clouds;
+use crate::progress::bar;
+
+/// Arguments of `heapscan extract`.
+#[derive(Args)]
+pub struct ExtractArgs {
+    /// Detector checkpoint (as `heapscan detect --model`).
+    #[arg(long)]
+    model: PathBuf,
+    /// Colour frame registered to the depth frame (one frame), or use `--frames`.
+    #[arg(long, required_unless_present = "frames")]
+    color: Option<PathBuf>,
+    /// Depth PNG (16-bit) of the same frame.
+    #[arg(long, required_unless_present = "frames")]
+    depth: Option<PathBuf>,
+    /// Intrinsics (.json Open3D or .yaml ROS camera_info) of the depth frame.
+    #[arg(long, required_unless_present = "frames")]
+    intrinsics: Option<PathBuf>,
+    /// A folder of frames `*/` each with color.png, depth.png and intrinsics.json (the `rgbd` fixtures' layout).
+    #[arg(long, conflicts_with_all = ["color", "depth", "intrinsics"])]
+    frames: Option<PathBuf>,
+    /// Output folder: clouds per frame, detections, report.json.
+    #[arg(long)]
+    out: PathBuf,
+    /// Also write an MCAP recording of PointCloud2 per class and markers for the centroids to this file.
+    #[arg(long)]
+    mcap: Option<PathBuf>,
+    /// Class names in the checkpoint's order, comma-separated.
+    #[arg(long, value_delimiter = ',')]
+    class_names: Vec<String>,
+    /// Detections below this score are not turned into clouds.
+    #[arg(long, default_value_t = 0.5)]
+    score_threshold: f32,
+    /// Short side the colour frame is resized to for the detector (the frame's own short side: no resizing).
+    #[arg(long)]
+    min_size: Option<usize>,
+    /// PNG units per metre of the depth frame.
+    #[arg(long, default_value_t = 1000.0)]
+    depth_scale: f32,
+    /// Erode masks by this many pixels before back-projection (drops boundary pixels that straddle objects).
+    #[arg(long, default_value_t = 0)]
+    erode: u32,
+    /// Colour points by class instead of by the colour frame.
+    #[arg(long)]
+    class_colours: bool,
+}
+
+struct Frame {
+    name: String,
+    color: PathBuf,
+    depth: PathBuf,
+    intrinsics: PathBuf,
+}
+
+fn frames_of(args: &ExtractArgs) -> Result<Vec<Frame>> {
+    if let Some(dir) = &args.frames {
+        let mut frames = Vec::new();
+        let entries = std::fs::read_dir(dir).with_context(|| format!("{}: cannot list", dir.display()))?;
+        let mut dirs: Vec<PathBuf> =
+            entries.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.is_dir()).collect();
+        dirs.sort();
+        for d in dirs {
+            let (color, depth, intrinsics) =
+                (d.join("color.png"), d.join("depth.png"), d.join("intrinsics.json"));
+            if color.is_file() && depth.is_file() && intrinsics.is_file() {
+                let name = d.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+                frames.push(Frame { name, color, depth, intrinsics });
+            }
+        }
+        if frames.is_empty() {
+            bail!("{}: no frame folders with color.png, depth.png and intrinsics.json", dir.display());
+        }
+        return Ok(frames);
+    }
+    let (Some(color), Some(depth), Some(intrinsics)) = (&args.color, &args.depth, &args.intrinsics) else {
+        bail!("extract needs --color, --depth and --intrinsics, or --frames");
+    };
+    Ok(vec![Frame {
+        name: "frame".into(),
+        color: color.clone(),
+        depth: depth.clone(),
+        intrinsics: intrinsics.clone(),
+    }])
+}
+
+/// Detections above the threshold as the masks the cloud extraction takes.
+fn instance_masks(
+    dets: &[Detection],
+    names: &[String],
+    threshold: f32,
+    mask_threshold: f32,
+    w: u32,
+    h: u32,
+) -> Vec<InstanceMask> {
+    dets.iter()
+        .filter(|d| d.score >= threshold)
+        .enumerate()
+        .filter_map(|(i, d)| {
+            let mask = d.mask.as_ref()?.binarise(mask_threshold, w, h);
+            if mask.count() == 0 {
+                return None;
+            }
+            Some(InstanceMask {
+                id: i as u32 + 1,
+                class_id: d.class_index as u32 + 1,
+                class_name: names
+                    .get(d.class_index)
+                    .cloned()
+                    .unwrap_or_else(|| format!("class_{}", d.class_index)),
+                score: Some(d.score),
+                mask,
+            })
+        })
+        .collect()
+}
+
+/// Runs `heapscan extract`.
+pub fn run(args: &ExtractArgs, json_out: bool) -> Result<()> {
+    let frames = frames_of(args)?;
+    let first = ColorImage::read(&frames[0].color)?;
+    let short = first.width().min(first.height()) as usize;
+    let min_size = args.min_size.unwrap_or(short);
+    // The long side scales with the short one: no second limit beyond the frame's own aspect.
+    let long = first.width().max(first.height()) as usize;
+    let max_size = (long * min_size).div_ceil(short.max(1));
+    let options = DetectorOptions {
+        transform: InputTransform { min_size, max_size, ..Default::default() },
+        ..Default::default()
+    };
+    let detector = Detector::load(&args.model, options)?;
+    if !detector.has_masks() {
+        bail!("{}: the model has no mask head; extract needs masks", args.model.display());
+    }
+    let names = args.class_names.clone();
+    if !names.is_empty() && names.len() != detector.classes() {
+        bail!("--class-names gives {} names, the model has {} classes", names.len(), detector.classes());
+    }
+    std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
+    let mut recorder = match &args.mcap {
+        Some(p) => Some(McapRecorder::create(p, RecorderOptions::default())?),
+        None => None,
+    };
+    let extract_options = ExtractOptions {
+        erode_px: args.erode,
+        colour_by_class: args.class_colours,
+        ..ExtractOptions::default()
+    };
+    let depth_options = DepthPngOptions { depth_scale: args.depth_scale, ..DepthPngOptions::default() };
+    let pb = bar(frames.len() as u64, "extract");
+    let mut reports = Vec::new();
+    let (mut detect_s, mut cloud_s) = (0.0, 0.0);
+    let mut backprojector: Option<Backprojector> = None;
+    let started = Instant::now();
+    for f in &frames {
+        let k = CameraIntrinsics::read(&f.intrinsics)?;
+        if backprojector.as_ref().is_none_or(|b| b.intrinsics() != &k) {
+            backprojector =
+                Some(Backprojector::new(&k).with_context(|| format!("{}", f.intrinsics.display()))?);
+        }
+        let b = backprojector.as_ref().context("back-projector")?;
+        let color = ColorImage::read(&f.color)?;
+        k.check_image_size(color.width(), color.height(), &f.color.display().to_string())?;
+        let depth = DepthImage::read_png_for(&f.depth, &depth_options, &k)?;
+        let t = Instant::now();
+        let dets = detector.detect(&color).with_context(|| format!("{}", f.color.display()))?;
+        detect_s += t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let masks = instance_masks(
+            &dets,
+            &names,
+            args.score_threshold,
+            detector.options().mask_threshold,
+            color.width(),
+            color.height(),
+        );
+        let extraction = extract_depth_frame(&depth, b, Some(&color), &masks, &extract_options)?;
+        cloud_s += t.elapsed().as_secs_f64();
+        for w in &extraction.warnings {
+            pb.suspend(|| eprintln!("warning: {}: {w}", f.name));
+        }
+        let dir = if frames.len() > 1 { args.out.join(&f.name) } else { args.out.clone() };
+        let files = write_clouds(&dir, &extraction, CloudFormat::PlyBinary, "ply")?;
+        if let Some(r) = &mut recorder {
+            r.add_frame(&extraction)?;
+        }
+        let instances: Vec<Value> = extraction
+            .instances
+            .iter()
+            .map(|i| serde_json::to_value(i.report()).unwrap_or(Value::Null))
+            .collect();
+        reports
+            .push(json!({"frame": f.name, "detections": dets.len(), "instances": instances, "files": files}));
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    let wall = started.elapsed().as_secs_f64();
+    if let Some(r) = recorder {
+        r.finish()?;
+    }
+    let n = frames.len() as f64;
+    let report = json!({
+        "model": args.model.display().to_string(),
+        "frames": frames.len(),
+        "fps": n / wall.max(1e-9),
+        "ms_per_frame": {"detect": 1e3 * detect_s / n, "clouds": 1e3 * cloud_s / n, "total": 1e3 * wall / n},
+        "per_frame": reports,
+    });
+    heapscan_pointcloud::io::write_atomic(&args.out.join("report.json"), |w| {
+        serde_json::to_writer_pretty(w, &report).map_err(std::io::Error::other)
+    })?;
+    if json_out {
+        outln!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        outln!(
+            "{} frame{}: {:.2} frames/s (detector {:.0} ms, clouds {:.1} ms per frame); clouds in {}",
+            frames.len(),
+            if frames.len() == 1 { "" } else { "s" },
+            n / wall.max(1e-9),
+            1e3 * detect_s / n,
+            1e3 * cloud_s / n,
+            args.out.display()
+        );
+    }
+    Ok(())
+}
