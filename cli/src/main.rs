@@ -53,6 +53,8 @@ enum Command {
     Detect(Box<commands::detect::DetectArgs>),
     /// The food paper's frame pipeline: detect → masks → per-class clouds with centroids (PLY, MCAP), fps.
     Extract(Box<commands::extract::ExtractArgs>),
+    /// Find the garbage heap in photos (edge density, sliding-window MLP, box CNN); train and evaluate them.
+    HeapRegion(commands::heap_region::HeapRegionArgs),
     /// Cameras and sparse points from overlapping photos (incremental SfM), as a COLMAP model.
     Sfm(Box<commands::sfm::SfmArgs>),
     /// Volume, area and topology of meshes (PLY, OBJ, STL, OFF), optionally repaired.
@@ -75,6 +77,7 @@ fn main() -> ExitCode {
         Command::Sfm(args) => commands::sfm::run(args, cli.json),
         Command::Detect(args) => commands::detect::run(args, cli.json),
         Command::Extract(args) => commands::extract::run(args, cli.json),
+        Command::HeapRegion(args) => commands::heap_region::run(args, cli.json),
         Command::Measure(args) => commands::measure::run(args, cli.json),
         Command::Normals(args) => commands::cloud_ops::normals(args, cli.json),
         Command::Downsample(args) => commands::cloud_ops::downsample(args, cli.json),

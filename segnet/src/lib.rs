@@ -30,6 +30,7 @@ pub mod checkpoint;
 pub mod conventions;
 pub mod detector;
 mod error;
+pub mod heap_region;
 pub mod model;
 pub mod nms;
 pub mod overlay;

@@ -8,6 +8,7 @@ pub mod detect;
 pub mod extract;
 pub mod fixtures;
 pub mod geodesic;
+pub mod heap_region;
 pub mod info;
 pub mod measure;
 pub mod mesh;

@@ -1,0 +1,282 @@
+//! `heapscan heap-region`: find the garbage heap in photos (edge density, sliding-window MLP, box-regression CNN),
+//! train the learned finders on `heap` data sets, and evaluate by box IoU against the true heap extent.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand, ValueEnum};
+use heapscan_pointcloud::ColorImage;
+use heapscan_segnet::heap_region::cnn::{BoxCnn, CnnOptions};
+use heapscan_segnet::heap_region::edges::{EdgeDensityOptions, find as find_edges};
+use heapscan_segnet::heap_region::mlp::{MlpOptions, PatchMlp};
+use heapscan_segnet::heap_region::{HeapPhoto, HeapRegion, box_iou, read_heap_set};
+use serde_json::json;
+
+use crate::progress::bar;
+
+/// The finders.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum, Debug)]
+pub enum MethodArg {
+    /// Canny edge density in 100 × 100 windows (no training).
+    Edges,
+    /// Sliding-window MLP on 32 × 32 patches (needs `--model`).
+    Mlp,
+    /// Box-regression CNN (needs `--model`).
+    Cnn,
+}
+
+/// `heapscan heap-region` subcommands.
+#[derive(Subcommand)]
+pub enum HeapRegionCommand {
+    /// Find the heap in photos; writes one mask PNG per photo (usable as `heapscan sfm --masks`) and boxes.json.
+    Find(FindArgs),
+    /// Train the MLP or the CNN on `heap` data sets (folders with images/ and truth/heap_masks/).
+    Train(TrainArgs),
+    /// Box IoU of a finder against the true heap extent of `heap` data sets.
+    Eval(EvalArgs),
+}
+
+/// Arguments of `heapscan heap-region`.
+#[derive(Args)]
+pub struct HeapRegionArgs {
+    #[command(subcommand)]
+    command: HeapRegionCommand,
+}
+
+/// Arguments of `heapscan heap-region find`.
+#[derive(Args)]
+pub struct FindArgs {
+    /// A folder of photos, or one photo.
+    #[arg(long)]
+    images: PathBuf,
+    /// Which finder.
+    #[arg(long, value_enum, default_value = "cnn")]
+    method: MethodArg,
+    /// The trained model of `mlp` or `cnn`.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Context kept around the heap, as a share of its size on every side.
+    #[arg(long, default_value_t = 0.15)]
+    margin: f64,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// Arguments of `heapscan heap-region train`.
+#[derive(Args)]
+pub struct TrainArgs {
+    /// `heap` data set folders.
+    #[arg(long, required = true, num_args = 1..)]
+    sets: Vec<PathBuf>,
+    /// What to train.
+    #[arg(long, value_enum)]
+    method: MethodArg,
+    /// Epochs (default: 8 for the MLP, 150 for the CNN).
+    #[arg(long)]
+    epochs: Option<usize>,
+    /// Random seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Model file to write (.safetensors).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// Arguments of `heapscan heap-region eval`.
+#[derive(Args)]
+pub struct EvalArgs {
+    /// `heap` data set folders with true masks.
+    #[arg(long, required = true, num_args = 1..)]
+    sets: Vec<PathBuf>,
+    /// Which finder.
+    #[arg(long, value_enum)]
+    method: MethodArg,
+    /// The trained model of `mlp` or `cnn`.
+    #[arg(long)]
+    model: Option<PathBuf>,
+}
+
+enum Finder {
+    Edges(EdgeDensityOptions),
+    Mlp(PatchMlp),
+    Cnn(BoxCnn),
+}
+
+impl Finder {
+    fn new(method: MethodArg, model: Option<&Path>) -> Result<Self> {
+        Ok(match (method, model) {
+            (MethodArg::Edges, _) => Finder::Edges(EdgeDensityOptions::default()),
+            (MethodArg::Mlp, Some(m)) => Finder::Mlp(PatchMlp::load(m)?),
+            (MethodArg::Cnn, Some(m)) => Finder::Cnn(BoxCnn::load(m)?),
+            (_, None) => {
+                bail!("--method {method:?} needs --model (train one with `heapscan heap-region train`)")
+            }
+        })
+    }
+
+    fn find(&self, image: &ColorImage) -> Result<Option<HeapRegion>> {
+        Ok(match self {
+            Finder::Edges(o) => find_edges(image, o)?,
+            Finder::Mlp(m) => m.find(image)?,
+            Finder::Cnn(m) => m.find(image)?,
+        })
+    }
+}
+
+fn read_sets(sets: &[PathBuf]) -> Result<Vec<HeapPhoto>> {
+    let mut photos = Vec::new();
+    for s in sets {
+        photos.extend(read_heap_set(s).with_context(|| format!("{}", s.display()))?);
+    }
+    Ok(photos)
+}
+
+/// Runs `heapscan heap-region`.
+pub fn run(args: &HeapRegionArgs, json_out: bool) -> Result<()> {
+    match &args.command {
+        HeapRegionCommand::Find(a) => find(a, json_out),
+        HeapRegionCommand::Train(a) => train(a, json_out),
+        HeapRegionCommand::Eval(a) => eval(a, json_out),
+    }
+}
+
+fn find(args: &FindArgs, json_out: bool) -> Result<()> {
+    let finder = Finder::new(args.method, args.model.as_deref())?;
+    let paths: Vec<PathBuf> = if args.images.is_file() {
+        vec![args.images.clone()]
+    } else {
+        let mut v: Vec<PathBuf> = std::fs::read_dir(&args.images)
+            .with_context(|| format!("{}: cannot list", args.images.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| {
+                p.extension()
+                    .and_then(|e| e.to_str())
+                    .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "jpg" | "jpeg" | "png"))
+            })
+            .collect();
+        v.sort();
+        v
+    };
+    if paths.is_empty() {
+        bail!("{}: no photos", args.images.display());
+    }
+    std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
+    let pb = bar(paths.len() as u64, "heap region");
+    let mut boxes = Vec::new();
+    for p in &paths {
+        let image = ColorImage::read(p)?;
+        let stem = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        match finder.find(&image)? {
+            Some(r) => {
+                let r = r.with_margin(args.margin);
+                r.mask.write_png(&args.out.join(format!("{stem}.png")))?;
+                boxes.push(json!({"photo": p.display().to_string(), "box": r.bbox}));
+            }
+            None => {
+                pb.suspend(|| eprintln!("warning: {}: no heap found", p.display()));
+                boxes.push(json!({"photo": p.display().to_string(), "box": null}));
+            }
+        }
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    let report = json!({"method": format!("{:?}", args.method).to_lowercase(), "margin": args.margin, "photos": boxes});
+    heapscan_pointcloud::io::write_atomic(&args.out.join("boxes.json"), |w| {
+        serde_json::to_writer_pretty(w, &report).map_err(std::io::Error::other)
+    })?;
+    if json_out {
+        outln!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        let found = boxes.iter().filter(|b| !b["box"].is_null()).count();
+        outln!("heap found in {found} of {} photos; masks in {}", paths.len(), args.out.display());
+    }
+    Ok(())
+}
+
+fn train(args: &TrainArgs, json_out: bool) -> Result<()> {
+    let photos = read_sets(&args.sets)?;
+    let started = std::time::Instant::now();
+    let epochs;
+    let report_loss;
+    match args.method {
+        MethodArg::Edges => bail!("the edge-density finder has nothing to train"),
+        MethodArg::Mlp => {
+            let o = MlpOptions { epochs: args.epochs.unwrap_or(8), seed: args.seed, ..Default::default() };
+            epochs = o.epochs;
+            let pb = bar(o.epochs as u64, "train mlp");
+            let last = std::cell::Cell::new(0.0f32);
+            let m = PatchMlp::train(&photos, &o, &|e, loss| {
+                pb.set_position(e as u64);
+                pb.set_message(format!("loss {loss:.4}"));
+                last.set(loss);
+            })?;
+            pb.finish_and_clear();
+            m.save(&args.out)?;
+            report_loss = last.get();
+        }
+        MethodArg::Cnn => {
+            let o = CnnOptions { epochs: args.epochs.unwrap_or(150), seed: args.seed, ..Default::default() };
+            epochs = o.epochs;
+            let pb = bar(o.epochs as u64, "train cnn");
+            let last = std::cell::Cell::new(0.0f32);
+            let m = BoxCnn::train(&photos, &o, &|e, loss| {
+                pb.set_position(e as u64);
+                pb.set_message(format!("L1 {loss:.4}"));
+                last.set(loss);
+            })?;
+            pb.finish_and_clear();
+            m.save(&args.out)?;
+            report_loss = last.get();
+        }
+    }
+    let report = json!({"photos": photos.len(), "epochs": epochs, "final_loss": report_loss, "seconds": started.elapsed().as_secs_f64(), "model": args.out.display().to_string()});
+    if json_out {
+        outln!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        outln!(
+            "trained on {} photos, {epochs} epochs, final loss {report_loss:.4}, {:.1} s; wrote {}",
+            photos.len(),
+            started.elapsed().as_secs_f64(),
+            args.out.display()
+        );
+    }
+    Ok(())
+}
+
+fn eval(args: &EvalArgs, json_out: bool) -> Result<()> {
+    let finder = Finder::new(args.method, args.model.as_deref())?;
+    let photos = read_sets(&args.sets)?;
+    let pb = bar(photos.len() as u64, "eval");
+    let mut ious = Vec::new();
+    let started = std::time::Instant::now();
+    for p in &photos {
+        let Some(truth) = p.truth_box() else {
+            pb.suspend(|| eprintln!("warning: {}: no true heap mask, skipped", p.path.display()));
+            continue;
+        };
+        let iou = finder.find(&p.image)?.map_or(0.0, |r| box_iou(&r.bbox, &truth));
+        ious.push(iou);
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    if ious.is_empty() {
+        bail!("no photo with a true heap mask in the sets");
+    }
+    let n = ious.len() as f64;
+    let mean = ious.iter().sum::<f64>() / n;
+    let mut sorted = ious.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    let report = json!({
+        "method": format!("{:?}", args.method).to_lowercase(), "photos": ious.len(), "mean_iou": mean, "median_iou": median,
+        "iou_at_least_0_5": ious.iter().filter(|&&v| v >= 0.5).count() as f64 / n,
+        "ms_per_photo": 1e3 * started.elapsed().as_secs_f64() / n,
+    });
+    if json_out {
+        outln!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        outln!("{:?}: {} photos, box IoU mean {mean:.3}, median {median:.3}", args.method, ious.len());
+    }
+    Ok(())
+}
