@@ -127,9 +127,18 @@ fn demo_runs_every_pipeline() {
             "cloud ops (normals, Poisson disk 1:6)",
             "geodesic (train on 3 depth images, segment held-out ones)",
             "mesh (screened Poisson and ball pivoting of the noisy clouds)",
-            "sfm (8 heap photos -> cameras and points, COLMAP model)"
+            "sfm (8 heap photos -> cameras and points, COLMAP model)",
+            "heap region (MLP trained on another heap's photos; edge density)"
         ]
     );
+    // The MLP, trained on another heap, finds this one far better than edge density does.
+    let region = &v["steps"][11]["summary"];
+    assert_eq!(region["photos"], 8, "{region}");
+    let (mlp, edges) = (
+        region["mean_box_iou_mlp"].as_f64().expect("mlp"),
+        region["mean_box_iou_edges"].as_f64().expect("edges"),
+    );
+    assert!(mlp > 0.6 && mlp > edges, "{region}");
     // Structure from motion on the 800x600 heap photos: all registered, near the true cameras.
     let sfm = &v["steps"][10]["summary"];
     assert_eq!(sfm["registered"], 8, "{sfm}");

@@ -219,6 +219,33 @@ fn sfm_step(dir: &std::path::Path) -> Result<serde_json::Value> {
     }))
 }
 
+/// Heap region: the MLP trained on another heap's photos, and the edge-density finder, on the demo heap's photos;
+/// box IoU against the true heap extent.
+fn heap_region_step(root: &std::path::Path, seed: u64) -> Result<serde_json::Value> {
+    use heapscan_segnet::heap_region::{box_iou, edges, mlp, read_heap_set};
+    let train_dir = root.join("heap_train");
+    let o = heapscan_fixtures::heap::HeapOptions { width: 640, height: 480, ..Default::default() };
+    heapscan_fixtures::heap::write_heap(&train_dir, seed + 1000, &o, &|_| {})?;
+    let train = read_heap_set(&train_dir)?;
+    let model = mlp::PatchMlp::train(&train, &mlp::MlpOptions::default(), &|_, _| {})?;
+    let test = read_heap_set(&root.join("heap"))?;
+    let mut iou_mlp = Vec::new();
+    let mut iou_edges = Vec::new();
+    for p in &test {
+        let Some(truth) = p.truth_box() else { continue };
+        iou_mlp.push(model.find(&p.image)?.map_or(0.0, |r| box_iou(&r.bbox, &truth)));
+        iou_edges.push(
+            edges::find(&p.image, &edges::EdgeDensityOptions::default())?
+                .map_or(0.0, |r| box_iou(&r.bbox, &truth)),
+        );
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    Ok(json!({
+        "kind": "heap-region", "photos": iou_mlp.len(), "trained_on": train.len(),
+        "mean_box_iou_mlp": mean(&iou_mlp), "mean_box_iou_edges": mean(&iou_edges),
+    }))
+}
+
 /// Runs `heapscan demo`.
 pub fn run(args: &DemoArgs, json_out: bool) -> Result<()> {
     let tmp;
@@ -288,6 +315,13 @@ pub fn run(args: &DemoArgs, json_out: bool) -> Result<()> {
     steps.push((
         "sfm (8 heap photos -> cameras and points, COLMAP model)",
         sfm_step(&root.join("heap"))?,
+        t.elapsed(),
+    ));
+
+    let t = Instant::now();
+    steps.push((
+        "heap region (MLP trained on another heap's photos; edge density)",
+        heap_region_step(&root, args.seed)?,
         t.elapsed(),
     ));
 
