@@ -5,7 +5,8 @@
 //! train in PyTorch — torchvision's `maskrcnn_resnet50_fpn` and mmdetection's (cascade) Mask R-CNN key layouts,
 //! from `.pth` or safetensors — and reproducing each framework's test-time answers: the same anchors, box coding,
 //! RoIAlign ([`roi_align`]), NMS ([`nms`]), level mapping, cascade score averaging and mask paste-back
-//! ([`conventions`] lists where the two frameworks differ).
+//! ([`conventions`] lists where the two frameworks differ). Also the garbage paper's heap finders
+//! ([`heap_region`]: edge density, a sliding-window MLP, a box-regression CNN).
 //!
 //! Conventions: boxes `[x1, y1, x2, y2]` in pixels of the original image, widths without `+1`; images RGB; class
 //! indices 0-based over the foreground classes. f32 throughout.
@@ -30,6 +31,7 @@ pub mod checkpoint;
 pub mod conventions;
 pub mod detector;
 mod error;
+pub mod feature_maps;
 pub mod heap_region;
 pub mod model;
 pub mod nms;
@@ -39,6 +41,7 @@ pub mod resize;
 pub mod roi_align;
 
 pub use checkpoint::{Layout, Weights};
-pub use detector::{Detection, Detector, DetectorOptions, FeatureMaps, Trace};
+pub use detector::{Detection, Detector, DetectorOptions, Trace};
 pub use error::{Error, Result};
+pub use feature_maps::FeatureMaps;
 pub use paste::{PasteMode, SoftMask};
