@@ -182,3 +182,45 @@ fn extract_turns_detections_into_clouds_and_a_recording() {
     let o = heapscan(&["extract", "--model", &model, "--frames", &s(&empty), "--out", &s(&out)]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("no frame folders"));
 }
+
+#[test]
+fn detect_takes_image_ids_from_the_coco_file_by_path() {
+    let tmp = tempfile::tempdir().unwrap();
+    // Two scenes whose frames share a file name; a COCO file with the model's three categories.
+    for n in ["scene_0001", "scene_0002"] {
+        std::fs::create_dir_all(tmp.path().join(n)).unwrap();
+        std::fs::copy(goldens().join("image.png"), tmp.path().join(n).join("color.png")).unwrap();
+    }
+    let coco = serde_json::json!({
+        "images": [{"id": 7, "file_name": "scene_0001/color.png", "width": 200, "height": 150},
+                   {"id": 9, "file_name": "scene_0002/color.png", "width": 200, "height": 150}],
+        "annotations": [],
+        "categories": [{"id": 11, "name": "a"}, {"id": 12, "name": "b"}, {"id": 13, "name": "c"}]
+    });
+    let coco_path = tmp.path().join("coco.json");
+    std::fs::write(&coco_path, coco.to_string()).unwrap();
+    let model = s(&goldens().join("mmdet_cascade.pth"));
+    let out = tmp.path().join("out");
+    let image = s(&tmp.path().join("scene_0002/color.png"));
+    let args = [
+        "detect",
+        "--model",
+        &model,
+        "--image",
+        &image,
+        "--coco",
+        &s(&coco_path),
+        "--out",
+        &s(&out),
+        "--min-size",
+        "192",
+        "--max-size",
+        "1000",
+        "--no-overlay",
+    ];
+    let o = heapscan(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let results: Vec<CocoAnnotation> =
+        serde_json::from_slice(&std::fs::read(out.join("detections.json")).unwrap()).unwrap();
+    assert!(results.iter().all(|r| r.image_id == 9 && (11..=13).contains(&r.category_id)));
+}

@@ -275,12 +275,14 @@ fn detect(args: &RunArgs, json_out: bool) -> Result<()> {
     let mut times = Vec::new();
     for (i, path) in images.iter().enumerate() {
         let image = ColorImage::read(path)?;
-        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         let image_id = match &coco {
+            // The COCO entry whose file name is the longest trailing part of the image's path (so that
+            // `scene_0001/color.png` and `scene_0002/color.png` stay apart).
             Some(c) => c
                 .images
                 .iter()
-                .find(|im| Path::new(&im.file_name).file_name().is_some_and(|f| f.to_string_lossy() == name))
+                .filter(|im| path.ends_with(Path::new(&im.file_name)))
+                .max_by_key(|im| Path::new(&im.file_name).components().count())
                 .map(|im| im.id)
                 .with_context(|| format!("{}: image not listed in the COCO file", path.display()))?,
             None => i as u64 + 1,
