@@ -39,6 +39,7 @@ pub mod overlay;
 pub mod paste;
 pub mod resize;
 pub mod roi_align;
+pub mod training;
 
 pub use checkpoint::{Layout, Weights};
 pub use detector::{Detection, Detector, DetectorOptions, Trace};
