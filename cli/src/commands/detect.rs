@@ -109,7 +109,8 @@ pub struct RunArgs {
 
 const IMAGE_EXTENSIONS: [&str; 6] = ["png", "jpg", "jpeg", "ppm", "pgm", "pnm"];
 
-fn list_images(path: &Path) -> Result<Vec<PathBuf>> {
+/// The image itself, or the PNG, JPEG and PNM images of a folder in name order.
+pub(crate) fn list_images(path: &Path) -> Result<Vec<PathBuf>> {
     if path.is_file() {
         return Ok(vec![path.to_path_buf()]);
     }

@@ -12,6 +12,7 @@ use heapscan_segnet::heap_region::mlp::{MlpOptions, PatchMlp};
 use heapscan_segnet::heap_region::{HeapPhoto, HeapRegion, box_iou, read_heap_set};
 use serde_json::json;
 
+use crate::commands::detect::list_images;
 use crate::progress::bar;
 
 /// The finders.
@@ -143,24 +144,7 @@ pub fn run(args: &HeapRegionArgs, json_out: bool) -> Result<()> {
 
 fn find(args: &FindArgs, json_out: bool) -> Result<()> {
     let finder = Finder::new(args.method, args.model.as_deref())?;
-    let paths: Vec<PathBuf> = if args.images.is_file() {
-        vec![args.images.clone()]
-    } else {
-        let mut v: Vec<PathBuf> = std::fs::read_dir(&args.images)
-            .with_context(|| format!("{}: cannot list", args.images.display()))?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| {
-                p.extension()
-                    .and_then(|e| e.to_str())
-                    .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "jpg" | "jpeg" | "png"))
-            })
-            .collect();
-        v.sort();
-        v
-    };
-    if paths.is_empty() {
-        bail!("{}: no photos", args.images.display());
-    }
+    let paths = list_images(&args.images)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
     let pb = bar(paths.len() as u64, "heap region");
     let mut boxes = Vec::new();
