@@ -452,8 +452,8 @@ def main():
     with torch.no_grad():
         randomise(cascade, torch.Generator().manual_seed(2))
     cascade.eval()
-    torch.save({"meta": {"note": "random weights, mmdetection key layout"}, "state_dict": cascade.state_dict()},
-               target / "mmdet_cascade.pth")
+    meta = {"note": "random weights, mmdetection key layout", "CLASSES": ("egg", "rice", "fish")}
+    torch.save({"meta": meta, "state_dict": cascade.state_dict()}, target / "mmdet_cascade.pth")
     save(run_cascade(cascade, img), target / "cascade_outputs.safetensors")
 
     # ResNet-18 layout (BasicBlocks): weights, features and the final detections only, to keep the goldens small.

@@ -62,6 +62,25 @@ fn detect_writes_coco_results_and_an_overlay() {
     }
     assert_eq!(&std::fs::read(out.join("image_overlay.png")).unwrap()[1..4], b"PNG");
     assert!(out.join("report.json").exists());
+    // Without --class-names the names come from the checkpoint's meta.CLASSES.
+    let out2 = tmp.path().join("out2");
+    let o = heapscan(&[
+        "--json",
+        "detect",
+        "--model",
+        &model,
+        "--image",
+        &image,
+        "--out",
+        &s(&out2),
+        "--min-size",
+        "192",
+        "--max-size",
+        "1000",
+        "--no-overlay",
+    ]);
+    let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(report["class_names"], serde_json::json!(["egg", "rice", "fish"]));
 }
 
 #[test]

@@ -271,6 +271,32 @@ pub fn external_name(layout: Layout, internal: &str) -> String {
     rewrite(&internal, rules).unwrap_or(internal)
 }
 
+/// The class names a PyTorch checkpoint carries, when it does: mmdetection's `meta.CLASSES` (a tuple of
+/// strings). `None` for safetensors files, torchvision checkpoints and anything unreadable.
+pub fn class_names(path: &Path) -> Option<Vec<String>> {
+    use candle_core::pickle::{Object, Stack};
+    let file = std::fs::File::open(path).ok()?;
+    let mut zip = zip::ZipArchive::new(std::io::BufReader::new(file)).ok()?;
+    let name =
+        zip.file_names().filter_map(|n| n.ok().map(|n| n.into_owned())).find(|n| n.ends_with("data.pkl"))?;
+    let entry = zip.by_name(&name).ok()?;
+    let mut reader = std::io::BufReader::new(entry);
+    let mut stack = Stack::empty();
+    stack.read_loop(&mut reader).ok()?;
+    let lookup = |o: Object, key: &str| match o {
+        Object::Dict(kv) => {
+            kv.into_iter().find(|(k, _)| *k == Object::Unicode(key.to_string())).map(|(_, v)| v)
+        }
+        _ => None,
+    };
+    let classes = lookup(lookup(stack.finalize().ok()?, "meta")?, "CLASSES")?;
+    let items = match classes {
+        Object::Tuple(v) | Object::List(v) => v,
+        _ => return None,
+    };
+    items.into_iter().map(|o| o.unicode().ok()).collect()
+}
+
 /// Replaces a key's leading `from` segments (`*` matches one index segment, kept) by `to` (`*` inserts it).
 fn rewrite(key: &str, rules: &[(&str, &str)]) -> Option<String> {
     let segments: Vec<&str> = key.split('.').collect();

@@ -139,3 +139,11 @@ fn zero_detections_bad_images_and_bad_options() {
     let bad = DetectorOptions { nms_threshold: 1.5, ..options() };
     assert!(matches!(Detector::load(&path, bad), Err(Error::InvalidOption { .. })));
 }
+
+#[test]
+fn mmdetection_class_names_come_from_the_checkpoint_meta() {
+    let names = heapscan_segnet::checkpoint::class_names(&goldens().join("mmdet_cascade.pth"));
+    assert_eq!(names, Some(vec!["egg".to_string(), "rice".into(), "fish".into()]));
+    assert_eq!(heapscan_segnet::checkpoint::class_names(&goldens().join("torchvision_maskrcnn.pth")), None);
+    assert_eq!(heapscan_segnet::checkpoint::class_names(&goldens().join("image.png")), None);
+}

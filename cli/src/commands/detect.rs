@@ -266,6 +266,12 @@ fn detect(args: &RunArgs, json_out: bool) -> Result<()> {
             );
         }
     }
+    if names.is_empty() {
+        // mmdetection checkpoints name their classes in `meta.CLASSES`.
+        names = heapscan_segnet::checkpoint::class_names(model)
+            .filter(|n| n.len() == detector.classes())
+            .unwrap_or_default();
+    }
     if !names.is_empty() && names.len() != detector.classes() {
         bail!("--class-names gives {} names, the model has {} classes", names.len(), detector.classes());
     }

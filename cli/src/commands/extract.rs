@@ -147,7 +147,12 @@ pub fn run(args: &ExtractArgs, json_out: bool) -> Result<()> {
     if !detector.has_masks() {
         bail!("{}: the model has no mask head; extract needs masks", args.model.display());
     }
-    let names = args.class_names.clone();
+    let mut names = args.class_names.clone();
+    if names.is_empty() {
+        names = heapscan_segnet::checkpoint::class_names(&args.model)
+            .filter(|n| n.len() == detector.classes())
+            .unwrap_or_default();
+    }
     if !names.is_empty() && names.len() != detector.classes() {
         bail!("--class-names gives {} names, the model has {} classes", names.len(), detector.classes());
     }
