@@ -73,6 +73,37 @@ def main():
           f"(largest box difference {worst_px:.4f} px)")
     print(f"cascade R50-FPN 640x480: heapscan {ours:.0f} ms, PyTorch {theirs:.0f} ms per frame (medians of {repeat}); "
           f"ours/theirs {ours / theirs:.2f}")
+    print("PyTorch per stage, best of " + str(repeat) + " (ms): " + stage_times(model, img, repeat))
+
+
+def stage_times(model, img, repeat):
+    """PyTorch's time per stage on the frame, best of `repeat` (compare: segnet/examples/profile.rs)."""
+    import torch.nn.functional as F
+    from torchvision.models.detection.transform import GeneralizedRCNNTransform
+
+    transform = GeneralizedRCNNTransform(g.MIN_SIZE, g.MAX_SIZE, g.MEAN, g.STD)
+    best = [float("inf")] * 4
+    with torch.no_grad():
+        x = transform([img])[0].tensors
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            ps = model.neck(model.backbone(x))
+            t1 = time.perf_counter()
+            for p in ps:
+                t = F.relu(model.rpn_head.rpn_conv(p))
+                model.rpn_head.rpn_cls(t), model.rpn_head.rpn_reg(t)
+            t2 = time.perf_counter()
+            rois = torch.tensor([[10.0, 10, 200, 150]]).repeat(1000, 1) + torch.rand(1000, 4) * 50
+            for s in range(3):
+                model.roi_head.bbox_head[s](g.mm_pool(ps[:4], rois, 7))
+            t3 = time.perf_counter()
+            pooled = g.mm_pool(ps[:4], rois[:100], 14)
+            for s in range(3):
+                model.roi_head.mask_head[s](pooled).sigmoid()
+            t4 = time.perf_counter()
+            best = [min(b, v) for b, v in zip(best, [t1 - t0, t2 - t1, t3 - t2, t4 - t3])]
+    names = ["backbone+fpn", "rpn heads", "3 box stages with RoIAlign (1000 RoIs)", "100 masks, 3 heads"]
+    return " | ".join(f"{n} {1e3 * b:.0f}" for n, b in zip(names, best))
 
 
 if __name__ == "__main__":

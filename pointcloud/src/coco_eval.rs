@@ -294,7 +294,8 @@ pub fn evaluate_units(units: &[Vec<EvalUnit>]) -> CocoStats {
     }
 }
 
-fn box_iou(d: &[f64; 4], g: &[f64; 4], crowd: bool) -> f64 {
+/// IoU of boxes `[x, y, w, h]` as pycocotools computes it; for a crowd `g`, intersection over `d`'s area.
+pub fn box_iou(d: &[f64; 4], g: &[f64; 4], crowd: bool) -> f64 {
     let iw = ((d[0] + d[2]).min(g[0] + g[2]) - d[0].max(g[0])).max(0.0);
     let ih = ((d[1] + d[3]).min(g[1] + g[3]) - d[1].max(g[1])).max(0.0);
     let inter = iw * ih;

@@ -52,13 +52,9 @@ pub fn box_mask([x, y, w, h]: PixelBox, width: u32, height: u32) -> Mask {
     m
 }
 
-/// IoU of two boxes `[x, y, w, h]`.
+/// IoU of two boxes `[x, y, w, h]` (the COCO box IoU).
 pub fn box_iou(a: &PixelBox, b: &PixelBox) -> f64 {
-    let ix = ((a[0] + a[2]).min(b[0] + b[2]) as f64 - a[0].max(b[0]) as f64).max(0.0);
-    let iy = ((a[1] + a[3]).min(b[1] + b[3]) as f64 - a[1].max(b[1]) as f64).max(0.0);
-    let inter = ix * iy;
-    let union = (a[2] * a[3]) as f64 + (b[2] * b[3]) as f64 - inter;
-    if union > 0.0 { inter / union } else { 0.0 }
+    heapscan_pointcloud::coco_eval::box_iou(&a.map(f64::from), &b.map(f64::from), false)
 }
 
 /// A photo reduced to `width` pixels across (aspect kept): 2 × 2 averaging while more than twice too large, then

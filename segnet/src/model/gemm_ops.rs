@@ -1,7 +1,7 @@
 //! Fully connected layers on faer's matrix product (with the bias and ReLU fused) and the residual add + ReLU,
 //! as candle custom ops.
 
-use super::nhwc::{gemm, slice};
+use super::nhwc::{bias_relu, gemm, slice};
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
 use faer::{MatMut, MatRef, Par};
 use rayon::prelude::*;
@@ -42,14 +42,7 @@ impl CustomOp3 for LinearGemm {
             MatRef::from_row_major_slice(w, outp, inp).transpose(),
             Par::rayon(0),
         );
-        out.par_chunks_mut(outp.max(1)).for_each(|row| {
-            for (v, b) in row.iter_mut().zip(bias) {
-                *v += b;
-                if self.relu && *v < 0.0 {
-                    *v = 0.0;
-                }
-            }
-        });
+        bias_relu(&mut out, bias, self.relu);
         Ok((CpuStorage::F32(out), Shape::from((rows, outp))))
     }
 }

@@ -31,7 +31,7 @@ pub(crate) fn gemm(c: MatMut<'_, f32>, a: MatRef<'_, f32>, b: MatRef<'_, f32>, p
 }
 
 /// Adds the bias to each row of `[rows, O]` and applies ReLU, in parallel.
-fn bias_relu(out: &mut [f32], bias: &[f32], relu: bool) {
+pub(crate) fn bias_relu(out: &mut [f32], bias: &[f32], relu: bool) {
     let o = bias.len().max(1);
     out.par_chunks_mut(o * 64).for_each(|rows| {
         for row in rows.chunks_mut(o) {
