@@ -271,10 +271,14 @@ pub fn external_name(layout: Layout, internal: &str) -> String {
     rewrite(&internal, rules).unwrap_or(internal)
 }
 
-/// The class names a PyTorch checkpoint carries, when it does: mmdetection's `meta.CLASSES` (a tuple of
-/// strings). `None` for safetensors files, torchvision checkpoints and anything unreadable.
+/// The class names a checkpoint carries, when it does: mmdetection's `meta.CLASSES` (a tuple of strings) in a
+/// PyTorch file, or the class names of a heapscan-trained safetensors model. `None` for torchvision checkpoints
+/// and anything unreadable.
 pub fn class_names(path: &Path) -> Option<Vec<String>> {
     use candle_core::pickle::{Object, Stack};
+    if let Some(meta) = detector_metadata(path) {
+        return Some(meta.class_names);
+    }
     let file = std::fs::File::open(path).ok()?;
     let mut zip = zip::ZipArchive::new(std::io::BufReader::new(file)).ok()?;
     let name =
@@ -295,6 +299,86 @@ pub fn class_names(path: &Path) -> Option<Vec<String>> {
         _ => return None,
     };
     items.into_iter().map(|o| o.unicode().ok()).collect()
+}
+
+/// Writes named tensors as safetensors with a JSON value under one metadata key, atomically.
+///
+/// # Errors
+/// [`Error::Checkpoint`] or [`Error::Io`] naming the file.
+pub(crate) fn write_safetensors(
+    path: &Path,
+    tensors: &[(String, Tensor)],
+    key: &str,
+    value: &serde_json::Value,
+) -> Result<()> {
+    let meta = std::collections::HashMap::from([(key.to_string(), value.to_string())]);
+    let bytes = safetensors::serialize(tensors.iter().map(|(n, t)| (n.as_str(), t)), Some(meta))
+        .map_err(|e| Error::Checkpoint { path: path.to_path_buf(), reason: format!("safetensors: {e}") })?;
+    heapscan_pointcloud::io::write_atomic(path, |w| w.write_all(&bytes))?;
+    Ok(())
+}
+
+/// Reads a safetensors file written by [`write_safetensors`]: the JSON under `key` and the tensors; `what` names
+/// the kind of file in the error when the key is absent.
+///
+/// # Errors
+/// [`Error::Checkpoint`] naming the file.
+pub(crate) fn read_safetensors(
+    path: &Path,
+    key: &str,
+    what: &str,
+) -> Result<(serde_json::Value, std::collections::HashMap<String, Tensor>)> {
+    let bad = |reason: String| Error::Checkpoint { path: path.to_path_buf(), reason };
+    let bytes = std::fs::read(path).map_err(|e| Error::Io { path: path.to_path_buf(), source: e })?;
+    let json = safetensors_metadata(&bytes, key)
+        .map_err(bad)?
+        .ok_or_else(|| bad(format!("no {key} metadata: not {what}")))?;
+    let value: serde_json::Value = serde_json::from_str(&json).map_err(|e| bad(format!("{key}: {e}")))?;
+    let tensors =
+        candle_core::safetensors::load_buffer(&bytes, &Device::Cpu).map_err(|e| bad(e.to_string()))?;
+    Ok((value, tensors))
+}
+
+/// The metadata value under `key` of safetensors bytes (`Ok(None)` when absent).
+fn safetensors_metadata(bytes: &[u8], key: &str) -> std::result::Result<Option<String>, String> {
+    let (_, meta) =
+        safetensors::SafeTensors::read_metadata(bytes).map_err(|e| format!("not a safetensors file: {e}"))?;
+    Ok(meta.metadata().as_ref().and_then(|m| m.get(key)).cloned())
+}
+
+/// The metadata key of a detector trained by heapscan: class names and the input size it was trained at.
+pub const DETECTOR_KEY: &str = "heapscan.detector";
+
+/// What a heapscan-trained detector file says about itself.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct DetectorMetadata {
+    /// Class names in the model's order.
+    pub class_names: Vec<String>,
+    /// Short side the images were resized to in training.
+    pub min_size: usize,
+    /// Longest side allowed in training.
+    pub max_size: usize,
+}
+
+/// The metadata of a heapscan-trained detector (`None` for other files).
+pub fn detector_metadata(path: &Path) -> Option<DetectorMetadata> {
+    if !path.extension().is_some_and(|e| e.eq_ignore_ascii_case("safetensors")) {
+        return None;
+    }
+    // Only the header is needed: its length is the first 8 bytes.
+    use std::io::Read;
+    let mut file = std::fs::File::open(path).ok()?;
+    let mut len = [0u8; 8];
+    file.read_exact(&mut len).ok()?;
+    let n = usize::try_from(u64::from_le_bytes(len)).ok()?;
+    if n > 100 << 20 {
+        return None;
+    }
+    let mut header = vec![0u8; n];
+    file.read_exact(&mut header).ok()?;
+    let header: serde_json::Value = serde_json::from_slice(&header).ok()?;
+    let json = header.get("__metadata__")?.get(DETECTOR_KEY)?.as_str()?;
+    serde_json::from_str(json).ok()
 }
 
 /// Replaces a key's leading `from` segments (`*` matches one index segment, kept) by `to` (`*` inserts it).

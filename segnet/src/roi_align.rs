@@ -38,9 +38,11 @@ pub struct FeatureMap<'a> {
 
 /// One sample's four neighbours and bilinear weights.
 #[derive(Debug, Clone, Copy, Default)]
-struct Tap {
-    pos: [usize; 4],
-    w: [f32; 4],
+pub(crate) struct Tap {
+    /// Pixel indices (`y · W + x`) of the four neighbours.
+    pub(crate) pos: [usize; 4],
+    /// Their bilinear weights.
+    pub(crate) w: [f32; 4],
 }
 
 /// Pools each RoI (image-pixel box) into `C × PH × PW` values; the output is `[K, C, PH, PW]`, row-major.
@@ -55,7 +57,12 @@ pub fn roi_align(features: FeatureMap<'_>, rois: &[BoxXyxy], options: &RoiAlignO
 }
 
 /// The sample taps of one RoI, bin-major, and the samples per bin and the divisor.
-fn roi_taps(roi: &BoxXyxy, o: &RoiAlignOptions, height: usize, width: usize) -> (Vec<Tap>, usize, f32) {
+pub(crate) fn roi_taps(
+    roi: &BoxXyxy,
+    o: &RoiAlignOptions,
+    height: usize,
+    width: usize,
+) -> (Vec<Tap>, usize, f32) {
     let (ph_n, pw_n) = o.output_size;
     let offset = if o.aligned { 0.5 } else { 0.0 };
     let start_w = roi[0] * o.spatial_scale - offset;

@@ -32,6 +32,8 @@ pub struct DetectArgs {
 pub enum DetectCommand {
     /// COCO evaluation of a results file against ground truth, as pycocotools computes it.
     Eval(EvalArgs),
+    /// Trains the compact Cascade Mask R-CNN on a COCO data set (checkpoints, resume).
+    Train(super::detect_train::TrainArgs),
 }
 
 /// Arguments of `heapscan detect eval`.
@@ -66,7 +68,8 @@ pub struct RunArgs {
     /// `.safetensors`.
     #[arg(long, required = true)]
     model: Option<PathBuf>,
-    /// An image (PNG, JPEG, PNM) or a folder of them.
+    /// An image (PNG, JPEG, PNM) or a folder of them; with --coco, a folder the COCO file's image paths are
+    /// relative to.
     #[arg(long, required = true)]
     image: Option<PathBuf>,
     /// Output folder: detections.json (COCO results, RLE masks), report.json, `<image>_overlay.png`.
@@ -78,12 +81,13 @@ pub struct RunArgs {
     /// A COCO file listing the images: its image ids and category ids are used in detections.json.
     #[arg(long)]
     coco: Option<PathBuf>,
-    /// Short side the image is resized to (800 in both frameworks' test configs).
-    #[arg(long, default_value_t = 800)]
-    min_size: usize,
-    /// Longest side allowed after resizing.
-    #[arg(long, default_value_t = 1333)]
-    max_size: usize,
+    /// Short side the image is resized to (default: the size a heapscan-trained model was trained at, else 800
+    /// as in both frameworks' test configs).
+    #[arg(long)]
+    min_size: Option<usize>,
+    /// Longest side allowed after resizing (default: the trained model's, else 1333).
+    #[arg(long)]
+    max_size: Option<usize>,
     /// Detections need a score above this.
     #[arg(long, default_value_t = 0.05)]
     score_threshold: f32,
@@ -188,6 +192,7 @@ fn results(
 pub fn run(args: &DetectArgs, json_out: bool) -> Result<()> {
     match &args.command {
         Some(DetectCommand::Eval(e)) => eval(e, json_out),
+        Some(DetectCommand::Train(t)) => super::detect_train::run(t, json_out),
         None => detect(&args.run, json_out),
     }
 }
@@ -237,8 +242,11 @@ fn detect(args: &RunArgs, json_out: bool) -> Result<()> {
     let (Some(model), Some(image), Some(out)) = (&args.model, &args.image, &args.out) else {
         bail!("detect needs --model, --image and --out");
     };
+    let trained = heapscan_segnet::checkpoint::detector_metadata(model);
+    let min_size = args.min_size.or(trained.as_ref().map(|m| m.min_size)).unwrap_or(800);
+    let max_size = args.max_size.or(trained.as_ref().map(|m| m.max_size)).unwrap_or(1333);
     let options = DetectorOptions {
-        transform: InputTransform { min_size: args.min_size, max_size: args.max_size, ..Default::default() },
+        transform: InputTransform { min_size, max_size, ..Default::default() },
         score_threshold: args.score_threshold,
         nms_threshold: args.nms,
         max_detections: args.max_detections,
@@ -248,8 +256,23 @@ fn detect(args: &RunArgs, json_out: bool) -> Result<()> {
     let started = Instant::now();
     let detector = Detector::load(model, options)?;
     let load_s = started.elapsed().as_secs_f64();
-    let images = list_images(image)?;
     let coco = args.coco.as_deref().map(CocoDataset::read).transpose()?;
+    // A folder with a COCO file: the images the file lists, relative to the folder (as a data set is laid out).
+    let images = match &coco {
+        Some(c) if image.is_dir() => {
+            let listed: Vec<PathBuf> = c.images.iter().map(|im| image.join(&im.file_name)).collect();
+            if let Some(missing) = listed.iter().find(|p| !p.is_file()) {
+                bail!(
+                    "{}: lists {}, which is not in {}",
+                    args.coco.as_deref().unwrap_or(Path::new("")).display(),
+                    missing.display(),
+                    image.display()
+                );
+            }
+            listed
+        }
+        _ => list_images(image)?,
+    };
     let mut names = args.class_names.clone();
     let mut categories: Vec<u64> = Vec::new();
     if let Some(c) = &coco {

@@ -5,6 +5,7 @@ pub mod cloud_ops;
 pub mod convert;
 pub mod demo;
 pub mod detect;
+pub mod detect_train;
 pub mod extract;
 pub mod fixtures;
 pub mod geodesic;

@@ -212,20 +212,16 @@ pub(crate) fn region_from_windows(
 /// The metadata key under which a heap-region model keeps its configuration.
 pub const CONFIG_KEY: &str = "heapscan.heap_region";
 
-/// Writes named tensors and a JSON configuration as one safetensors file (temporary file, then renamed).
+/// Writes a heap-region model (safetensors with its configuration in the metadata), atomically.
 ///
 /// # Errors
-/// Serialisation or file errors, naming the file.
+/// [`Error::Checkpoint`] or [`Error::Io`] naming the file.
 pub(crate) fn save_model(
     path: &Path,
     tensors: &[(String, candle_core::Tensor)],
     config: &serde_json::Value,
 ) -> Result<()> {
-    let meta = std::collections::HashMap::from([(CONFIG_KEY.to_string(), config.to_string())]);
-    let bytes = safetensors::serialize(tensors.iter().map(|(n, t)| (n.as_str(), t)), Some(meta))
-        .map_err(|e| Error::Checkpoint { path: path.to_path_buf(), reason: format!("safetensors: {e}") })?;
-    heapscan_pointcloud::io::write_atomic(path, |w| w.write_all(&bytes))?;
-    Ok(())
+    crate::checkpoint::write_safetensors(path, tensors, CONFIG_KEY, config)
 }
 
 /// Reads a heap-region model: its configuration and tensors.
@@ -235,20 +231,7 @@ pub(crate) fn save_model(
 pub(crate) fn load_model(
     path: &Path,
 ) -> Result<(serde_json::Value, std::collections::HashMap<String, candle_core::Tensor>)> {
-    let bad = |reason: String| Error::Checkpoint { path: path.to_path_buf(), reason };
-    let bytes = std::fs::read(path).map_err(|e| Error::Io { path: path.to_path_buf(), source: e })?;
-    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)
-        .map_err(|e| bad(format!("not a safetensors file: {e}")))?;
-    let json = meta
-        .metadata()
-        .as_ref()
-        .and_then(|m| m.get(CONFIG_KEY))
-        .ok_or_else(|| bad(format!("no {CONFIG_KEY} metadata: not a heapscan heap-region model")))?;
-    let config: serde_json::Value =
-        serde_json::from_str(json).map_err(|e| bad(format!("configuration: {e}")))?;
-    let tensors = candle_core::safetensors::load_buffer(&bytes, &candle_core::Device::Cpu)
-        .map_err(|e| bad(e.to_string()))?;
-    Ok((config, tensors))
+    crate::checkpoint::read_safetensors(path, CONFIG_KEY, "a heapscan heap-region model")
 }
 
 /// Seeded initial weights for a variable map (candle's CPU generator cannot be seeded): uniform in `±1/√fan_in`,

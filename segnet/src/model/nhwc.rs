@@ -73,47 +73,125 @@ impl CustomOp3 for Conv2dNhwc {
         let x = slice(s1, l1, "conv input")?;
         let w = slice(s2, l2, "conv weight")?;
         let bias = slice(s3, l3, "conv bias")?;
-        let (n, h, wd, c) = l1.shape().dims4()?;
-        let (o, kh, kw, ci) = l2.shape().dims4()?;
-        if ci != c || bias.len() != o {
-            candle_core::bail!("conv2d-nhwc: input has {c} channels, weight {ci}, bias {}", bias.len());
+        let geometry = Geometry::of(l1.dims(), l2.dims(), self.stride, self.padding)?;
+        let o = l2.dims()[0];
+        if bias.len() != o {
+            candle_core::bail!("conv2d-nhwc: {o} filters but {} biases", bias.len());
         }
-        let (s, p) = (self.stride.max(1), self.padding);
-        if h + 2 * p < kh || wd + 2 * p < kw {
-            candle_core::bail!("conv2d-nhwc: {h}×{wd} input too small for a {kh}×{kw} kernel");
-        }
-        let oh = (h + 2 * p - kh) / s + 1;
-        let ow = (wd + 2 * p - kw) / s + 1;
-        let geometry = Geometry { n, h, w: wd, c, kh, kw, stride: s, pad: p, oh, ow };
-        let mut out = vec![0.0f32; n * oh * ow * o];
+        let mut out = vec![0.0f32; geometry.pixels() * o];
         conv(x, w, o, &geometry, &mut out);
         bias_relu(&mut out, bias, self.relu);
-        Ok((CpuStorage::F32(out), Shape::from((n, oh, ow, o))))
+        Ok((CpuStorage::F32(out), Shape::from((geometry.n, geometry.oh, geometry.ow, o))))
+    }
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _b: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (gx, gw, gb) =
+            crate::training::backward::conv2d(x, w, res, grad, self.stride, self.padding, self.relu)?;
+        Ok((Some(gx), Some(gw), Some(gb)))
     }
 }
 
 /// Sizes of one convolution.
 #[derive(Debug, Clone, Copy)]
-struct Geometry {
-    n: usize,
-    h: usize,
-    w: usize,
-    c: usize,
-    kh: usize,
-    kw: usize,
-    stride: usize,
-    pad: usize,
-    oh: usize,
-    ow: usize,
+pub(crate) struct Geometry {
+    pub(crate) n: usize,
+    pub(crate) h: usize,
+    pub(crate) w: usize,
+    pub(crate) c: usize,
+    pub(crate) kh: usize,
+    pub(crate) kw: usize,
+    pub(crate) stride: usize,
+    pub(crate) pad: usize,
+    pub(crate) oh: usize,
+    pub(crate) ow: usize,
+}
+
+impl Geometry {
+    /// The geometry of `x` `[N, H, W, C]` under a `[O, kh, kw, C]` kernel.
+    pub(crate) fn of(x: &[usize], kernel: &[usize], stride: usize, pad: usize) -> candle_core::Result<Self> {
+        let (&[n, h, w, c], &[_, kh, kw, ci]) = (x, kernel) else {
+            candle_core::bail!("conv2d-nhwc: four-dimensional input and kernel expected");
+        };
+        let stride = stride.max(1);
+        if ci != c {
+            candle_core::bail!("conv2d-nhwc: input has {c} channels, weight {ci}");
+        }
+        if h + 2 * pad < kh || w + 2 * pad < kw {
+            candle_core::bail!("conv2d-nhwc: {h}×{w} input too small for a {kh}×{kw} kernel");
+        }
+        let oh = (h + 2 * pad - kh) / stride + 1;
+        let ow = (w + 2 * pad - kw) / stride + 1;
+        Ok(Geometry { n, h, w, c, kh, kw, stride, pad, oh, ow })
+    }
+
+    /// Values in one patch (`kh · kw · C`).
+    pub(crate) fn patch(&self) -> usize {
+        self.kh * self.kw * self.c
+    }
+
+    /// Output pixels (`N · OH · OW`).
+    pub(crate) fn pixels(&self) -> usize {
+        self.n * self.oh * self.ow
+    }
+
+    /// Whether the convolution is a plain matrix product (1×1, stride 1, no padding).
+    pub(crate) fn is_pointwise(&self) -> bool {
+        self.kh == 1 && self.kw == 1 && self.stride == 1 && self.pad == 0
+    }
+
+    /// Output pixels per im2col band.
+    pub(crate) fn band(&self) -> usize {
+        (BAND_FLOATS / self.patch().max(1)).max(1)
+    }
+}
+
+/// The patches of output pixels `p0..p0 + col.len() / patch` into `col` (`[len, kh·kw·C]`, zero outside the image).
+pub(crate) fn im2col(x: &[f32], g: &Geometry, p0: usize, col: &mut [f32]) {
+    let Geometry { h, w, c, kh, kw, stride, pad, oh, ow, .. } = *g;
+    let k = g.patch();
+    col.par_chunks_mut(k).enumerate().for_each(|(i, patch)| {
+        let q = p0 + i;
+        let (b, oy, ox) = (q / (oh * ow), (q / ow) % oh, q % ow);
+        let image = &x[b * h * w * c..(b + 1) * h * w * c];
+        for ky in 0..kh {
+            let dst = &mut patch[ky * kw * c..(ky + 1) * kw * c];
+            let iy = (oy * stride + ky) as isize - pad as isize;
+            if iy < 0 || iy >= h as isize {
+                dst.fill(0.0);
+                continue;
+            }
+            let row = &image[iy as usize * w * c..(iy as usize + 1) * w * c];
+            let ix0 = (ox * stride) as isize - pad as isize;
+            if ix0 >= 0 && ix0 as usize + kw <= w {
+                // The whole run of kw pixels lies inside the row: one copy.
+                let a = ix0 as usize * c;
+                dst.copy_from_slice(&row[a..a + kw * c]);
+                continue;
+            }
+            for kx in 0..kw {
+                let ix = ix0 + kx as isize;
+                let d = &mut dst[kx * c..(kx + 1) * c];
+                if ix < 0 || ix >= w as isize {
+                    d.fill(0.0);
+                } else {
+                    d.copy_from_slice(&row[ix as usize * c..(ix as usize + 1) * c]);
+                }
+            }
+        }
+    });
 }
 
 fn conv(x: &[f32], weight: &[f32], o: usize, g: &Geometry, out: &mut [f32]) {
-    let Geometry { n, h, w, c, kh, kw, stride, pad, oh, ow } = *g;
-    let k = kh * kw * c;
-    let pixels = n * oh * ow;
+    let (k, pixels, c) = (g.patch(), g.pixels(), g.c);
     // [K, O] view of the [O, K] weights.
     let wt = MatRef::from_row_major_slice(weight, o, k).transpose();
-    if kh == 1 && kw == 1 && stride == 1 && pad == 0 {
+    if g.is_pointwise() {
         gemm(
             MatMut::from_row_major_slice_mut(out, pixels, o),
             MatRef::from_row_major_slice(x, pixels, c),
@@ -122,42 +200,13 @@ fn conv(x: &[f32], weight: &[f32], o: usize, g: &Geometry, out: &mut [f32]) {
         );
         return;
     }
-    let band = (BAND_FLOATS / k.max(1)).max(1);
+    let band = g.band();
     let mut col = vec![0.0f32; band.min(pixels) * k];
     let mut p0 = 0;
     while p0 < pixels {
         let p1 = (p0 + band).min(pixels);
         let len = p1 - p0;
-        col[..len * k].par_chunks_mut(k).enumerate().for_each(|(i, patch)| {
-            let q = p0 + i;
-            let (b, oy, ox) = (q / (oh * ow), (q / ow) % oh, q % ow);
-            let image = &x[b * h * w * c..(b + 1) * h * w * c];
-            for ky in 0..kh {
-                let dst = &mut patch[ky * kw * c..(ky + 1) * kw * c];
-                let iy = (oy * stride + ky) as isize - pad as isize;
-                if iy < 0 || iy >= h as isize {
-                    dst.fill(0.0);
-                    continue;
-                }
-                let row = &image[iy as usize * w * c..(iy as usize + 1) * w * c];
-                let ix0 = (ox * stride) as isize - pad as isize;
-                if ix0 >= 0 && ix0 as usize + kw <= w {
-                    // The whole run of kw pixels lies inside the row: one copy.
-                    let a = ix0 as usize * c;
-                    dst.copy_from_slice(&row[a..a + kw * c]);
-                    continue;
-                }
-                for kx in 0..kw {
-                    let ix = ix0 + kx as isize;
-                    let d = &mut dst[kx * c..(kx + 1) * c];
-                    if ix < 0 || ix >= w as isize {
-                        d.fill(0.0);
-                    } else {
-                        d.copy_from_slice(&row[ix as usize * c..(ix as usize + 1) * c]);
-                    }
-                }
-            }
-        });
+        im2col(x, g, p0, &mut col[..len * k]);
         gemm(
             MatMut::from_row_major_slice_mut(&mut out[p0 * o..p1 * o], len, o),
             MatRef::from_row_major_slice(&col[..len * k], len, k),
@@ -223,6 +272,17 @@ impl CustomOp3 for Deconv2x2Nhwc {
         });
         Ok((CpuStorage::F32(out), Shape::from((n, oh, ow, o))))
     }
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _b: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (gx, gw, gb) = crate::training::backward::deconv2x2(x, w, res, grad, self.relu)?;
+        Ok((Some(gx), Some(gw), Some(gb)))
+    }
 }
 
 /// Max pooling 3×3, stride 2, padding 1 (with −∞ padding, as PyTorch), channel-last.
@@ -262,6 +322,9 @@ impl CustomOp1 for MaxPool3x3s2 {
             }
         });
         Ok((CpuStorage::F32(out), Shape::from((n, oh, ow, c))))
+    }
+    fn bwd(&self, x: &Tensor, res: &Tensor, grad: &Tensor) -> candle_core::Result<Option<Tensor>> {
+        Ok(Some(crate::training::backward::max_pool_3x3_s2(x, res, grad)?))
     }
 }
 
@@ -304,6 +367,16 @@ impl CustomOp2 for AddUpsampled {
         });
         Ok((CpuStorage::F32(out), l1.shape().clone()))
     }
+    fn bwd(
+        &self,
+        lateral: &Tensor,
+        top: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        let (gl, gt) = crate::training::backward::add_upsampled(lateral, top, grad)?;
+        Ok((Some(gl), Some(gt)))
+    }
 }
 
 /// Every second row and column (max pooling with a 1×1 kernel and stride 2: the FPN's P6), channel-last.
@@ -329,6 +402,9 @@ impl CustomOp1 for Subsample2 {
             }
         }
         Ok((CpuStorage::F32(out), Shape::from((n, oh, ow, c))))
+    }
+    fn bwd(&self, x: &Tensor, _res: &Tensor, grad: &Tensor) -> candle_core::Result<Option<Tensor>> {
+        Ok(Some(crate::training::backward::subsample2(x, grad)?))
     }
 }
 

@@ -1,6 +1,19 @@
-//! The pieces of detector training that need no gradients, as torchvision defines them: matching anchors and
-//! proposals to ground truth ([`targets::match_boxes`]), balanced sampling ([`targets::sample_balanced`]), box
-//! regression targets ([`crate::boxes::BoxCoder::encode`]) and mask targets ([`targets::mask_target`]). The losses
-//! and the optimisation loop build on them.
+//! Detector training in candle, as mmdetection trains a Cascade Mask R-CNN: target assignment
+//! ([`targets`]: torchvision's matcher, balanced sampling, mask targets), the losses of one step ([`step`]), a
+//! trainable model of the architecture [`crate::Detector`] runs ([`model`]) on channel-last ops with backward
+//! passes ([`backward`], [`roi_pool`]), data and augmentation ([`data`]), AdamW with a resumable state
+//! ([`optim`]) and the loop with checkpoints ([`trainer`]).
 
+pub(crate) mod backward;
+pub mod data;
+pub mod model;
+pub mod optim;
+pub mod roi_pool;
+pub mod step;
 pub mod targets;
+pub mod trainer;
+
+pub use data::{Augment, Dataset, Sample};
+pub use model::{ModelConfig, TrainableDetector};
+pub use step::{Losses, StepOptions};
+pub use trainer::{StepReport, TrainOptions, TrainSummary, Trainer};
