@@ -54,6 +54,19 @@ pub struct CocoResult {
     pub segmentation: Option<Segmentation>,
 }
 
+impl CocoResult {
+    /// The result entry of a scored annotation (a detection written as a COCO annotation; score 0 when absent).
+    pub fn from_annotation(a: &crate::coco::CocoAnnotation) -> Self {
+        CocoResult {
+            image_id: a.image_id,
+            category_id: a.category_id,
+            score: a.score.unwrap_or(0.0),
+            bbox: Some(a.bbox),
+            segmentation: Some(a.segmentation.clone()),
+        }
+    }
+}
+
 /// Reads a COCO results file (a JSON list of detections).
 ///
 /// # Errors

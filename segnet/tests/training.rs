@@ -239,3 +239,33 @@ fn bad_training_data_gets_clear_errors() {
     let e = trainer.train(&data, None, |_| {}).unwrap_err().to_string();
     assert!(e.contains("square") && e.contains("cube"), "{e}");
 }
+
+#[test]
+fn fine_tuning_keeps_the_weights_and_renews_the_class_heads() {
+    let (data, ..) = dataset();
+    let dir = tempfile::tempdir().unwrap();
+    let mut base = Trainer::new(tiny(), data.class_names.clone(), options(3)).unwrap();
+    base.train(&data, None, |_| {}).unwrap();
+    let path = dir.path().join("base.safetensors");
+    base.export(&path, 96, 128).unwrap();
+    let same = |a: &candle_core::Tensor, b: &candle_core::Tensor| {
+        let d = (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap();
+        d.to_scalar::<f32>().unwrap() < 1e-6
+    };
+    // Same classes: every weight comes back (the trunk through its identity BatchNorms).
+    let (again, fresh) = Trainer::fine_tune(&path, data.class_names.clone(), options(3)).unwrap();
+    assert!(fresh.is_empty(), "{fresh:?}");
+    assert_eq!(again.model().config(), base.model().config());
+    for (name, var) in base.model().vars() {
+        assert!(same(var.as_tensor(), again.model().vars()[name].as_tensor()), "{name}");
+    }
+    // Three classes: the classifiers and mask logits of the three stages start afresh, the rest is kept.
+    let names = vec!["disc".into(), "square".into(), "ring".into()];
+    let (tuned, fresh) = Trainer::fine_tune(&path, names, options(3)).unwrap();
+    assert_eq!(tuned.model().config().classes, 3);
+    assert_eq!(fresh.len(), 12, "{fresh:?}");
+    assert!(fresh.iter().all(|n| n.contains(".cls.") || n.contains(".logits.")), "{fresh:?}");
+    for (name, var) in base.model().vars().iter().filter(|(n, _)| !fresh.contains(n)) {
+        assert!(same(var.as_tensor(), tuned.model().vars()[name].as_tensor()), "{name}");
+    }
+}

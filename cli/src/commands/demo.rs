@@ -246,6 +246,82 @@ fn heap_region_step(root: &std::path::Path, seed: u64) -> Result<serde_json::Val
     }))
 }
 
+/// Detector: the compact Cascade Mask R-CNN trained on `rgbd` scenes, COCO mask and box AP on held-out scenes,
+/// and `extract` (detector → masks → per-class clouds) over those scenes with its frame rate.
+fn detector_step(root: &std::path::Path, seed: u64, quick: bool) -> Result<serde_json::Value> {
+    use heapscan_pointcloud::coco::CocoDataset;
+    use heapscan_pointcloud::coco_eval::{IouType, evaluate};
+    use heapscan_segnet::training::{Dataset, ModelConfig, TrainOptions, Trainer};
+    use heapscan_segnet::{Detector, DetectorOptions};
+    let scenes = |name: &str, seed: u64, count: u64| -> Result<std::path::PathBuf> {
+        let dir = root.join(name);
+        let args = BinArgs {
+            common: Common { out: dir.clone(), seed },
+            count,
+            width: 320,
+            height: 240,
+            items_min: 2,
+            items_max: 20,
+            fill_holes: false,
+            classes: Vec::new(),
+        };
+        bin(&args, true)?;
+        Ok(dir)
+    };
+    let (train_n, test_n, steps) = if quick { (6, 2, 60) } else { (30, 10, 600) };
+    let train_dir = scenes("detector_train", seed + 2000, train_n)?;
+    let test_dir = scenes("detector_test", seed + 3000, test_n)?;
+    let data = Dataset::from_coco(&train_dir.join("coco.json"), &train_dir)?;
+    let config = if quick {
+        ModelConfig { widths: [8, 8, 16, 32], fpn_channels: 16, fc_features: 64, ..ModelConfig::compact(4) }
+    } else {
+        ModelConfig::compact(4)
+    };
+    let options =
+        TrainOptions { iterations: steps, warmup: steps / 10, checkpoint_every: steps, ..Default::default() };
+    let mut trainer = Trainer::new(config, data.class_names.clone(), options)?;
+    let pb = crate::progress::bar(steps as u64, "train");
+    let summary = trainer.train(&data, None, |r| pb.set_position(r.step as u64))?;
+    pb.finish_and_clear();
+    let model = root.join("detector.safetensors");
+    trainer.export(&model, 240, 320)?;
+
+    let gt = CocoDataset::read(&test_dir.join("coco.json"))?;
+    let options = DetectorOptions {
+        transform: heapscan_segnet::resize::InputTransform {
+            min_size: 240,
+            max_size: 320,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let detector = Detector::load(&model, options)?;
+    let mut results = Vec::new();
+    for im in &gt.images {
+        let image = heapscan_pointcloud::ColorImage::read(&test_dir.join(&im.file_name))?;
+        let dets = detector.detect(&image)?;
+        let categories: Vec<u64> = gt.categories.iter().map(|c| c.id).collect();
+        results.extend(super::detect::results(im.id, &dets, im.width, im.height, 0.5, &categories));
+    }
+    let results: Vec<_> =
+        results.iter().map(heapscan_pointcloud::coco_eval::CocoResult::from_annotation).collect();
+    let segm = evaluate(&gt, &results, IouType::Segm)?;
+    let bbox = evaluate(&gt, &results, IouType::Bbox)?;
+    let extract_args = super::extract::ExtractArgs::for_frames(
+        model.clone(),
+        test_dir.clone(),
+        root.join("detector_clouds"),
+    );
+    let extracted = super::extract::extract_frames(&extract_args)?;
+    Ok(json!({
+        "kind": "detector", "trained_on": data.samples.len(), "steps": summary.steps,
+        "train_seconds": summary.seconds, "final_loss": summary.final_losses.total,
+        "held_out": gt.images.len(), "mask_ap": segm.as_array()[0], "mask_ap50": segm.as_array()[1],
+        "box_ap": bbox.as_array()[0], "extract_fps": extracted["fps"],
+        "note": "a short demo training; BENCHMARKS.md has the full run (mask AP on 50 held-out 640x480 scenes)",
+    }))
+}
+
 /// Runs `heapscan demo`.
 pub fn run(args: &DemoArgs, json_out: bool) -> Result<()> {
     let tmp;
@@ -322,6 +398,13 @@ pub fn run(args: &DemoArgs, json_out: bool) -> Result<()> {
     steps.push((
         "heap region (MLP trained on another heap's photos; edge density)",
         heap_region_step(&root, args.seed)?,
+        t.elapsed(),
+    ));
+
+    let t = Instant::now();
+    steps.push((
+        "detector (compact Cascade Mask R-CNN trained on rgbd scenes; COCO AP; extract)",
+        detector_step(&root, args.seed, args.quick)?,
         t.elapsed(),
     ));
 

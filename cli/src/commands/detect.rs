@@ -91,6 +91,9 @@ pub struct RunArgs {
     /// Detections need a score above this.
     #[arg(long, default_value_t = 0.05)]
     score_threshold: f32,
+    /// RPN proposals kept after NMS (1000 as in the frameworks' test configs; fewer is faster).
+    #[arg(long, default_value_t = 1000)]
+    proposals: usize,
     /// Per-class NMS IoU.
     #[arg(long, default_value_t = 0.5)]
     nms: f32,
@@ -152,7 +155,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 /// COCO result entries of one image's detections (category ids 1-based in model order unless a COCO file maps
 /// them).
-fn results(
+pub(crate) fn results(
     image_id: u64,
     dets: &[Detection],
     w: u32,
@@ -248,6 +251,7 @@ fn detect(args: &RunArgs, json_out: bool) -> Result<()> {
     let options = DetectorOptions {
         transform: InputTransform { min_size, max_size, ..Default::default() },
         score_threshold: args.score_threshold,
+        rpn_post_nms_top_n: args.proposals,
         nms_threshold: args.nms,
         max_detections: args.max_detections,
         mask_threshold: args.mask_threshold,

@@ -28,6 +28,10 @@ pub struct TrainArgs {
     /// Continue from the checkpoint when it exists (its options win, except --iterations).
     #[arg(long)]
     resume: bool,
+    /// Fine-tune: start from this model's weights (a model of this family, e.g. one `detect train` wrote; its
+    /// architecture is read off it); class heads start afresh when the data set has other classes.
+    #[arg(long, conflicts_with_all = ["widths", "fpn_channels"])]
+    init: Option<PathBuf>,
     /// Training steps, one image each.
     #[arg(long, default_value_t = 3000)]
     iterations: usize,
@@ -108,7 +112,17 @@ pub fn run(args: &TrainArgs, json_out: bool) -> Result<()> {
         options.augment.scale = (1.0 - args.scale_jitter, 1.0 + args.scale_jitter);
         options.augment.colour = args.colour_jitter;
         options.step.mask_rois = args.mask_rois;
-        Trainer::new(config, data.class_names.clone(), options)?
+        match &args.init {
+            Some(init) => {
+                let (t, fresh) = Trainer::fine_tune(init, data.class_names.clone(), options)
+                    .with_context(|| format!("starting from {}", init.display()))?;
+                if !fresh.is_empty() {
+                    eprintln!("new class heads (the data set has other classes): {}", fresh.join(", "));
+                }
+                t
+            }
+            None => Trainer::new(config, data.class_names.clone(), options)?,
+        }
     };
     let pb = bar(args.iterations as u64, "train");
     pb.set_position(trainer.steps() as u64);

@@ -50,6 +50,9 @@ pub struct ExtractArgs {
     /// Short side the colour frame is resized to for the detector (the frame's own short side: no resizing).
     #[arg(long)]
     min_size: Option<usize>,
+    /// RPN proposals kept after NMS (1000 as in the frameworks' test configs; fewer is faster).
+    #[arg(long, default_value_t = 1000)]
+    proposals: usize,
     /// PNG units per metre of the depth frame.
     #[arg(long, default_value_t = 1000.0)]
     depth_scale: f32,
@@ -130,8 +133,50 @@ fn instance_masks(
         .collect()
 }
 
+impl ExtractArgs {
+    /// Extraction of every frame of an `rgbd`-style folder with a model and the default settings.
+    pub fn for_frames(model: PathBuf, frames: PathBuf, out: PathBuf) -> Self {
+        ExtractArgs {
+            model,
+            color: None,
+            depth: None,
+            intrinsics: None,
+            frames: Some(frames),
+            out,
+            mcap: None,
+            class_names: Vec::new(),
+            score_threshold: 0.5,
+            min_size: None,
+            proposals: 1000,
+            depth_scale: 1000.0,
+            erode: 0,
+            class_colours: false,
+        }
+    }
+}
+
 /// Runs `heapscan extract`.
 pub fn run(args: &ExtractArgs, json_out: bool) -> Result<()> {
+    let report = extract_frames(args)?;
+    if json_out {
+        outln!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        let frames = report["frames"].as_u64().unwrap_or(0);
+        outln!(
+            "{} frame{}: {:.2} frames/s (detector {:.0} ms, clouds {:.1} ms per frame); clouds in {}",
+            frames,
+            if frames == 1 { "" } else { "s" },
+            report["fps"].as_f64().unwrap_or(0.0),
+            report["ms_per_frame"]["detect"].as_f64().unwrap_or(0.0),
+            report["ms_per_frame"]["clouds"].as_f64().unwrap_or(0.0),
+            args.out.display()
+        );
+    }
+    Ok(())
+}
+
+/// Extracts the clouds of every frame and writes them with report.json; returns the report.
+pub fn extract_frames(args: &ExtractArgs) -> Result<Value> {
     let frames = frames_of(args)?;
     let first = ColorImage::read(&frames[0].color)?;
     let short = first.width().min(first.height()) as usize;
@@ -139,8 +184,11 @@ pub fn run(args: &ExtractArgs, json_out: bool) -> Result<()> {
     // The long side scales with the short one: no second limit beyond the frame's own aspect.
     let long = first.width().max(first.height()) as usize;
     let max_size = (long * min_size).div_ceil(short.max(1));
+    // Masks are computed only for detections that become clouds.
     let options = DetectorOptions {
         transform: InputTransform { min_size, max_size, ..Default::default() },
+        score_threshold: args.score_threshold,
+        rpn_post_nms_top_n: args.proposals,
         ..Default::default()
     };
     let detector = Detector::load(&args.model, options)?;
@@ -229,18 +277,5 @@ pub fn run(args: &ExtractArgs, json_out: bool) -> Result<()> {
     heapscan_pointcloud::io::write_atomic(&args.out.join("report.json"), |w| {
         serde_json::to_writer_pretty(w, &report).map_err(std::io::Error::other)
     })?;
-    if json_out {
-        outln!("{}", serde_json::to_string_pretty(&report)?);
-    } else {
-        outln!(
-            "{} frame{}: {:.2} frames/s (detector {:.0} ms, clouds {:.1} ms per frame); clouds in {}",
-            frames.len(),
-            if frames.len() == 1 { "" } else { "s" },
-            n / wall.max(1e-9),
-            1e3 * detect_s / n,
-            1e3 * cloud_s / n,
-            args.out.display()
-        );
-    }
-    Ok(())
+    Ok(report)
 }

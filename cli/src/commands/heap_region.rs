@@ -7,6 +7,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use heapscan_pointcloud::ColorImage;
 use heapscan_segnet::heap_region::cnn::{BoxCnn, CnnOptions};
+use heapscan_segnet::heap_region::detector::{DetectorFinderOptions, HeapDetector};
 use heapscan_segnet::heap_region::edges::{EdgeDensityOptions, find as find_edges};
 use heapscan_segnet::heap_region::mlp::{MlpOptions, PatchMlp};
 use heapscan_segnet::heap_region::{HeapPhoto, HeapRegion, box_iou, read_heap_set};
@@ -24,6 +25,8 @@ pub enum MethodArg {
     Mlp,
     /// Box-regression CNN (needs `--model`).
     Cnn,
+    /// The compact Cascade Mask R-CNN trained on the one class `heap` (needs `--model`).
+    Detector,
 }
 
 /// `heapscan heap-region` subcommands.
@@ -73,7 +76,7 @@ pub struct TrainArgs {
     /// What to train.
     #[arg(long, value_enum)]
     method: MethodArg,
-    /// Epochs (default: 8 for the MLP, 150 for the CNN).
+    /// Epochs (default: 8 for the MLP, 150 for the CNN); for the detector, training steps (default 1500).
     #[arg(long)]
     epochs: Option<usize>,
     /// Random seed.
@@ -102,6 +105,7 @@ enum Finder {
     Edges(EdgeDensityOptions),
     Mlp(PatchMlp),
     Cnn(BoxCnn),
+    Detector(Box<HeapDetector>),
 }
 
 impl Finder {
@@ -110,6 +114,7 @@ impl Finder {
             (MethodArg::Edges, _) => Finder::Edges(EdgeDensityOptions::default()),
             (MethodArg::Mlp, Some(m)) => Finder::Mlp(PatchMlp::load(m)?),
             (MethodArg::Cnn, Some(m)) => Finder::Cnn(BoxCnn::load(m)?),
+            (MethodArg::Detector, Some(m)) => Finder::Detector(Box::new(HeapDetector::load(m)?)),
             (_, None) => {
                 bail!("--method {method:?} needs --model (train one with `heapscan heap-region train`)")
             }
@@ -121,6 +126,7 @@ impl Finder {
             Finder::Edges(o) => find_edges(image, o)?,
             Finder::Mlp(m) => m.find(image)?,
             Finder::Cnn(m) => m.find(image)?,
+            Finder::Detector(m) => m.find(image)?,
         })
     }
 }
@@ -212,6 +218,21 @@ fn train(args: &TrainArgs, json_out: bool) -> Result<()> {
             pb.finish_and_clear();
             m.save(&args.out)?;
             report_loss = last.get();
+        }
+        MethodArg::Detector => {
+            let o = DetectorFinderOptions {
+                iterations: args.epochs.unwrap_or(1500),
+                seed: args.seed,
+                ..Default::default()
+            };
+            epochs = o.iterations;
+            let pb = bar(o.iterations as u64, "train detector");
+            let summary = HeapDetector::train(&photos, &o, &args.out, &|step, loss| {
+                pb.set_position(step as u64);
+                pb.set_message(format!("loss {loss:.3}"));
+            })?;
+            pb.finish_and_clear();
+            report_loss = summary.final_losses.total;
         }
     }
     let report = json!({"photos": photos.len(), "epochs": epochs, "final_loss": report_loss, "seconds": started.elapsed().as_secs_f64(), "model": args.out.display().to_string()});

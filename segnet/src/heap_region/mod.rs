@@ -5,6 +5,7 @@
 //! windows kept as a mask), evaluated by box IoU against the heap's true projected extent.
 
 pub mod cnn;
+pub mod detector;
 #[cfg(feature = "opencv")]
 pub mod edges;
 pub mod mlp;

@@ -52,15 +52,7 @@ impl Conv {
         stride: usize,
         padding: usize,
     ) -> Result<Self> {
-        let weight = w.get(&format!("{conv}.weight"))?;
-        let out = weight.dim(0)?;
-        let gamma = w.get_shaped(&format!("{bn}.weight"), &[out])?;
-        let beta = w.get_shaped(&format!("{bn}.bias"), &[out])?;
-        let mean = w.get_shaped(&format!("{bn}.running_mean"), &[out])?;
-        let var = w.get_shaped(&format!("{bn}.running_var"), &[out])?;
-        let scale = gamma.mul(&(var + 1e-5)?.sqrt()?.recip()?)?;
-        let weight = weight.broadcast_mul(&scale.reshape((out, 1, 1, 1))?)?;
-        let bias = beta.sub(&mean.mul(&scale)?)?;
+        let (weight, bias) = fold_frozen_bn(w, conv, bn)?;
         Self::new(weight, bias, stride, padding)
     }
 
@@ -109,6 +101,24 @@ impl Conv {
     pub fn forward_relu(&self, x: &Tensor) -> Result<Tensor> {
         self.apply(x, true)
     }
+}
+
+/// The weight (`[O, C, kh, kw]`) and bias of a bias-free convolution `conv` followed by the frozen BatchNorm
+/// `bn` (eps 1e-5), folded: `w·γ/√(σ²+ε)` and `β − μ·γ/√(σ²+ε)`.
+///
+/// # Errors
+/// Missing or mis-shaped weights.
+pub fn fold_frozen_bn(w: &Weights, conv: &str, bn: &str) -> Result<(Tensor, Tensor)> {
+    let weight = w.get(&format!("{conv}.weight"))?;
+    let out = weight.dim(0)?;
+    let gamma = w.get_shaped(&format!("{bn}.weight"), &[out])?;
+    let beta = w.get_shaped(&format!("{bn}.bias"), &[out])?;
+    let mean = w.get_shaped(&format!("{bn}.running_mean"), &[out])?;
+    let var = w.get_shaped(&format!("{bn}.running_var"), &[out])?;
+    let scale = gamma.mul(&(var + 1e-5)?.sqrt()?.recip()?)?;
+    let weight = weight.broadcast_mul(&scale.reshape((out, 1, 1, 1))?)?;
+    let bias = beta.sub(&mean.mul(&scale)?)?;
+    Ok((weight, bias))
 }
 
 /// A fully connected layer `y = x·Wᵀ + b`.

@@ -83,6 +83,51 @@ impl ModelConfig {
     }
 }
 
+impl ModelConfig {
+    /// The architecture of an mmdetection-layout checkpoint of this family (basic-block trunk, FPN, cascade),
+    /// read off its weights' shapes.
+    ///
+    /// # Errors
+    /// Another layout, a bottleneck trunk, or missing weights.
+    pub fn from_weights(w: &Weights) -> Result<Self> {
+        if w.layout() != Layout::Mmdetection {
+            return Err(
+                w.mismatch("fine-tuning starts from mmdetection-layout checkpoints (heapscan's own models)")
+            );
+        }
+        if w.contains("backbone.layer1.0.conv3.weight") {
+            return Err(w.mismatch("only basic-block (ResNet-18-style) trunks train here, not bottlenecks"));
+        }
+        let dim0 = |name: &str| -> Result<usize> { Ok(w.get(name)?.dim(0)?) };
+        let mut widths = [0; 4];
+        let mut blocks = [0; 4];
+        for s in 0..4 {
+            widths[s] = dim0(&format!("backbone.layer{}.0.conv1.weight", s + 1))?;
+            blocks[s] = w.count_children(&format!("backbone.layer{}", s + 1));
+        }
+        let mut mask_convs = 0;
+        while w.contains(&format!("mask.0.conv{mask_convs}.weight")) {
+            mask_convs += 1;
+        }
+        let config = ModelConfig {
+            classes: dim0("box.0.cls.weight")?.saturating_sub(1),
+            widths,
+            blocks,
+            fpn_channels: dim0("fpn.output.0.weight")?,
+            fc_features: dim0("box.0.fc1.weight")?,
+            mask_convs,
+            mask_channels: if mask_convs > 0 {
+                dim0("mask.0.conv0.weight")?
+            } else {
+                dim0("fpn.output.0.weight")?
+            },
+            stages: w.count_children("box"),
+        };
+        config.validate()?;
+        Ok(config)
+    }
+}
+
 /// What one forward pass of the trunk, FPN and RPN gives.
 #[derive(Debug, Clone)]
 pub struct RpnForward {
@@ -191,6 +236,42 @@ impl TrainableDetector {
             var.set(t)?;
         }
         Ok(())
+    }
+
+    /// Starts from a checkpoint's weights (an mmdetection-layout detector of the same architecture, e.g. a model
+    /// this crate exported): the trunk's BatchNorms are folded into its convolutions. The class-dependent layers
+    /// (each stage's classifier and mask logits) keep their fresh initialisation when the class count differs:
+    /// fine-tuning with new class heads. Returns the names of those re-initialised layers.
+    ///
+    /// # Errors
+    /// A missing weight, or one of another shape than this architecture's (other than the class heads).
+    pub fn init_from(&mut self, w: &Weights) -> Result<Vec<String>> {
+        let mut fresh = Vec::new();
+        for (name, var) in &self.vars {
+            let (layer, kind) = name.rsplit_once('.').unwrap_or((name.as_str(), ""));
+            let t = if layer.starts_with("backbone.") {
+                let (weight, bias) = crate::model::fold_frozen_bn(w, layer, &batch_norm_name(layer))?;
+                if kind == "weight" { weight } else { bias }
+            } else {
+                w.get(name)?
+            };
+            // PyTorch's [O, C, kh, kw] (and the transposed convolution's [C, O, 2, 2]) to channel-last.
+            let t = if t.rank() == 4 { t.permute((0, 2, 3, 1))?.contiguous()? } else { t };
+            if t.dims() != var.dims() {
+                let class_head = layer.ends_with(".cls") || layer.ends_with(".logits");
+                if class_head {
+                    fresh.push(name.clone());
+                    continue;
+                }
+                return Err(Error::WeightShape {
+                    name: crate::checkpoint::external_name(Layout::Mmdetection, name),
+                    expected: var.dims().to_vec(),
+                    found: t.dims().to_vec(),
+                });
+            }
+            var.set(&t)?;
+        }
+        Ok(fresh)
     }
 
     fn var(&self, name: &str) -> Result<&Tensor> {

@@ -134,6 +134,24 @@ impl Trainer {
         Ok(Trainer { model, optimizer: AdamW::new(options.adamw.clone()), options, class_names })
     }
 
+    /// A fresh run that starts from a detector checkpoint's weights (its architecture read off it) for a data set
+    /// with `class_names`: fine-tuning, with new class heads when the class count differs. Returns the trainer and
+    /// the layers that start afresh.
+    ///
+    /// # Errors
+    /// An unreadable checkpoint, or one this family cannot start from.
+    pub fn fine_tune(
+        init: &Path,
+        class_names: Vec<String>,
+        options: TrainOptions,
+    ) -> Result<(Self, Vec<String>)> {
+        let weights = crate::Weights::read(init)?;
+        let config = ModelConfig { classes: class_names.len(), ..ModelConfig::from_weights(&weights)? };
+        let mut trainer = Trainer::new(config, class_names, options)?;
+        let fresh = trainer.model.init_from(&weights)?;
+        Ok((trainer, fresh))
+    }
+
     /// Continues the run saved in a checkpoint, with its options (a larger `iterations` extends it).
     ///
     /// # Errors

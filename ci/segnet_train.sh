@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# Detector training benchmark: 100 `rgbd` fixture scenes (640x480, 2-30 items of 4 classes) train the compact
+# Cascade Mask R-CNN on this machine's CPU; 50 held-out scenes give COCO mask and box AP (pycocotools' numbers,
+# computed in Rust) and `heapscan extract` runs the whole frame pipeline over them with its frame rate. By hand:
+#
+#   bash ci/segnet_train.sh [WORK_DIR] [ITERATIONS]
+#
+# A run interrupted during training continues from its checkpoint when started again with the same WORK_DIR.
+set -euo pipefail
+work="${1:-$(mktemp -d)}"
+iterations="${2:-4000}"
+source "$(dirname "$0")/heapscan-bin.sh"
+mkdir -p "$work"
+[ -f "$work/train/coco.json" ] || "$hs" fixtures rgbd --out "$work/train" --seed 100 --count 100 > /dev/null
+[ -f "$work/test/coco.json" ] || "$hs" fixtures rgbd --out "$work/test" --seed 900 --count 50 > /dev/null
+start=$(date +%s)
+"$hs" detect train --coco "$work/train/coco.json" --out "$work/model.safetensors" --iterations "$iterations" --resume
+echo "training wall time: $(( $(date +%s) - start )) s"
+"$hs" detect --model "$work/model.safetensors" --image "$work/test" --coco "$work/test/coco.json" --out "$work/detections" --no-overlay
+"$hs" detect eval --coco "$work/test/coco.json" --results "$work/detections/detections.json"
+for proposals in 1000 300; do
+  echo "== extract, $proposals proposals"
+  "$hs" extract --model "$work/model.safetensors" --frames "$work/test" --out "$work/extract_$proposals" --proposals "$proposals"
+done
