@@ -24,6 +24,8 @@ pub enum Method {
     KMeans,
     /// Gaussian mixture on 3-D points with the true instance count + 1.
     Gmm,
+    /// Marker-based watershed on the depth image (OpenCV; the `opencv` feature).
+    Watershed,
 }
 
 impl Method {
@@ -33,6 +35,7 @@ impl Method {
             Method::Geodesic => "geodesic",
             Method::KMeans => "kmeans",
             Method::Gmm => "gmm",
+            Method::Watershed => "watershed",
         }
     }
 }
@@ -184,6 +187,7 @@ pub fn evaluate(
                     options.seed,
                 )
             }
+            Method::Watershed => watershed_baseline(image, options)?,
         };
         let (s, m) = score_and_matches(image, &seg, t.elapsed().as_secs_f64());
         per_image.push(s);
@@ -201,6 +205,26 @@ pub fn evaluate(
         mask_ap: average_precision(&matches),
         ms_per_instance: if instances == 0 { 0.0 } else { 1e3 * seconds / instances as f64 },
         per_image,
+    })
+}
+
+#[cfg(feature = "opencv")]
+fn watershed_baseline(image: &AnnotatedDepth, options: &SegmentOptions) -> Result<Segmentation> {
+    crate::watershed::watershed(
+        &image.depth,
+        image.intrinsics.as_ref(),
+        image.roi.as_ref(),
+        &crate::watershed::WatershedOptions::default(),
+        options.max_instances,
+        options.seed,
+    )
+}
+
+#[cfg(not(feature = "opencv"))]
+fn watershed_baseline(_: &AnnotatedDepth, _: &SegmentOptions) -> Result<Segmentation> {
+    Err(crate::Error::InvalidOption {
+        option: "method",
+        reason: "the watershed baseline needs heapscan-geodesic built with its `opencv` feature".into(),
     })
 }
 

@@ -39,6 +39,8 @@ mod opening;
 pub mod overlay;
 pub mod segment;
 pub mod train;
+#[cfg(feature = "opencv")]
+pub mod watershed;
 
 pub use dataset::{AnnotatedDepth, PairOptions};
 pub use eval::{EvalReport, Method, evaluate};

@@ -275,7 +275,7 @@ pub fn segment(
 /// dominant plane of the workspace (RANSAC: the bin floor or table), so that a tilted camera does not make the
 /// near side of the floor look taller than the items on the far side; without, the depth itself (the paper's
 /// orthographic view).
-fn lowness(
+pub(crate) fn lowness(
     depth: &DepthImage,
     intrinsics: Option<&CameraIntrinsics>,
     roi: Option<&Mask>,

@@ -186,7 +186,9 @@ pub enum MethodArg {
     Kmeans,
     /// Gaussian mixture on 3-D points (k = true instances + 1).
     Gmm,
-    /// All three.
+    /// Marker-based watershed on the depth image (OpenCV).
+    Watershed,
+    /// All of them.
     All,
 }
 
@@ -387,8 +389,11 @@ fn run_eval(a: &EvalArgs, json_out: bool) -> Result<()> {
         MethodArg::Geodesic => vec![Method::Geodesic],
         MethodArg::Kmeans => vec![Method::KMeans],
         MethodArg::Gmm => vec![Method::Gmm],
-        MethodArg::All if net.is_some() => vec![Method::Geodesic, Method::KMeans, Method::Gmm],
-        MethodArg::All => vec![Method::KMeans, Method::Gmm],
+        MethodArg::Watershed => vec![Method::Watershed],
+        MethodArg::All if net.is_some() => {
+            vec![Method::Geodesic, Method::KMeans, Method::Gmm, Method::Watershed]
+        }
+        MethodArg::All => vec![Method::KMeans, Method::Gmm, Method::Watershed],
     };
     if methods.contains(&Method::Geodesic) && net.is_none() {
         bail!("the geodesic method needs --model");
