@@ -5,8 +5,9 @@
 //! train in PyTorch — torchvision's `maskrcnn_resnet50_fpn` and mmdetection's (cascade) Mask R-CNN key layouts,
 //! from `.pth` or safetensors — and reproducing each framework's test-time answers: the same anchors, box coding,
 //! RoIAlign ([`roi_align`]), NMS ([`nms`]), level mapping, cascade score averaging and mask paste-back
-//! ([`conventions`] lists where the two frameworks differ). Also the garbage paper's heap finders
-//! ([`heap_region`]: edge density, a sliding-window MLP, a box-regression CNN).
+//! ([`conventions`] lists where the two frameworks differ). Training of a compact cascade of the same architecture
+//! on COCO data ([`training`]), on the same fast ops with their backward passes. Also the garbage paper's heap
+//! finders ([`heap_region`]: edge density, a sliding-window MLP, a box-regression CNN, the cascade on `heap`).
 //!
 //! Conventions: boxes `[x1, y1, x2, y2]` in pixels of the original image, widths without `+1`; images RGB; class
 //! indices 0-based over the foreground classes. f32 throughout.

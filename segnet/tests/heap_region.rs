@@ -58,3 +58,41 @@ fn cnn_trains_deterministically_and_round_trips() {
     assert_eq!(BoxCnn::load(&path).unwrap().find(&train[0].image).unwrap(), ra);
     assert!(PatchMlp::load(&path).is_err());
 }
+
+/// Held-out mean box IoU of a small one-class cascade after 120 steps on one 8-photo set at 128 px (0.96 for the
+/// compact cascade on 80 photos, BENCHMARKS.md).
+const DETECTOR_MIN_IOU: f64 = 0.6;
+
+#[test]
+fn the_cascade_learns_the_heap_class() {
+    use heapscan_segnet::heap_region::detector::{DetectorFinderOptions, HeapDetector};
+    let (dir, train, test) = sets();
+    let train = read_heap_set(&train).unwrap();
+    let test = read_heap_set(&test).unwrap();
+    let path = dir.path().join("heap_detector.safetensors");
+    let model = heapscan_segnet::training::ModelConfig {
+        widths: [8, 16, 16, 32],
+        fpn_channels: 16,
+        fc_features: 64,
+        mask_channels: 8,
+        ..heapscan_segnet::training::ModelConfig::compact(1)
+    };
+    let o = DetectorFinderOptions { width: 128, iterations: 120, seed: 3, model };
+    HeapDetector::train(&train, &o, &path, &|_, _| {}).unwrap();
+    let finder = HeapDetector::load(&path).unwrap();
+    let ious: Vec<f64> = test
+        .iter()
+        .map(|p| finder.find(&p.image).unwrap().map_or(0.0, |r| box_iou(&r.bbox, &p.truth_box().unwrap())))
+        .collect();
+    let mean = ious.iter().sum::<f64>() / ious.len() as f64;
+    println!("held-out mean box IoU {mean:.3}");
+    assert!(mean >= DETECTOR_MIN_IOU, "{ious:?}");
+    // Another model kind is refused with the reason.
+    let mlp_path = dir.path().join("mlp.safetensors");
+    PatchMlp::train(&train, &MlpOptions { epochs: 1, ..Default::default() }, &|_, _| {})
+        .unwrap()
+        .save(&mlp_path)
+        .unwrap();
+    let err = HeapDetector::load(&mlp_path).unwrap_err().to_string();
+    assert!(err.contains("mlp.safetensors") && err.contains("not a heapscan-trained detector"), "{err}");
+}

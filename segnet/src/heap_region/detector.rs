@@ -3,9 +3,10 @@
 //! [`DetectorFinderOptions::width`] pixels across for training and finding, and boxes scaled back.
 
 use super::{HeapPhoto, HeapRegion, box_mask, downscale};
+use crate::training::data::resample;
 use crate::training::{Augment, Dataset, ModelConfig, Sample, TrainOptions, TrainSummary, Trainer};
 use crate::{Detector, DetectorOptions, Error, Result};
-use heapscan_pointcloud::{ColorImage, Mask};
+use heapscan_pointcloud::ColorImage;
 use std::path::Path;
 
 /// Options of the detector heap finder.
@@ -17,11 +18,13 @@ pub struct DetectorFinderOptions {
     pub iterations: usize,
     /// Seed of the weights, order and augmentation.
     pub seed: u64,
+    /// The architecture (the compact cascade, one class).
+    pub model: ModelConfig,
 }
 
 impl Default for DetectorFinderOptions {
     fn default() -> Self {
-        DetectorFinderOptions { width: 320, iterations: 1500, seed: 1 }
+        DetectorFinderOptions { width: 320, iterations: 1500, seed: 1, model: ModelConfig::compact(1) }
     }
 }
 
@@ -30,22 +33,6 @@ impl Default for DetectorFinderOptions {
 pub struct HeapDetector {
     detector: Detector,
     width: usize,
-}
-
-/// Nearest-neighbour reduction of a mask to `w × h`.
-fn reduce_mask(m: &Mask, w: usize, h: usize) -> Mask {
-    let (mw, mh) = (m.width() as usize, m.height() as usize);
-    let mut out = Mask::new(w as u32, h as u32);
-    for y in 0..h {
-        let sy = (((y as f64 + 0.5) * mh as f64 / h as f64) as usize).min(mh - 1);
-        for x in 0..w {
-            let sx = (((x as f64 + 0.5) * mw as f64 / w as f64) as usize).min(mw - 1);
-            if m.get(sx as u32, sy as u32) {
-                out.set(x as u32, y as u32, true);
-            }
-        }
-    }
-    out
 }
 
 impl HeapDetector {
@@ -63,7 +50,7 @@ impl HeapDetector {
         for p in photos {
             let Some(truth) = &p.truth else { continue };
             let (rgb, w, h) = downscale(&p.image, o.width);
-            let mask = reduce_mask(truth, w, h);
+            let mask = resample(truth, w, h, false);
             let Some(b) = mask.bounding_box() else { continue };
             let bbox = [b.x0 as f32, b.y0 as f32, b.x1 as f32, b.y1 as f32];
             samples.push(Sample {
@@ -91,7 +78,8 @@ impl HeapDetector {
             augment: Augment { flip: true, scale: (0.8, 1.2), colour: 0.2 },
             ..TrainOptions::default()
         };
-        let mut trainer = Trainer::new(ModelConfig::compact(1), data.class_names.clone(), options)?;
+        let config = ModelConfig { classes: 1, ..o.model.clone() };
+        let mut trainer = Trainer::new(config, data.class_names.clone(), options)?;
         let summary = trainer.train(&data, None, |r| progress(r.step, r.losses.total))?;
         trainer.export(path, h.min(w), h.max(w))?;
         Ok(summary)

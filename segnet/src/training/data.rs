@@ -205,7 +205,7 @@ impl Augment {
 }
 
 /// Nearest-neighbour resampling of a mask to `w × h`, optionally mirrored.
-fn resample(m: &Mask, w: usize, h: usize, flip: bool) -> Mask {
+pub(crate) fn resample(m: &Mask, w: usize, h: usize, flip: bool) -> Mask {
     let (mw, mh) = (m.width() as usize, m.height() as usize);
     let mut out = Mask::new(w as u32, h as u32);
     for y in 0..h {
