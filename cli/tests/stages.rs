@@ -129,7 +129,7 @@ fn geodesic_trains_segments_evaluates_and_names_bad_files() {
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
     let methods: Vec<&str> =
         v.as_array().expect("reports").iter().filter_map(|r| r["method"].as_str()).collect();
-    assert_eq!(methods, ["geodesic", "kmeans", "gmm"]);
+    assert_eq!(methods, ["geodesic", "kmeans", "gmm", "watershed"]);
     // One ablation: a run per normalisation, each trained on one image.
     let o = heapscan(&[
         "--json",
