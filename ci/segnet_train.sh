@@ -8,7 +8,7 @@
 # A run interrupted during training continues from its checkpoint when started again with the same WORK_DIR.
 set -euo pipefail
 work="${1:-$(mktemp -d)}"
-iterations="${2:-4000}"
+iterations="${2:-3000}"
 source "$(dirname "$0")/heapscan-bin.sh"
 mkdir -p "$work"
 [ -f "$work/train/coco.json" ] || "$hs" fixtures rgbd --out "$work/train" --seed 100 --count 100 > /dev/null
