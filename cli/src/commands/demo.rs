@@ -268,7 +268,7 @@ fn detector_step(root: &std::path::Path, seed: u64, quick: bool) -> Result<serde
         bin(&args, true)?;
         Ok(dir)
     };
-    let (train_n, test_n, steps) = if quick { (6, 2, 60) } else { (30, 10, 600) };
+    let (train_n, test_n, steps) = if quick { (6, 2, 60) } else { (20, 10, 400) };
     let train_dir = scenes("detector_train", seed + 2000, train_n)?;
     let test_dir = scenes("detector_test", seed + 3000, test_n)?;
     let data = Dataset::from_coco(&train_dir.join("coco.json"), &train_dir)?;
@@ -277,8 +277,21 @@ fn detector_step(root: &std::path::Path, seed: u64, quick: bool) -> Result<serde
     } else {
         ModelConfig::compact(4)
     };
-    let options =
-        TrainOptions { iterations: steps, warmup: steps / 10, checkpoint_every: steps, ..Default::default() };
+    // Lighter sampling than the full training (1000 proposals, 256 RoIs per stage) keeps the demo short.
+    let step = heapscan_segnet::training::StepOptions {
+        rpn_pre_nms_top_n: 1000,
+        rpn_post_nms_top_n: 1000,
+        roi_batch: 256,
+        mask_rois: 32,
+        ..Default::default()
+    };
+    let options = TrainOptions {
+        iterations: steps,
+        warmup: steps / 10,
+        checkpoint_every: steps,
+        step,
+        ..Default::default()
+    };
     let mut trainer = Trainer::new(config, data.class_names.clone(), options)?;
     let pb = crate::progress::bar(steps as u64, "train");
     let summary = trainer.train(&data, None, |r| pb.set_position(r.step as u64))?;
