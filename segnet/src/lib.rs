@@ -38,6 +38,7 @@ pub mod model;
 pub mod nms;
 pub mod overlay;
 pub mod paste;
+pub mod proposals;
 pub mod resize;
 pub mod roi_align;
 pub mod training;
