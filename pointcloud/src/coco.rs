@@ -205,6 +205,45 @@ impl CocoDataset {
     }
 }
 
+/// One detection of a COCO results file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CocoResult {
+    /// The image.
+    pub image_id: u64,
+    /// The category.
+    pub category_id: u64,
+    /// Confidence.
+    pub score: f64,
+    /// `[x, y, w, h]` (computed from the mask when absent).
+    #[serde(default)]
+    pub bbox: Option<[f64; 4]>,
+    /// The mask (required for `segm`).
+    #[serde(default)]
+    pub segmentation: Option<Segmentation>,
+}
+
+impl CocoResult {
+    /// The result entry of a scored annotation (a detection written as a COCO annotation; score 0 when absent).
+    pub fn from_annotation(a: &CocoAnnotation) -> Self {
+        CocoResult {
+            image_id: a.image_id,
+            category_id: a.category_id,
+            score: a.score.unwrap_or(0.0),
+            bbox: Some(a.bbox),
+            segmentation: Some(a.segmentation.clone()),
+        }
+    }
+}
+
+/// Reads a COCO results file (a JSON list of detections).
+///
+/// # Errors
+/// [`Error::Malformed`] naming the file.
+pub fn read_results(path: &Path) -> Result<Vec<CocoResult>> {
+    let bytes = read_bytes(path)?;
+    serde_json::from_slice(&bytes).map_err(|e| Error::malformed(path, format!("COCO results JSON: {e}")))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

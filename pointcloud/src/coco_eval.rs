@@ -6,13 +6,12 @@
 //! (AP, AP50, AP75, AP small/medium/large, AR at 1/10/100 detections, AR small/medium/large).
 
 use std::collections::BTreeMap;
-use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::coco::{CocoDataset, Segmentation};
+use crate::coco::CocoDataset;
+pub use crate::coco::{CocoResult, read_results};
 use crate::error::{Error, Result};
-use crate::io::read_bytes;
 use crate::mask::Mask;
 
 /// IoU thresholds 0.50, 0.55, …, 0.95, bit for bit as pycocotools' `np.linspace(.5, .95, 10)` gives them (its
@@ -35,45 +34,6 @@ pub enum IouType {
     Segm,
     /// Box IoU (`iouType='bbox'`).
     Bbox,
-}
-
-/// One detection of a COCO results file.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct CocoResult {
-    /// The image.
-    pub image_id: u64,
-    /// The category.
-    pub category_id: u64,
-    /// Confidence.
-    pub score: f64,
-    /// `[x, y, w, h]` (computed from the mask when absent).
-    #[serde(default)]
-    pub bbox: Option<[f64; 4]>,
-    /// The mask (required for `segm`).
-    #[serde(default)]
-    pub segmentation: Option<Segmentation>,
-}
-
-impl CocoResult {
-    /// The result entry of a scored annotation (a detection written as a COCO annotation; score 0 when absent).
-    pub fn from_annotation(a: &crate::coco::CocoAnnotation) -> Self {
-        CocoResult {
-            image_id: a.image_id,
-            category_id: a.category_id,
-            score: a.score.unwrap_or(0.0),
-            bbox: Some(a.bbox),
-            segmentation: Some(a.segmentation.clone()),
-        }
-    }
-}
-
-/// Reads a COCO results file (a JSON list of detections).
-///
-/// # Errors
-/// [`Error::Malformed`] naming the file.
-pub fn read_results(path: &Path) -> Result<Vec<CocoResult>> {
-    let bytes = read_bytes(path)?;
-    serde_json::from_slice(&bytes).map_err(|e| Error::malformed(path, format!("COCO results JSON: {e}")))
 }
 
 /// The twelve numbers pycocotools' `summarize()` prints (−1 where no ground truth exists).
@@ -487,7 +447,7 @@ pub fn average_precision(images: &[ImageMatches]) -> AveragePrecision {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::coco::{CocoAnnotation, CocoCategory, CocoImage};
+    use crate::coco::{CocoAnnotation, CocoCategory, CocoImage, Segmentation};
 
     #[test]
     fn thresholds_are_numpys_linspace() {
