@@ -18,6 +18,7 @@
 
 pub mod bundle_adjustment;
 pub mod camera;
+pub mod dense;
 pub mod error;
 pub mod evaluate;
 pub mod features;

@@ -198,6 +198,28 @@ impl Reconstruction {
         self.points.values().map(|p| p.track.len()).sum::<usize>() as f64 / self.points.len() as f64
     }
 
+    /// The point nearest (least squares) to the optical axes of the registered images: where the photos look,
+    /// the heap's middle for photos taken around it; `None` with fewer than two registered images or parallel
+    /// axes.
+    pub fn viewing_centre(&self) -> Option<Point3<f64>> {
+        let mut a = nalgebra::Matrix3::<f64>::zeros();
+        let mut b = Vector3::<f64>::zeros();
+        let mut n = 0;
+        for pose in self.images.iter().filter_map(|im| im.cam_from_world) {
+            let c = pose.inverse() * Point3::origin();
+            let d = pose.rotation.inverse() * Vector3::z();
+            let m = nalgebra::Matrix3::identity() - d * d.transpose();
+            a += m;
+            b += m * c.coords;
+            n += 1;
+        }
+        if n < 2 {
+            return None;
+        }
+        let x = a.try_inverse()? * b;
+        (a.determinant().abs() > 1e-9 * n as f64).then_some(Point3::from(x))
+    }
+
     /// Applies a similarity `x ↦ s·R·x + t` to the world frame (points and poses).
     pub fn transform(&mut self, scale: f64, world_new_from_old: &Isometry3<f64>) {
         for p in self.points.values_mut() {
@@ -258,5 +280,42 @@ impl Reconstruction {
             );
         }
         model
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::UnitQuaternion;
+
+    fn looking_at(eye: Point3<f64>, target: Point3<f64>) -> Isometry3<f64> {
+        // Camera z toward the target; x, y anything orthogonal.
+        let z = (target - eye).normalize();
+        let x = z.cross(&Vector3::z()).try_normalize(1e-9).unwrap_or_else(Vector3::x);
+        let y = z.cross(&x);
+        let world_from_cam = nalgebra::Rotation3::from_basis_unchecked(&[x, y, z]);
+        let rotation = UnitQuaternion::from_rotation_matrix(&world_from_cam.inverse());
+        Isometry3::from_parts((rotation * -eye.coords).into(), rotation)
+    }
+
+    #[test]
+    fn the_viewing_centre_is_where_the_axes_meet() {
+        let target = Point3::new(0.5, -0.2, 0.3);
+        let images = [Point3::new(5.0, 0.0, 1.5), Point3::new(0.0, 5.0, 1.6), Point3::new(-4.0, -3.0, 1.4)]
+            .iter()
+            .map(|&eye| Image {
+                name: String::new(),
+                camera: 0,
+                keypoints: Vec::new(),
+                cam_from_world: Some(looking_at(eye, target)),
+                point_of: Vec::new(),
+                gps_enu: None,
+            })
+            .collect();
+        let rec = Reconstruction::new(vec![Camera::centred(64, 48, 50.0)], images);
+        let c = rec.viewing_centre().unwrap();
+        assert!((c - target).norm() < 1e-9, "{c}");
+        let one = Reconstruction::new(rec.cameras.clone(), rec.images[..1].to_vec());
+        assert!(one.viewing_centre().is_none());
     }
 }
