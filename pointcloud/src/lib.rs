@@ -35,6 +35,7 @@ pub mod coco_eval;
 pub mod colmap;
 pub mod color;
 pub mod depth;
+pub mod draw;
 pub mod error;
 pub mod extract;
 pub mod geo;

@@ -3,8 +3,8 @@
 
 use crate::Result;
 use crate::detector::Detection;
-use font8x8::{BASIC_FONTS, UnicodeFonts};
 use heapscan_pointcloud::ColorImage;
+use heapscan_pointcloud::draw::Canvas;
 
 /// Distinct class colours (cycled).
 pub const PALETTE: [[u8; 3]; 10] = [
@@ -20,55 +20,6 @@ pub const PALETTE: [[u8; 3]; 10] = [
     [250, 190, 190],
 ];
 
-struct Canvas {
-    w: i64,
-    h: i64,
-    px: Vec<[u8; 3]>,
-}
-
-impl Canvas {
-    fn blend(&mut self, u: i64, v: i64, c: [u8; 3], alpha: f32) {
-        if u >= 0 && v >= 0 && u < self.w && v < self.h {
-            let p = &mut self.px[(v * self.w + u) as usize];
-            for k in 0..3 {
-                p[k] = (f32::from(p[k]) * (1.0 - alpha) + f32::from(c[k]) * alpha).round() as u8;
-            }
-        }
-    }
-
-    fn rect(&mut self, x0: i64, y0: i64, x1: i64, y1: i64, c: [u8; 3], thickness: i64) {
-        for t in 0..thickness {
-            for u in x0..=x1 {
-                self.blend(u, y0 + t, c, 1.0);
-                self.blend(u, y1 - t, c, 1.0);
-            }
-            for v in y0..=y1 {
-                self.blend(x0 + t, v, c, 1.0);
-                self.blend(x1 - t, v, c, 1.0);
-            }
-        }
-    }
-
-    fn text(&mut self, x: i64, y: i64, s: &str, fg: [u8; 3], bg: [u8; 3]) {
-        let width = 8 * s.chars().count() as i64;
-        for v in y - 1..y + 9 {
-            for u in x - 1..x + width + 1 {
-                self.blend(u, v, bg, 0.85);
-            }
-        }
-        for (i, ch) in s.chars().enumerate() {
-            let glyph = BASIC_FONTS.get(ch).or_else(|| BASIC_FONTS.get('?')).unwrap_or([0; 8]);
-            for (row, bits) in glyph.iter().enumerate() {
-                for col in 0..8 {
-                    if bits & (1 << col) != 0 {
-                        self.blend(x + 8 * i as i64 + col, y + row as i64, fg, 1.0);
-                    }
-                }
-            }
-        }
-    }
-}
-
 /// The image with the detections drawn over it; `class_names[k]` labels class `k` (its index when absent).
 ///
 /// # Errors
@@ -79,8 +30,7 @@ pub fn overlay(
     class_names: &[String],
     mask_threshold: f32,
 ) -> Result<ColorImage> {
-    let mut c =
-        Canvas { w: i64::from(image.width()), h: i64::from(image.height()), px: image.as_slice().to_vec() };
+    let mut c = Canvas::from_image(image);
     // Lowest score first, so the best detection is drawn on top.
     let mut order: Vec<&Detection> = detections.iter().collect();
     order.sort_by(|a, b| a.score.total_cmp(&b.score));
@@ -106,7 +56,7 @@ pub fn overlay(
         let ty = if y0 >= 11 { y0 - 10 } else { y0 + 3 };
         c.text(x0 + 1, ty, &label, [255, 255, 255], [0, 0, 0]);
     }
-    Ok(ColorImage::from_pixels(image.width(), image.height(), c.px)?)
+    Ok(c.into_image()?)
 }
 
 #[cfg(test)]
