@@ -57,6 +57,10 @@ enum Command {
     HeapRegion(commands::heap_region::HeapRegionArgs),
     /// Cameras and sparse points from overlapping photos (incremental SfM), as a COLMAP model.
     Sfm(Box<commands::sfm::SfmArgs>),
+    /// Dense coloured cloud with normals from a COLMAP model and its photos (PatchMatch stereo, CPU).
+    Dense(Box<commands::dense::DenseArgs>),
+    /// Photos of a heap → its metric volume with an interval, a report and a sheet; or a batch of heaps.
+    Volume(Box<commands::volume::VolumeArgs>),
     /// Volume, area and topology of meshes (PLY, OBJ, STL, OFF), optionally repaired.
     Measure(commands::measure::MeasureArgs),
     /// Convert a point cloud between PLY and PCD, ASCII and binary.
@@ -75,6 +79,8 @@ fn main() -> ExitCode {
         Command::Convert(args) => commands::convert::run(args, cli.json),
         Command::Mesh(args) => commands::mesh::run(args, cli.json),
         Command::Sfm(args) => commands::sfm::run(args, cli.json),
+        Command::Dense(args) => commands::dense::run(args, cli.json),
+        Command::Volume(args) => commands::volume::run(args, cli.json),
         Command::Detect(args) => commands::detect::run(args, cli.json),
         Command::Extract(args) => commands::extract::run(args, cli.json),
         Command::HeapRegion(args) => commands::heap_region::run(args, cli.json),

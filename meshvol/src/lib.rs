@@ -27,6 +27,7 @@
 pub mod ball_pivoting;
 pub mod distance;
 pub mod ground;
+pub mod heap_completion;
 pub mod heap_crop;
 pub mod io;
 pub mod measure;
@@ -39,6 +40,7 @@ pub mod topology;
 pub use ball_pivoting::{BallPivotingOptions, BallPivotingResult, ball_pivoting};
 pub use distance::{SurfaceDistances, distances, sample_surface};
 pub use ground::{GroundOptions, Plane, fit_ground, fit_ground_to_points, volume_above};
+pub use heap_completion::{Completion, CompletionOptions, complete_heap};
 pub use heap_crop::{Coverage, HeapCrop, HeapCropOptions, bootstrap_ground_volumes, coverage, crop_heap};
 pub use measure::{MeshReport, measure};
 pub use poisson::{Boundary, PoissonOptions, PoissonResult, poisson};

@@ -52,9 +52,13 @@ pub struct Fused {
     pub consistent: Vec<usize>,
     /// The voxel side used.
     pub voxel: f64,
+    /// Every confirmed pixel's sight line before merging: (its camera centre, its point), for free-space
+    /// reasoning (what lies between a camera and a point it saw is empty).
+    pub sight_lines: Vec<(Point3<f64>, Point3<f64>)>,
 }
 
 struct Sample {
+    view: usize,
     point: Point3<f64>,
     normal: Vector3<f64>,
     rgb: [u8; 3],
@@ -121,6 +125,7 @@ pub fn fuse(views: &[DenseView], maps: &[Option<DepthMap>], options: &FusionOpti
                     if agree >= options.min_views {
                         let c = 3 * i;
                         out.push(Sample {
+                            view: r,
                             point: Point3::from(sum / agree as f64),
                             normal: nsum.normalize(),
                             rgb: [view.rgb[c], view.rgb[c + 1], view.rgb[c + 2]],
@@ -134,6 +139,8 @@ pub fn fuse(views: &[DenseView], maps: &[Option<DepthMap>], options: &FusionOpti
         .collect();
     let consistent = per_view.iter().map(Vec::len).collect();
     let samples: Vec<Sample> = per_view.into_iter().flatten().collect();
+    let centres: Vec<Point3<f64>> = views.iter().map(DenseView::centre).collect();
+    let sight_lines = samples.iter().map(|s| (centres[s.view], s.point)).collect();
     let voxel = options.voxel.unwrap_or_else(|| {
         let mut f: Vec<f64> = samples.iter().map(|s| s.footprint).collect();
         f.sort_by(f64::total_cmp);
@@ -148,5 +155,5 @@ pub fn fuse(views: &[DenseView], maps: &[Option<DepthMap>], options: &FusionOpti
             *n = n.try_normalize(1e-12).unwrap_or_else(Vector3::z);
         }
     }
-    Ok(Fused { cloud, consistent, voxel })
+    Ok(Fused { cloud, consistent, voxel, sight_lines })
 }

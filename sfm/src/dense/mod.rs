@@ -42,7 +42,7 @@ pub struct DenseOptions {
 impl Default for DenseOptions {
     fn default() -> Self {
         Self {
-            max_image_size: 640,
+            max_image_size: 480,
             max_sources: 4,
             good_angle_deg: 8.0,
             depth_margin: 0.2,
@@ -130,6 +130,8 @@ pub struct DenseResult {
     pub maps: Vec<Option<DepthMap>>,
     /// Voxel side at which views' points merged.
     pub voxel: f64,
+    /// Sight lines of the confirmed pixels: (camera centre, point), see [`Fused::sight_lines`].
+    pub sight_lines: Vec<(nalgebra::Point3<f64>, nalgebra::Point3<f64>)>,
     /// Seconds: PatchMatch, fusion.
     pub seconds: [f64; 2],
     /// What a user should know.
@@ -211,6 +213,7 @@ pub fn densify(
         views: reports,
         maps,
         voxel: fused.voxel,
+        sight_lines: fused.sight_lines,
         seconds: [matching_s, t.elapsed().as_secs_f64()],
         warnings,
     })
