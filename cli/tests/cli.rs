@@ -128,25 +128,31 @@ fn demo_runs_every_pipeline() {
             "geodesic (train on 3 depth images, segment held-out ones)",
             "mesh (screened Poisson and ball pivoting of the noisy clouds)",
             "sfm (8 heap photos -> cameras and points, COLMAP model)",
+            "volume (photos -> dense cloud -> surface -> metric volume, one command)",
             "heap region (MLP trained on another heap's photos; edge density)",
             "detector (compact Cascade Mask R-CNN trained on rgbd scenes; COCO AP; extract)"
         ]
     );
     // The detector step trains (a short run: its accuracy is tested in segnet's tests and BENCHMARKS.md),
     // evaluates on held-out scenes and extracts their clouds.
-    let det = &v["steps"][12]["summary"];
+    let det = &v["steps"][13]["summary"];
     assert_eq!((det["steps"].as_u64(), det["held_out"].as_u64()), (Some(60), Some(2)), "{det}");
     assert!(det["mask_ap"].as_f64().is_some_and(|ap| (0.0..=1.0).contains(&ap)), "{det}");
     assert!(det["extract_fps"].as_f64().is_some_and(|f| f > 0.0), "{det}");
     assert!(out.join("detector.safetensors").exists() && out.join("detector_clouds/report.json").exists());
     // The MLP, trained on another heap, finds this one far better than edge density does.
-    let region = &v["steps"][11]["summary"];
+    let region = &v["steps"][12]["summary"];
     assert_eq!(region["photos"], 8, "{region}");
     let (mlp, edges) = (
         region["mean_box_iou_mlp"].as_f64().expect("mlp"),
         region["mean_box_iou_edges"].as_f64().expect("edges"),
     );
     assert!(mlp > 0.6 && mlp > edges, "{region}");
+    // The whole photos → volume pipeline (800x600 photos, 320 px stereo): near the true volume, its report and
+    // sheet written.
+    let volume = &v["steps"][11]["summary"];
+    assert!(volume["error_percent"].as_f64().is_some_and(|e| e.abs() < 20.0), "{volume}");
+    assert!(out.join("heap/volume/sheet.png").exists() && out.join("heap/volume/report.json").exists());
     // Structure from motion on the 800x600 heap photos: all registered, near the true cameras.
     let sfm = &v["steps"][10]["summary"];
     assert_eq!(sfm["registered"], 8, "{sfm}");

@@ -1,6 +1,6 @@
 //! `heapscan volume` end to end on a small `heap` fixture: photos → metric volume against the exact one, the
 //! report, sheet and meshes it writes, a batch with a bad entry, resuming, and bad input. Loose bounds at this
-//! size (640×480 photos, 320 px stereo); the fixture-scale figures are in BENCHMARKS.md.
+//! size (960×720 photos, 320 px stereo; at 640×480 the marker is 25 px wide and the scale 7 % off); the fixture-scale figures are in BENCHMARKS.md.
 #![allow(clippy::expect_used, clippy::unwrap_used)]
 
 mod common;
@@ -18,16 +18,16 @@ fn s(p: &std::path::Path) -> String {
 fn photos_become_a_volume_and_a_batch_keeps_going_past_a_bad_heap() {
     let tmp = tempfile::tempdir().unwrap();
     let heap = tmp.path().join("heap");
-    let args = ["fixtures", "heap", "--out", &s(&heap), "--seed", "5", "--width", "640", "--height", "480"];
+    let args = ["fixtures", "heap", "--out", &s(&heap), "--seed", "5", "--width", "960", "--height", "720"];
     assert!(heapscan(&args).status.success());
     let truth: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(heap.join("truth/scene.json")).unwrap()).unwrap();
     let true_volume = truth["volume_m3"].as_f64().unwrap();
     let out = tmp.path().join("out");
     let fast = ["--dense-size", "320", "--bootstrap", "20"];
-    let mut args = vec!["--json", "volume", "--images", &s(&heap.join("images"))];
-    let (o, t, m) = (s(&out), s(&heap.join("truth/scene.json")), "0.25".to_string());
-    args.extend(["--out", &o, "--truth", &t, "--marker-size", &m]);
+    let (images, o, t) = (s(&heap.join("images")), s(&out), s(&heap.join("truth/scene.json")));
+    let mut args =
+        vec!["--json", "volume", "--images", &images, "--out", &o, "--truth", &t, "--marker-size", "0.25"];
     args.extend(fast);
     let run = heapscan(&args);
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
@@ -41,7 +41,10 @@ fn photos_become_a_volume_and_a_batch_keeps_going_past_a_bad_heap() {
     assert!(r["completion"]["hidden_heap_cells"].as_u64().unwrap() > 0, "the far side was completed");
     // 180° of photos: the report says where to add photos.
     let advice = r["advice"].to_string();
-    assert!(advice.contains("add photos from the side facing azimuth"), "{advice}");
+    assert!(
+        advice.contains("add photos from the side facing azimuth") && advice.contains("where none looked"),
+        "{advice}"
+    );
     for f in [
         "report.json",
         "sheet.png",
@@ -70,9 +73,8 @@ fn photos_become_a_volume_and_a_batch_keeps_going_past_a_bad_heap() {
     ]});
     std::fs::write(&manifest, m.to_string()).unwrap();
     let batch_out = tmp.path().join("batch");
-    let mut args = vec!["volume", "--batch", &s(&manifest)];
-    let b = s(&batch_out);
-    args.extend(["--out", &b]);
+    let (mf, b) = (s(&manifest), s(&batch_out));
+    let mut args = vec!["volume", "--batch", &mf, "--out", &b];
     args.extend(fast);
     let run = heapscan(&args);
     assert!(!run.status.success());
@@ -110,7 +112,7 @@ fn bad_volume_input_is_refused_with_the_reason() {
     let o = heapscan(&["volume", "--images", &s(&empty), "--out", &out]);
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && e.contains("0 readable photo"), "{e}");
-    let o = heapscan(&["volume", "--images", &s(&empty), "--out", &out, "--marker-size", "-1"]);
+    let o = heapscan(&["volume", "--images", &s(&empty), "--out", &out, "--marker-size", "0.001"]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("marker"));
     let manifest = tmp.path().join("m.json");
     std::fs::write(

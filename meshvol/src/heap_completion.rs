@@ -623,7 +623,10 @@ mod tests {
         let m = run(&dome, Fill::Mean, &[]);
         let [a, b, _] = m.hidden_volume_priors;
         assert!((m.hidden_volume - 0.5 * (a + b)).abs() < 1e-9 && a != b, "{m:?}");
-        assert!(m.samples.len() >= m.filled_cells, "a sample per unseen cell: the filled ones and the ground");
+        assert!(
+            m.samples.len() >= m.filled_cells,
+            "a sample per unseen cell: the filled ones and the ground"
+        );
         assert!(m.normals.iter().all(|n| n.z > 0.0 && (n.norm() - 1.0).abs() < 1e-9));
     }
 

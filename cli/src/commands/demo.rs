@@ -219,6 +219,46 @@ fn sfm_step(dir: &std::path::Path) -> Result<serde_json::Value> {
     }))
 }
 
+/// The whole photos → volume pipeline on the heap photos, against the exact volume.
+fn volume_step(dir: &std::path::Path, quick: bool) -> Result<serde_json::Value> {
+    use super::dense::DenseSettings;
+    use super::volume::heap::{VolumeSettings, measure_heap};
+    let scene: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("truth/scene.json"))?)?;
+    let truth = scene["volume_m3"].as_f64().unwrap_or(f64::NAN);
+    let d = heapscan_sfm::dense::DenseOptions::default();
+    let settings = VolumeSettings {
+        marker_size_m: scene["marker"]["size_m"].as_f64(),
+        surface: super::mesh::Method::Poisson,
+        dense: DenseSettings {
+            dense_size: if quick { 320 } else { d.max_image_size },
+            dense_iterations: d.patch_match.iterations,
+            dense_sources: d.max_sources,
+            window_radius: d.patch_match.window_radius,
+            min_views: d.fusion.min_views,
+            max_cost: d.fusion.max_cost,
+            dense_seed: 0,
+        },
+        poisson_depth: 8,
+        surface_points: 40_000,
+        bootstrap: 100,
+        complete: true,
+        fill: heapscan_meshvol::heap_completion::Fill::Smooth,
+        refine_focal: false,
+        write: true,
+    };
+    let out = dir.join("volume");
+    let o = measure_heap("demo heap", &dir.join("images"), &out, &settings)?;
+    super::volume::write_report(&o, Some(truth), &out)?;
+    let r = &o.report;
+    let [lo, hi] = r.uncertainty.interval_m3;
+    let completed = r.completion.as_ref().map_or(0.0, |c| 100.0 * c.hidden_volume / r.volume_m3.max(1e-12));
+    Ok(json!({
+        "kind": "volume", "true_m3": truth, "volume_m3": r.volume_m3, "error_percent": 100.0 * (r.volume_m3 / truth - 1.0),
+        "interval_m3": [lo, hi], "covers": lo <= truth && truth <= hi, "scale_source": r.scale_source,
+        "completed_percent": completed, "seconds": r.seconds[3], "sheet": out.join("sheet.png"), "advice": r.advice,
+    }))
+}
+
 /// Heap region: the MLP trained on another heap's photos, and the edge-density finder, on the demo heap's photos;
 /// box IoU against the true heap extent.
 fn heap_region_step(root: &std::path::Path, seed: u64) -> Result<serde_json::Value> {
@@ -404,6 +444,13 @@ pub fn run(args: &DemoArgs, json_out: bool) -> Result<()> {
     steps.push((
         "sfm (8 heap photos -> cameras and points, COLMAP model)",
         sfm_step(&root.join("heap"))?,
+        t.elapsed(),
+    ));
+
+    let t = Instant::now();
+    steps.push((
+        "volume (photos -> dense cloud -> surface -> metric volume, one command)",
+        volume_step(&root.join("heap"), args.quick)?,
         t.elapsed(),
     ));
 

@@ -261,6 +261,27 @@ pub fn print_summary(summary: &Value, json: bool) {
                 );
             }
         }
+        Some("volume") => {
+            let f = |k: &str| summary[k].as_f64().unwrap_or(f64::NAN);
+            outln!(
+                "true volume {:.3} m3, estimated {:.3} m3 ({:+.1} %; 95 % interval {:.3}-{:.3}, {}), scale from {}, \
+                 {:.0} % of the heap's volume completed on the unseen side; {:.1} s; sheet {}",
+                f("true_m3"),
+                f("volume_m3"),
+                f("error_percent"),
+                summary["interval_m3"][0].as_f64().unwrap_or(f64::NAN),
+                summary["interval_m3"][1].as_f64().unwrap_or(f64::NAN),
+                if summary["covers"].as_bool() == Some(true) {
+                    "covers the truth"
+                } else {
+                    "misses the truth"
+                },
+                summary["scale_source"].as_str().unwrap_or("?"),
+                f("completed_percent"),
+                f("seconds"),
+                summary["sheet"].as_str().unwrap_or("?")
+            );
+        }
         Some("sfm") => {
             let f = |k: &str| summary[k].as_f64().unwrap_or(f64::NAN);
             outln!(

@@ -29,6 +29,8 @@ use crate::progress::spinner;
 /// Photos spread over less than this around the heap leave its far side to the surface's guess (degrees of the
 /// largest empty sector).
 pub const MAX_EMPTY_SECTOR_DEG: f64 = 200.0;
+/// A share of the volume on the side no photo saw past which the report asks for photos of that side.
+pub const MAX_HIDDEN_SHARE: f64 = 0.15;
 /// Neighbouring photos farther apart than this (degrees around the heap) overlap too little.
 pub const MAX_STEP_DEG: f64 = 50.0;
 /// With fewer photos than this, a focal length from the phone sensor table is held in bundle adjustment.
@@ -296,11 +298,14 @@ pub fn measure_heap(id: &str, images: &Path, out: &Path, settings: &VolumeSettin
     let cov = coverage(&centres, &crop.plane, &centre);
     if let Some(c) = &cov {
         let name = |k: usize| rec.images[registered[k]].name.clone();
-        if c.largest_gap_deg > MAX_EMPTY_SECTOR_DEG {
+        let hidden_share = completion.as_ref().map_or(0.0, |h| h.hidden_volume / volume.max(1e-12));
+        if c.largest_gap_deg > MAX_EMPTY_SECTOR_DEG || hidden_share > MAX_HIDDEN_SHARE {
             advice.push(format!(
-                "the photos cover only {:.0}° around the heap: the far side is the surface's guess; add photos from \
-                 the side facing azimuth {:.0}° (between {} and {})",
+                "the photos cover {:.0}° around the heap and {:.0} % of the volume lies where none looked (completed \
+                 from what was seen); for a closer figure add photos from the side facing azimuth {:.0}° (between \
+                 {} and {})",
                 360.0 - c.largest_gap_deg,
+                100.0 * hidden_share,
                 c.gap_centre_deg,
                 name(c.gap_between[1]),
                 name(c.gap_between[0])

@@ -116,7 +116,7 @@ pub fn read_truth(path: &Path) -> Result<f64> {
 }
 
 /// Writes report.json and sheet.png of a measured heap.
-fn write_report(o: &HeapOutcome, truth: Option<f64>, out: &Path) -> Result<()> {
+pub fn write_report(o: &HeapOutcome, truth: Option<f64>, out: &Path) -> Result<()> {
     let path = out.join("report.json");
     let mut value = serde_json::to_value(&o.report)?;
     if let Some(t) = truth {
