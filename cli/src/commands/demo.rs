@@ -244,6 +244,7 @@ fn volume_step(dir: &std::path::Path, quick: bool) -> Result<serde_json::Value> 
         complete: true,
         fill: heapscan_meshvol::heap_completion::Fill::Smooth,
         refine_focal: false,
+        region: None,
         write: true,
     };
     let out = dir.join("volume");

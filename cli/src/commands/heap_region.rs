@@ -101,7 +101,8 @@ pub struct EvalArgs {
     model: Option<PathBuf>,
 }
 
-enum Finder {
+/// A loaded heap finder.
+pub(crate) enum Finder {
     Edges(EdgeDensityOptions),
     Mlp(PatchMlp),
     Cnn(BoxCnn),
@@ -109,7 +110,8 @@ enum Finder {
 }
 
 impl Finder {
-    fn new(method: MethodArg, model: Option<&Path>) -> Result<Self> {
+    /// Loads the finder of `method` (with its trained `model` where it has one).
+    pub(crate) fn new(method: MethodArg, model: Option<&Path>) -> Result<Self> {
         Ok(match (method, model) {
             (MethodArg::Edges, _) => Finder::Edges(EdgeDensityOptions::default()),
             (MethodArg::Mlp, Some(m)) => Finder::Mlp(PatchMlp::load(m)?),
@@ -121,7 +123,8 @@ impl Finder {
         })
     }
 
-    fn find(&self, image: &ColorImage) -> Result<Option<HeapRegion>> {
+    /// The heap in `image`, if found.
+    pub(crate) fn find(&self, image: &ColorImage) -> Result<Option<HeapRegion>> {
         Ok(match self {
             Finder::Edges(o) => find_edges(image, o)?,
             Finder::Mlp(m) => m.find(image)?,

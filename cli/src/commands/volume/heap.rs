@@ -16,7 +16,7 @@ use heapscan_meshvol::{
 use heapscan_pointcloud::geo::{GeoPoint, enu_to_geo};
 use heapscan_pointcloud::nalgebra::{Point3, Vector3};
 use heapscan_pointcloud::ops::voxel_downsample;
-use heapscan_pointcloud::{PointCloud, TriangleMesh};
+use heapscan_pointcloud::{ColorImage, PointCloud, TriangleMesh};
 use heapscan_sfm::dense::{DenseInput, DenseResult};
 use heapscan_sfm::photo::{FocalSource, Photo};
 use heapscan_sfm::{SfmOptions, SfmResult, read_photo_dir, reconstruct, write_model};
@@ -24,7 +24,8 @@ use serde::Serialize;
 
 use super::super::dense::{DenseSettings, densify_with_progress, write_cloud};
 use super::super::mesh::Method;
-use crate::progress::spinner;
+use crate::commands::heap_region::{Finder, MethodArg};
+use crate::progress::{bar, spinner};
 
 /// Photos spread over less than this around the heap leave its far side to the surface's guess (degrees of the
 /// largest empty sector).
@@ -57,6 +58,9 @@ pub struct VolumeSettings {
     pub complete: bool,
     /// The prior of that fill.
     pub fill: heapscan_meshvol::heap_completion::Fill,
+    /// Find the heap in each photo first (method, its model, context margin): structure from motion then
+    /// detects features only inside the grown box.
+    pub region: Option<(MethodArg, Option<PathBuf>, f64)>,
     /// Refine the focal length even when it comes from the sensor table and photos are few.
     pub refine_focal: bool,
     /// Write the outputs (false: only measure).
@@ -101,6 +105,8 @@ pub struct HeapReport {
     pub completion: Option<Completion>,
     /// Photos given / registered, and those left out.
     pub photos: PhotoCounts,
+    /// The heap region found in each photo (`[x, y, w, h]` with the margin), when a finder was used.
+    pub regions: Vec<Option<[u32; 4]>>,
     /// Where around the heap the photos are.
     pub coverage: Option<heapscan_meshvol::Coverage>,
     /// Dense cloud points (whole / cropped / surface samples).
@@ -157,6 +163,48 @@ fn points_f64(cloud: &PointCloud) -> Vec<Point3<f64>> {
     cloud.positions.iter().map(|p| p.cast::<f64>()).collect()
 }
 
+/// Per photo, the heap region grown by a margin as a feature mask, and its box (`[x, y, w, h]`).
+struct Regions {
+    masks: Vec<Option<Vec<bool>>>,
+    boxes: Vec<Option<[u32; 4]>>,
+}
+
+/// The heap region of each photo, grown by `margin`.
+fn find_regions(
+    photos: &[Photo],
+    method: MethodArg,
+    model: Option<&Path>,
+    margin: f64,
+    warnings: &mut Vec<String>,
+) -> Result<Regions> {
+    let finder = Finder::new(method, model)?;
+    let pb = bar(photos.len() as u64, "heap region");
+    let mut masks = Vec::with_capacity(photos.len());
+    let mut boxes = Vec::with_capacity(photos.len());
+    for p in photos {
+        let pixels: Vec<[u8; 3]> = p.rgb.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+        let image = ColorImage::from_pixels(p.width, p.height, pixels)?;
+        match finder.find(&image)? {
+            Some(r) => {
+                let [x, y, w, h] = r.with_margin(margin).bbox;
+                let mask = (0..p.height)
+                    .flat_map(|v| (0..p.width).map(move |u| u >= x && u < x + w && v >= y && v < y + h))
+                    .collect();
+                masks.push(Some(mask));
+                boxes.push(Some([x, y, w, h]));
+            }
+            None => {
+                warnings.push(format!("{}: no heap found; features from the whole photo", p.name));
+                masks.push(None);
+                boxes.push(None);
+            }
+        }
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    Ok(Regions { masks, boxes })
+}
+
 /// The weak-capture check after SfM: an error naming the photos left out, or `Ok` with advice.
 fn check_registration(sfm: &SfmResult) -> Result<()> {
     let s = &sfm.summary;
@@ -198,8 +246,15 @@ pub fn measure_heap(id: &str, images: &Path, out: &Path, settings: &VolumeSettin
     if from_table && photos.len() < HOLD_TABLE_FOCAL_BELOW && !settings.refine_focal {
         sfm_options.mapper.refine_focal_from = usize::MAX;
     }
+    let (masks, regions) = match &settings.region {
+        Some((method, model, margin)) => {
+            let r = find_regions(&photos, *method, model.as_deref(), *margin, &mut warnings)?;
+            (Some(r.masks), r.boxes)
+        }
+        None => (None, vec![None; photos.len()]),
+    };
     let pb = spinner("structure from motion");
-    let sfm = reconstruct(&photos, None, &sfm_options, &|_, _, _| {});
+    let sfm = reconstruct(&photos, masks.as_deref(), &sfm_options, &|_, _, _| {});
     pb.finish_and_clear();
     let sfm = sfm.with_context(|| format!("reconstructing from {}", images.display()))?;
     warnings.extend(sfm.warnings.iter().cloned());
@@ -365,6 +420,7 @@ pub fn measure_heap(id: &str, images: &Path, out: &Path, settings: &VolumeSettin
         heap: crop,
         completion,
         photos: PhotoCounts { given: photos.len(), registered: sfm.summary.registered, unregistered },
+        regions,
         coverage: cov,
         points: [dense.cloud.len(), cropped.len(), samples.len()],
         surface: SurfaceReport {

@@ -14,6 +14,7 @@ use heapscan_pointcloud::io::write_atomic;
 use serde_json::json;
 
 use super::dense::DenseSettings;
+use super::heap_region::MethodArg;
 use super::mesh::Method;
 use heap::{HeapOutcome, VolumeSettings, measure_heap};
 
@@ -73,6 +74,16 @@ pub struct VolumeArgs {
     /// table (held by default below 12 photos).
     #[arg(long)]
     refine_focal: bool,
+    /// Find the heap in each photo first (`heapscan heap-region`'s finders); structure from motion then uses
+    /// features inside the region grown by --region-margin only.
+    #[arg(long, value_enum)]
+    region: Option<MethodArg>,
+    /// The trained model of the region finder (mlp, cnn, detector).
+    #[arg(long, requires = "region")]
+    region_model: Option<PathBuf>,
+    /// Context kept around the heap region, as a share of its size on every side.
+    #[arg(long, default_value_t = 0.25)]
+    region_margin: f64,
     /// With --batch: measure heaps again even when finished.
     #[arg(long)]
     force: bool,
@@ -95,6 +106,7 @@ fn settings(args: &VolumeArgs, marker: Option<f64>) -> Result<VolumeSettings> {
         bootstrap: args.bootstrap,
         complete: !args.no_completion,
         refine_focal: args.refine_focal,
+        region: args.region.map(|m| (m, args.region_model.clone(), args.region_margin)),
         fill: match args.fill {
             FillArg::Mean => Fill::Mean,
             FillArg::Smooth => Fill::Smooth,

@@ -66,6 +66,10 @@ pub fn sheet(o: &HeapOutcome, truth_m3: Option<f64>) -> Result<ColorImage> {
         let pixels: Vec<[u8; 3]> = photo.rgb.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
         let img = ColorImage::from_pixels(photo.width, photo.height, pixels)?;
         let (s, ox, oy) = c.paste_fit(&img, x + 2, y, tile_w - 4, 150);
+        if let Some(Some([bx, by, bw, bh])) = r.regions.get(k) {
+            let f = |v: u32| (v as f64 * s) as i64;
+            c.rect(ox + f(*bx), oy + f(*by), ox + f(bx + bw), oy + f(by + bh), BLUE, 2);
+        }
         if let Some(im) = rec.images.iter().find(|im| im.name == photo.name)
             && let Some(pose) = im.cam_from_world
         {
@@ -114,6 +118,9 @@ pub fn sheet(o: &HeapOutcome, truth_m3: Option<f64>) -> Result<ColorImage> {
         }
     }
     c.text(vx + 4, vy + vh + 6, "top view: dense cloud, heap footprint (red), cameras (blue)", INK, PAPER);
+    if r.regions.iter().any(Option::is_some) {
+        c.text(8, 208, "blue boxes: heap region found in the photo (features only there)", INK, PAPER);
+    }
 
     // The surface.
     let up = r.heap.plane.normal;
@@ -157,7 +164,8 @@ pub fn sheet(o: &HeapOutcome, truth_m3: Option<f64>) -> Result<ColorImage> {
     }
     y += 10;
     for a in &r.advice {
-        for (k, l) in wrap(a, 58).iter().enumerate() {
+        // The bitmap font has no degree sign.
+        for (k, l) in wrap(&a.replace('°', " deg"), 58).iter().enumerate() {
             c.text(1100, y, &format!("{}{l}", if k == 0 { "! " } else { "  " }), RED, PAPER);
             y += 12;
         }

@@ -11,12 +11,17 @@
 
 use heapscan_pointcloud::nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
-use rustc_hash::FxHashMap;
 use serde::Serialize;
 
 use crate::ground::Plane;
 use crate::heap_crop::plane_frame;
+
+mod fill;
+mod outline;
+
 use crate::{Error, Result};
+use fill::{radial_profile_fill, repose_fill, solve_fill, typical_slope};
+use outline::fit_ellipse;
 
 /// Options of [`complete_heap`].
 #[derive(Debug, Clone, Copy)]
@@ -291,174 +296,6 @@ pub fn complete_heap(
     })
 }
 
-/// A conic `a x² + b xy + c y² + d x + e y + f = 0` that is an ellipse, in grid coordinates.
-#[derive(Debug, Clone, Copy)]
-struct Ellipse {
-    centre: (f64, f64),
-    /// The quadratic form Q of `(p − centre)ᵀ Q (p − centre) = 1`.
-    q: [f64; 3],
-}
-
-impl Ellipse {
-    fn outside(&self, x: f64, y: f64, margin: f64) -> bool {
-        self.radius(x, y) > 1.0 + margin
-    }
-
-    /// The elliptical radius of (x, y): 1 on the ellipse.
-    fn radius(&self, x: f64, y: f64) -> f64 {
-        let (dx, dy) = (x - self.centre.0, y - self.centre.1);
-        (self.q[0] * dx * dx + self.q[1] * dx * dy + self.q[2] * dy * dy).max(0.0).sqrt()
-    }
-
-    fn semi_axes(&self) -> (f64, f64) {
-        let [a, b, c] = self.q;
-        let m = nalgebra::Matrix2::new(a, b / 2.0, b / 2.0, c);
-        let e = m.symmetric_eigenvalues();
-        let (l1, l2) = (e[0].max(e[1]), e[0].min(e[1]));
-        (1.0 / l2.max(1e-300).sqrt(), 1.0 / l1.max(1e-300).sqrt())
-    }
-}
-
-/// The ellipse through `points` by algebraic least squares (the conic with `f = −1` after centring on their
-/// mean), `None` for fewer than 10 points or when the best conic is not an ellipse.
-fn fit_ellipse(points: &[(f64, f64)]) -> Option<Ellipse> {
-    if points.len() < 10 {
-        return None;
-    }
-    let n = points.len() as f64;
-    let (mx, my) = points.iter().fold((0.0, 0.0), |(a, b), p| (a + p.0 / n, b + p.1 / n));
-    let scale = points.iter().map(|p| ((p.0 - mx).powi(2) + (p.1 - my).powi(2)).sqrt()).sum::<f64>() / n;
-    if scale <= 0.0 {
-        return None;
-    }
-    // a x² + b xy + c y² + d x + e y = 1 on centred, scaled coordinates.
-    let mut ata = nalgebra::Matrix5::<f64>::zeros();
-    let mut atb = nalgebra::Vector5::<f64>::zeros();
-    for p in points {
-        let (x, y) = ((p.0 - mx) / scale, (p.1 - my) / scale);
-        let row = nalgebra::Vector5::new(x * x, x * y, y * y, x, y);
-        ata += row * row.transpose();
-        atb += row;
-    }
-    let [a, b, c, d, e]: [f64; 5] = ata.lu().solve(&atb)?.into();
-    if b * b - 4.0 * a * c >= 0.0 || a <= 0.0 {
-        return None;
-    }
-    // Centre where the gradient vanishes; then Q = [a b c] / (1 + value at the centre's offset).
-    let det = 4.0 * a * c - b * b;
-    let (cx, cy) = ((b * e - 2.0 * c * d) / det, (b * d - 2.0 * a * e) / det);
-    // With p = centre + u the linear terms cancel: q(u) = 1 − q(centre) − l(centre) =: k.
-    let k = 1.0 - (a * cx * cx + b * cx * cy + c * cy * cy) - (d * cx + e * cy);
-    if k <= 0.0 {
-        return None;
-    }
-    let s2 = scale * scale;
-    Some(Ellipse { centre: (mx + cx * scale, my + cy * scale), q: [a / k / s2, b / k / s2, c / k / s2] })
-}
-
-/// Bands of elliptical radius in the profile prior.
-const PROFILE_BANDS: usize = 32;
-
-/// The profile fill: heights of the observed cells inside the outline, binned by elliptical radius (1 on the
-/// outline), the median per band, empty bands interpolated, zero at the outline; unknown cells take the profile
-/// at their radius (zero outside).
-fn radial_profile_fill(
-    size: usize,
-    outline: &Ellipse,
-    observed: &[Option<f64>],
-    unknown: &[usize],
-) -> Vec<f64> {
-    let radius = |c: usize| outline.radius((c % size) as f64, (c / size) as f64);
-    let mut bands: Vec<Vec<f64>> = vec![Vec::new(); PROFILE_BANDS];
-    for (c, h) in observed.iter().enumerate() {
-        if let Some(h) = h {
-            let r = radius(c);
-            if r < 1.0 {
-                bands[((r * PROFILE_BANDS as f64) as usize).min(PROFILE_BANDS - 1)].push(*h);
-            }
-        }
-    }
-    let medians: Vec<Option<f64>> = bands
-        .into_iter()
-        .map(|mut v| {
-            (v.len() >= 3).then(|| {
-                let k = v.len() / 2;
-                *v.select_nth_unstable_by(k, f64::total_cmp).1
-            })
-        })
-        .collect();
-    // Band centres and heights, with 0 at the outline; linear between known bands, the innermost held flat.
-    let mut knots: Vec<(f64, f64)> = medians
-        .iter()
-        .enumerate()
-        .filter_map(|(k, m)| m.map(|h| ((k as f64 + 0.5) / PROFILE_BANDS as f64, h)))
-        .collect();
-    knots.push((1.0, 0.0));
-    let profile = |r: f64| {
-        if r >= 1.0 {
-            return 0.0;
-        }
-        match knots.iter().position(|&(x, _)| x >= r) {
-            Some(0) => knots[0].1,
-            Some(i) => {
-                let ((x0, h0), (x1, h1)) = (knots[i - 1], knots[i]);
-                h0 + (h1 - h0) * (r - x0) / (x1 - x0).max(1e-12)
-            }
-            None => 0.0,
-        }
-    };
-    unknown.iter().map(|&c| profile(radius(c))).collect()
-}
-
-/// The median gradient magnitude of the observed flanks (cells between a tenth and nine tenths of the highest
-/// observed height, both neighbours along each axis observed).
-fn typical_slope(size: usize, cell: f64, observed: &[Option<f64>]) -> f64 {
-    let top = observed.iter().flatten().fold(0.0f64, |m, &h| m.max(h));
-    let mut slopes: Vec<f64> = Vec::new();
-    for j in 1..size - 1 {
-        for i in 1..size - 1 {
-            let c = j * size + i;
-            let Some(h) = observed[c] else { continue };
-            if h < 0.1 * top || h > 0.9 * top {
-                continue;
-            }
-            if let (Some(l), Some(r), Some(d), Some(u)) =
-                (observed[c - 1], observed[c + 1], observed[c - size], observed[c + size])
-            {
-                slopes.push(((r - l).powi(2) + (u - d).powi(2)).sqrt() / (2.0 * cell));
-            }
-        }
-    }
-    if slopes.is_empty() {
-        return 1.0;
-    }
-    let k = slopes.len() / 2;
-    *slopes.select_nth_unstable_by(k, f64::total_cmp).1
-}
-
-/// The angle-of-repose fill: for each unknown cell, the highest `h_b − slope·distance` over the observed cells
-/// above the ground.
-fn repose_fill(size: usize, cell: f64, observed: &[Option<f64>], unknown: &[usize], slope: f64) -> Vec<f64> {
-    let sources: Vec<(f64, f64, f64)> = observed
-        .iter()
-        .enumerate()
-        .filter_map(|(c, h)| h.filter(|&h| h > 0.0).map(|h| ((c % size) as f64, (c / size) as f64, h)))
-        .collect();
-    let per_cell = slope * cell;
-    unknown
-        .par_iter()
-        .map(|&c| {
-            let (x, y) = ((c % size) as f64, (c / size) as f64);
-            sources.iter().fold(0.0f64, |best, &(a, b, h)| {
-                if h <= best {
-                    return best;
-                }
-                best.max(h - per_cell * ((a - x).powi(2) + (b - y).powi(2)).sqrt())
-            })
-        })
-        .collect()
-}
-
 /// Per cell, the lowest height of a sight line over it (∞ where none passes).
 fn sight_line_bound(
     f: &Frame,
@@ -495,57 +332,6 @@ fn sight_line_bound(
         .reduce(|| vec![f64::INFINITY; cells], |a, b| a.iter().zip(&b).map(|(x, y)| x.min(*y)).collect())
 }
 
-/// The unknown heights minimising the sum of squared discrete Laplacians over the grid's interior cells, the
-/// known heights held.
-fn solve_fill(size: usize, known: &[Option<f64>], unknown: &[usize], slot: &[usize]) -> Result<Vec<f64>> {
-    use faer::linalg::solvers::Solve;
-    use faer::sparse::{SparseColMat, Triplet};
-    let n = unknown.len();
-    if n == 0 {
-        return Ok(Vec::new());
-    }
-    let mut matrix: FxHashMap<(usize, usize), f64> = FxHashMap::default();
-    let mut rhs = vec![0.0; n];
-    for j in 1..size - 1 {
-        for i in 1..size - 1 {
-            let c = j * size + i;
-            let stencil = [(c, -4.0), (c - 1, 1.0), (c + 1, 1.0), (c - size, 1.0), (c + size, 1.0)];
-            if stencil.iter().all(|&(s, _)| slot[s] == usize::MAX) {
-                continue;
-            }
-            let fixed: f64 = stencil.iter().filter_map(|&(s, w)| known[s].map(|v| w * v)).sum();
-            for &(s, ws) in &stencil {
-                let si = slot[s];
-                if si == usize::MAX {
-                    continue;
-                }
-                rhs[si] -= ws * fixed;
-                for &(t, wt) in &stencil {
-                    let ti = slot[t];
-                    if ti != usize::MAX && ti <= si {
-                        *matrix.entry((si, ti)).or_insert(0.0) += ws * wt;
-                    }
-                }
-            }
-        }
-    }
-    let mut triplets: Vec<Triplet<usize, usize, f64>> = Vec::with_capacity(2 * matrix.len());
-    for (&(r, c), &v) in &matrix {
-        let v = if r == c { v + 1e-9 } else { v };
-        triplets.push(Triplet::new(r, c, v));
-        if r != c {
-            triplets.push(Triplet::new(c, r, v));
-        }
-    }
-    let solver = |what: String| Error::Solver { reason: what };
-    let m = SparseColMat::<usize, f64>::try_new_from_triplets(n, n, &triplets)
-        .map_err(|e| solver(format!("height-field fill assembly: {e:?}")))?;
-    let llt = m.sp_cholesky(faer::Side::Lower).map_err(|e| solver(format!("height-field fill: {e:?}")))?;
-    let mut x = faer::Col::<f64>::from_fn(n, |i| rhs[i]);
-    llt.solve_in_place(x.as_mat_mut());
-    Ok((0..n).map(|i| x[i]).collect())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -572,29 +358,6 @@ mod tests {
     fn run(pts: &[Point3<f64>], fill: Fill, lines: &[(Point3<f64>, Point3<f64>)]) -> Completion {
         let options = CompletionOptions { grid: 100, fill, ..CompletionOptions::default() };
         complete_heap(pts, &PLANE, &Point3::origin(), 1.0, lines, &options).unwrap()
-    }
-
-    #[test]
-    fn an_ellipse_is_recovered_from_part_of_its_outline() {
-        // Centre (40, 30), semi-axes 20 and 10, rotated 30°; points over 220° of it.
-        let (ca, sa) = (30f64.to_radians().cos(), 30f64.to_radians().sin());
-        let pts: Vec<(f64, f64)> = (0..60)
-            .map(|k| {
-                let u = (220.0 * k as f64 / 59.0).to_radians();
-                let (x, y) = (20.0 * u.cos(), 10.0 * u.sin());
-                (40.0 + ca * x - sa * y, 30.0 + sa * x + ca * y)
-            })
-            .collect();
-        let e = fit_ellipse(&pts).unwrap();
-        assert!((e.centre.0 - 40.0).abs() < 1e-6 && (e.centre.1 - 30.0).abs() < 1e-6, "{e:?}");
-        let (a, b) = e.semi_axes();
-        assert!((a - 20.0).abs() < 1e-6 && (b - 10.0).abs() < 1e-6, "{a} {b}");
-        assert!(
-            !e.outside(40.0 + 19.0 * ca, 30.0 + 19.0 * sa, 0.0)
-                && e.outside(40.0 + 21.0 * ca, 30.0 + 21.0 * sa, 0.0)
-        );
-        // A line is no ellipse.
-        assert!(fit_ellipse(&(0..20).map(|k| (k as f64, 2.0 * k as f64)).collect::<Vec<_>>()).is_none());
     }
 
     #[test]
