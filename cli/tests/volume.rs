@@ -126,3 +126,48 @@ fn bad_volume_input_is_refused_with_the_reason() {
     let o = heapscan(&["volume", "--out", &out]);
     assert!(!o.status.success(), "--images or --batch is required");
 }
+
+#[test]
+fn dense_makes_a_cloud_from_a_model_and_names_what_is_missing() {
+    let tmp = tempfile::tempdir().unwrap();
+    let heap = tmp.path().join("heap");
+    let args = ["fixtures", "heap", "--out", &s(&heap), "--seed", "3", "--width", "640", "--height", "480"];
+    assert!(heapscan(&args).status.success());
+    let (images, model) = (heap.join("images"), tmp.path().join("model"));
+    let o = heapscan(&["sfm", "--images", &s(&images), "--out", &s(&model)]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let cloud = tmp.path().join("dense.ply");
+    let report = tmp.path().join("dense.json");
+    let dense = |images: &str, model: &str| {
+        heapscan(&[
+            "--json",
+            "dense",
+            "--model",
+            model,
+            "--images",
+            images,
+            "--out",
+            &s(&cloud),
+            "--report",
+            &s(&report),
+            "--dense-size",
+            "240",
+        ])
+    };
+    let o = dense(&s(&images), &s(&model));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(r["points"].as_u64().unwrap() > 5000, "{r}");
+    assert_eq!(r["views"].as_array().unwrap().len(), 8);
+    let info = heapscan(&["--json", "info", &s(&cloud)]);
+    let i = String::from_utf8_lossy(&info.stdout);
+    assert!(info.status.success() && i.contains("normals") && i.contains("colors"), "{i}");
+    assert!(report.exists());
+    // A photo the model names is missing; no model at all.
+    std::fs::remove_file(images.join("IMG_0003.jpg")).unwrap();
+    let o = dense(&s(&images), &s(&model));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("IMG_0003.jpg"), "{e}");
+    let o = dense(&s(&images), &s(&tmp.path().join("nothing")));
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("nothing"));
+}

@@ -309,3 +309,49 @@ pub fn camera_from_colmap(cam: &ColmapCamera) -> Result<Camera> {
     };
     Ok(Camera { width: cam.width, height: cam.height, focal_px: f, cx: cx - 0.5, cy: cy - 0.5, k1, k2 })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cam(model: &str, params: Vec<f64>) -> ColmapCamera {
+        ColmapCamera { id: 3, model: model.into(), width: 64, height: 48, params }
+    }
+
+    #[test]
+    fn colmap_cameras_convert_with_the_half_pixel_shift_or_are_refused() {
+        let c = camera_from_colmap(&cam("SIMPLE_RADIAL", vec![50.0, 32.0, 24.0, 0.1])).unwrap();
+        assert_eq!((c.focal_px, c.cx, c.cy, c.k1, c.k2), (50.0, 31.5, 23.5, 0.1, 0.0));
+        let c = camera_from_colmap(&cam("RADIAL", vec![50.0, 32.0, 24.0, 0.1, -0.02])).unwrap();
+        assert_eq!((c.k1, c.k2), (0.1, -0.02));
+        let c = camera_from_colmap(&cam("PINHOLE", vec![50.0, 50.0, 32.0, 24.0])).unwrap();
+        assert_eq!((c.focal_px, c.k1), (50.0, 0.0));
+        let e = camera_from_colmap(&cam("PINHOLE", vec![50.0, 55.0, 32.0, 24.0])).unwrap_err().to_string();
+        assert!(e.contains("camera 3") && e.contains("square pixels"), "{e}");
+        let e = camera_from_colmap(&cam("OPENCV", vec![0.0; 8])).unwrap_err().to_string();
+        assert!(e.contains("OPENCV"), "{e}");
+        let e = camera_from_colmap(&cam("RADIAL", vec![50.0, 32.0])).unwrap_err().to_string();
+        assert!(e.contains("2 parameters, not 5"), "{e}");
+    }
+
+    #[test]
+    fn downscaling_keeps_the_projection() {
+        // A point's pixel in the 64×48 camera, halved by the downscaled view (centres move as (x + 0.5)/2 − 0.5).
+        let camera = Camera { k1: 0.0, k2: 0.0, ..Camera::centred(64, 48, 50.0) };
+        let rgb = vec![128u8; 64 * 48 * 3];
+        let v = DenseView::from_rgb("a", &camera, Isometry3::identity(), &rgb, 32).unwrap();
+        assert_eq!((v.width, v.height), (32, 24));
+        let p = Point3::new(0.3, -0.2, 2.0);
+        let full = camera.project(&p).unwrap();
+        let half = v.project(&p).unwrap();
+        assert!(
+            ((full.x + 0.5) / 2.0 - 0.5 - half.x).abs() < 1e-9
+                && ((full.y + 0.5) / 2.0 - 0.5 - half.y).abs() < 1e-9
+        );
+        assert!(v.gray.iter().all(|g| (g - 128.0 / 255.0).abs() < 1e-3));
+        let e = DenseView::from_rgb("b.jpg", &camera, Isometry3::identity(), &rgb[..10], 32)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("b.jpg"), "{e}");
+    }
+}
