@@ -8,7 +8,6 @@ have in the field). Prints true and estimated volumes, errors, wall times and ou
 """
 import json
 import os
-import shutil
 import subprocess
 import sys
 import time
@@ -16,7 +15,7 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(__file__))
-from sfm import read_images, umeyama  # noqa: E402
+from sfm import read_images, run_pycolmap, umeyama  # noqa: E402
 
 
 def volume_above(vertices, triangles, normal, offset):
@@ -52,29 +51,26 @@ def volume_above(vertices, triangles, normal, offset):
     return total
 
 
+def read_points(path):
+    """XYZ of a COLMAP points3D.txt."""
+    rows = [l.split() for l in open(path) if l.strip() and not l.startswith("#")]
+    return np.array([[float(v) for v in r[1:4]] for r in rows]).reshape(-1, 3)
+
+
 def peer(images, truth_dir, work):
     import open3d as o3d
-    import pycolmap
-    shutil.rmtree(work, ignore_errors=True)
-    os.makedirs(work)
-    db = os.path.join(work, "db.db")
     t = time.time()
-    pycolmap.extract_features(db, images, camera_mode=pycolmap.CameraMode.SINGLE)
-    pycolmap.match_exhaustive(db)
-    maps = pycolmap.incremental_mapping(db, images, work)
-    if not maps:
+    path, _ = run_pycolmap(images, work)
+    if path is None:
         return None, time.time() - t, "no model"
-    rec = max(maps.values(), key=lambda r: r.num_reg_images())
-    txt = os.path.join(work, "txt")
-    os.makedirs(txt, exist_ok=True)
-    rec.write_text(txt)
-    est, truth = read_images(os.path.join(txt, "images.txt")), read_images(os.path.join(truth_dir, "images.txt"))
+    txt = os.path.dirname(path)
+    est, truth = read_images(path), read_images(os.path.join(truth_dir, "images.txt"))
     names = sorted(set(est) & set(truth))
     if len(names) < 3:
         return None, time.time() - t, f"{len(names)} photos registered"
     centre = lambda rt: -rt[0].T @ rt[1]
     s, r, tr = umeyama(np.array([centre(est[n]) for n in names]), np.array([centre(truth[n]) for n in names]))
-    pts = np.array([p.xyz for p in rec.points3D.values()])
+    pts = read_points(os.path.join(txt, "points3D.txt"))
     pts = (s * (r @ pts.T)).T + tr
     cams = np.array([centre(truth[n]) for n in names])
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
