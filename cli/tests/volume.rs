@@ -61,15 +61,27 @@ fn photos_become_a_volume_and_a_batch_keeps_going_past_a_bad_heap() {
     let info = heapscan(&["--json", "info", &s(&out.join("mesh.ply"))]);
     assert!(info.status.success(), "{}", String::from_utf8_lossy(&info.stderr));
 
-    // A batch: the good heap, a missing folder, an empty one. The good one is measured, the others fail with
-    // their reasons, the run ends non-zero, and both files list every heap.
+    // A batch: the good heap, a missing folder, an empty one, photos that do not overlap (unrelated noise). The
+    // good one is measured, the others fail with their reasons, the run ends non-zero, and both files list every
+    // heap.
     let empty = tmp.path().join("empty");
     std::fs::create_dir_all(&empty).unwrap();
+    let noise = tmp.path().join("noise");
+    std::fs::create_dir_all(&noise).unwrap();
+    for k in 0..3u32 {
+        let img = image::RgbImage::from_fn(320, 240, |x, y| {
+            let h = (x.wrapping_mul(2_654_435_761) ^ y.wrapping_mul(40_503) ^ (k * 97))
+                .wrapping_mul(2_246_822_519);
+            image::Rgb([(h >> 24) as u8, (h >> 16) as u8, (h >> 8) as u8])
+        });
+        img.save(noise.join(format!("n{k}.png"))).unwrap();
+    }
     let manifest = tmp.path().join("heaps.json");
     let m = serde_json::json!({"heaps": [
         {"id": "good", "images": heap.join("images"), "marker_size_m": 0.25},
         {"id": "missing", "images": "nowhere/photos"},
         {"id": "empty", "images": "empty"},
+        {"id": "noise", "images": "noise"},
     ]});
     std::fs::write(&manifest, m.to_string()).unwrap();
     let batch_out = tmp.path().join("batch");
@@ -79,9 +91,9 @@ fn photos_become_a_volume_and_a_batch_keeps_going_past_a_bad_heap() {
     let run = heapscan(&args);
     assert!(!run.status.success());
     let stderr = String::from_utf8_lossy(&run.stderr);
-    assert!(stderr.contains("2 of 3 heaps failed"), "{stderr}");
+    assert!(stderr.contains("3 of 4 heaps failed"), "{stderr}");
     let csv = std::fs::read_to_string(batch_out.join("heaps.csv")).unwrap();
-    assert_eq!(csv.lines().count(), 4, "{csv}");
+    assert_eq!(csv.lines().count(), 5, "{csv}");
     let good = csv.lines().find(|l| l.starts_with("good,")).unwrap();
     assert!(good.contains(",ok,"), "{good}");
     assert!(
@@ -97,7 +109,7 @@ fn photos_become_a_volume_and_a_batch_keeps_going_past_a_bad_heap() {
     let run = heapscan(&args);
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(stderr.contains("good: finished before, skipped"), "{stderr}");
-    assert!(stderr.contains("2 of 3 heaps failed"), "{stderr}");
+    assert!(stderr.contains("3 of 4 heaps failed"), "{stderr}");
 }
 
 #[test]
