@@ -119,8 +119,10 @@ impl<'a> Problem<'a> {
         self.k_inv * Vector3::new(x as f32, y as f32, 1.0)
     }
 
-    /// Fills `win` with the bilateral weights and grey levels of the window around (x, y).
-    fn window(&self, x: usize, y: usize, win: &mut Window) {
+    /// Fills `win` with the bilateral weights and grey levels of the window around (x, y); false when the
+    /// window is textureless (weighted grey-level variance under `min_variance`: sky, flat paint), where no
+    /// hypothesis can score.
+    fn window(&self, x: usize, y: usize, win: &mut Window) -> bool {
         let r = self.reference;
         let centre = r.gray[y * r.width + x];
         let inv2c = 1.0 / (2.0 * self.options.sigma_color * self.options.sigma_color);
@@ -137,6 +139,15 @@ impl<'a> Problem<'a> {
             win.weight.push(if g.is_nan() { 0.0 } else { s * (-d * d * inv2c).exp() });
             win.gray.push(g);
         }
+        let (mut sw, mut sg, mut sgg) = (0.0f32, 0.0f32, 0.0f32);
+        for (&w, &g) in win.weight.iter().zip(&win.gray) {
+            if w > 0.0 {
+                sw += w;
+                sg += w * g;
+                sgg += w * g * g;
+            }
+        }
+        sw > 0.0 && sgg / sw - (sg / sw).powi(2) >= self.options.min_variance
     }
 
     /// 1 − weighted NCC of the window against one source under the plane (depth, normal) at (x, y).
@@ -161,8 +172,7 @@ impl<'a> Problem<'a> {
         let (sw, sh) = (src.view.width, src.view.height);
         let (mut w_sum, mut total_w) = (0.0f32, 0.0f32);
         let (mut sr, mut ss, mut srr, mut sss, mut srs) = (0.0f32, 0.0f32, 0.0f32, 0.0f32, 0.0f32);
-        for (k, &(dx, dy)) in win.offsets.iter().enumerate() {
-            let w = win.weight[k];
+        for ((&(dx, dy), &w), &r) in win.offsets.iter().zip(&win.weight).zip(&win.gray) {
             if w == 0.0 {
                 continue;
             }
@@ -173,7 +183,6 @@ impl<'a> Problem<'a> {
             }
             let inv = 1.0 / p.z;
             let Some(s) = bilinear(&src.view.gray, sw, sh, p.x * inv, p.y * inv) else { continue };
-            let r = win.gray[k];
             w_sum += w;
             sr += w * r;
             ss += w * s;
@@ -270,8 +279,10 @@ impl<'a> Problem<'a> {
         win: &mut Window,
     ) -> Hypothesis {
         let (w, h) = (self.reference.width, self.reference.height);
-        self.window(x, y, win);
         let mut best = state[y * w + x];
+        if !self.window(x, y, win) {
+            return best;
+        }
         let ray = self.ray(x, y);
         let consider = |depth: f32, normal: Vector3<f32>, best: &mut Hypothesis| {
             let cost = self.cost(x, y, depth, &normal, win);
@@ -384,8 +395,12 @@ pub fn patch_match(
         for (x, hyp) in row.iter_mut().enumerate() {
             let depth = problem.random_depth(&mut rng);
             let normal = problem.random_normal(&problem.ray(x, y), &mut rng);
-            problem.window(x, y, &mut win);
-            *hyp = Hypothesis { depth, normal, cost: problem.cost(x, y, depth, &normal, &win) };
+            let cost = if problem.window(x, y, &mut win) {
+                problem.cost(x, y, depth, &normal, &win)
+            } else {
+                INVALID_COST
+            };
+            *hyp = Hypothesis { depth, normal, cost };
         }
     });
     if !problem.sources.is_empty() {
