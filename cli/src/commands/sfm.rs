@@ -134,6 +134,24 @@ fn read_masks(dir: &Path, names: &[(String, u32, u32)]) -> Result<Vec<Option<Vec
         .collect()
 }
 
+/// Why a reconstruction is too weak to use, if it is: most photos did not register, whatever the two-view model
+/// looks like.
+pub(crate) fn weak_capture(result: &heapscan_sfm::SfmResult) -> Option<String> {
+    let s = &result.summary;
+    if s.registered >= 3.min(s.images) && 2 * s.registered >= s.images {
+        return None;
+    }
+    let missing: Vec<&str> =
+        result.photos.iter().filter(|p| !p.registered).map(|p| p.name.as_str()).collect();
+    Some(format!(
+        "only {} of {} photos registered (unregistered: {}); the capture is too weak: take photos closer together \
+         (at most about 25° apart around the heap), each overlapping the previous one by more than half",
+        s.registered,
+        s.images,
+        missing.join(", ")
+    ))
+}
+
 /// Runs `heapscan sfm`.
 pub fn run(args: &SfmArgs, json_out: bool) -> Result<()> {
     let (photos, mut warnings) = read_photo_dir(&args.images)?;
@@ -233,19 +251,8 @@ pub fn run(args: &SfmArgs, json_out: bool) -> Result<()> {
         eprintln!("warning: {w}");
     }
     let s = &result.summary;
-    // A capture where most photos did not register is a failure, whatever the two-view model looks like.
-    if s.registered < 3.min(s.images) || 2 * s.registered < s.images {
-        let missing: Vec<&str> =
-            result.photos.iter().filter(|p| !p.registered).map(|p| p.name.as_str()).collect();
-        bail!(
-            "only {} of {} photos registered (unregistered: {}); the capture is too weak: take photos closer \
-             together (at most about 25° apart around the heap), each overlapping the previous one by more \
-             than half; the partial model and report.json are in {}",
-            s.registered,
-            s.images,
-            missing.join(", "),
-            args.out.display()
-        );
+    if let Some(why) = weak_capture(&result) {
+        bail!("{why}; the partial model and report.json are in {}", args.out.display());
     }
     if json_out {
         outln!("{}", serde_json::to_string_pretty(&report)?);

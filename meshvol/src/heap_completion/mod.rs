@@ -34,6 +34,8 @@ pub struct CompletionOptions {
     pub margin_cells: f64,
     /// Fewest points in a cell for its height to count as observed.
     pub min_points: usize,
+    /// Fewest of its 8 neighbours that must be observed too for a cell to count as observed.
+    pub min_seen_neighbours: usize,
     /// Which prior fills the hidden cells.
     pub fill: Fill,
     /// Cells lower than this share of the highest observed cell are ground (for finding the heap's foot).
@@ -67,6 +69,7 @@ impl Default for CompletionOptions {
             extent: 2.0,
             margin_cells: 2.0,
             min_points: 3,
+            min_seen_neighbours: 5,
             fill: Fill::Smooth,
             foot_height: 0.05,
             foot_margin: 0.05,
@@ -188,13 +191,26 @@ pub fn complete_heap(
             heights[c].push(h as f32);
         }
     }
-    let observed: Vec<Option<f64>> = heights
+    let medians: Vec<Option<f64>> = heights
         .into_iter()
         .map(|mut v| {
             (v.len() >= options.min_points.max(1)).then(|| {
                 let k = v.len() / 2;
                 *v.select_nth_unstable_by(k, f32::total_cmp).1 as f64
             })
+        })
+        .collect();
+    // Speckle: a cell counts as seen only among seen neighbours (stray points in the hidden part would pin the
+    // fill to themselves).
+    let observed: Vec<Option<f64>> = (0..cells)
+        .map(|c| {
+            let (i, j) = ((c % size) as i64, (c / size) as i64);
+            let seen_around = (-1i64..=1)
+                .flat_map(|dj| (-1i64..=1).map(move |di| (i + di, j + dj)))
+                .filter(|&(a, b)| (a, b) != (i, j) && a >= 0 && b >= 0 && a < size as i64 && b < size as i64)
+                .filter(|&(a, b)| medians[b as usize * size + a as usize].is_some())
+                .count();
+            medians[c].filter(|_| seen_around >= options.min_seen_neighbours)
         })
         .collect();
     // Free space: the lowest sight line over each cell.
@@ -234,7 +250,8 @@ pub fn complete_heap(
         None => smooth.iter().zip(&repose).map(|(a, b)| 0.5 * (a + b)).collect(),
     };
     let area = f.cell * f.cell;
-    let clamp = |v: f64, c: usize| v.max(0.0).min(upper[c].max(0.0));
+    // Nothing hidden stands higher than the highest seen cell, nor above the free space seen over it.
+    let clamp = |v: f64, c: usize| v.max(0.0).min(upper[c].max(0.0)).min(top);
     let (mut smooth_volume, mut repose_volume, mut profile_volume) = (0.0, 0.0, 0.0);
     let mut h: Vec<f64> = known.iter().map(|k| k.unwrap_or(0.0)).collect();
     let mut carved = 0;
@@ -391,6 +408,17 @@ mod tests {
             "a sample per unseen cell: the filled ones and the ground"
         );
         assert!(m.normals.iter().all(|n| n.z > 0.0 && (n.norm() - 1.0).abs() < 1e-9));
+    }
+
+    #[test]
+    fn stray_points_in_the_hidden_part_do_not_pin_the_fill() {
+        // Mismatched dense points: three at one spot high over the hidden side, enough to make a cell "seen".
+        let mut cone = half_seen(|r| 1.0 - r);
+        cone.extend([Point3::new(0.61, -0.2, 2.5); 3]);
+        let c = run(&cone, Fill::Repose, &[]);
+        let exact = std::f64::consts::PI / 3.0;
+        let total = c.observed_volume + c.hidden_volume;
+        assert!((total / exact - 1.0).abs() < 0.03, "cone with strays {total} vs {exact}");
     }
 
     #[test]

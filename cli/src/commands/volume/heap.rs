@@ -24,6 +24,7 @@ use serde::Serialize;
 
 use super::super::dense::{DenseSettings, densify_with_progress, write_cloud};
 use super::super::mesh::Method;
+use super::super::sfm::weak_capture;
 use crate::commands::heap_region::{Finder, MethodArg};
 use crate::progress::{bar, spinner};
 
@@ -205,23 +206,6 @@ fn find_regions(
     Ok(Regions { masks, boxes })
 }
 
-/// The weak-capture check after SfM: an error naming the photos left out, or `Ok` with advice.
-fn check_registration(sfm: &SfmResult) -> Result<()> {
-    let s = &sfm.summary;
-    if s.registered < 3.min(s.images) || 2 * s.registered < s.images {
-        let missing: Vec<&str> =
-            sfm.photos.iter().filter(|p| !p.registered).map(|p| p.name.as_str()).collect();
-        bail!(
-            "only {} of {} photos registered (left out: {}): the capture is too weak; take photos closer \
-             together (at most about 25° apart around the heap), each overlapping the previous one by more than half",
-            s.registered,
-            s.images,
-            missing.join(", ")
-        );
-    }
-    Ok(())
-}
-
 /// Measures the heap photographed in `images`; writes the outputs into `out` when `settings.write`.
 ///
 /// # Errors
@@ -258,7 +242,9 @@ pub fn measure_heap(id: &str, images: &Path, out: &Path, settings: &VolumeSettin
     pb.finish_and_clear();
     let sfm = sfm.with_context(|| format!("reconstructing from {}", images.display()))?;
     warnings.extend(sfm.warnings.iter().cloned());
-    check_registration(&sfm)?;
+    if let Some(why) = weak_capture(&sfm) {
+        bail!("{why}");
+    }
     let rec = &sfm.reconstruction;
     let t_sfm = start.elapsed().as_secs_f64();
 
