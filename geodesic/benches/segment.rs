@@ -1,5 +1,6 @@
 //! Inference on a 640×480 single-class `bin` scene: one whole `segment` call (5 instances, 1000 random
-//! endpoints each), and training on three 320×240 scenes.
+//! endpoints per round; the default three rounds per instance and the paper's one), and training on three
+//! 320×240 scenes.
 #![allow(clippy::expect_used, missing_docs)]
 
 use std::hint::black_box;
@@ -55,6 +56,11 @@ fn bench(c: &mut Criterion) {
         b.iter(|| {
             segment(&net, black_box(&test.depth), test.intrinsics.as_ref(), test.roi.as_ref(), &options)
         })
+    });
+    // The paper's procedure: one round of 1000 endpoints per instance, no re-centring.
+    let paper = SegmentOptions { recentre: 0, ..options };
+    g.bench_function("segment_640x480_5_instances_one_round", |b| {
+        b.iter(|| segment(&net, black_box(&test.depth), test.intrinsics.as_ref(), test.roi.as_ref(), &paper))
     });
     g.finish();
 }

@@ -82,11 +82,26 @@ impl FeatureOptions {
     }
 }
 
+/// `x.floor()` as an integer without a libm call (`floorf` needs SSE4.1 to be inlined on baseline x86-64).
+fn floor_i64(x: f32) -> i64 {
+    let t = x as i64;
+    if (t as f32) > x { t - 1 } else { t }
+}
+
 /// Depth at a sub-pixel position: bilinear over the valid pixels among the four around it.
 pub fn depth_at(depth: &DepthImage, u: f32, v: f32) -> Option<f32> {
     let (w, h) = (depth.width() as i64, depth.height() as i64);
-    let (u0, v0) = (u.floor() as i64, v.floor() as i64);
+    let (u0, v0) = (floor_i64(u), floor_i64(v));
     let (fu, fv) = (u - u0 as f32, v - v0 as f32);
+    // Inside the image with all four valid (nearly every sample): the plain bilinear blend.
+    if u0 >= 0 && v0 >= 0 && u0 + 1 < w && v0 + 1 < h {
+        let d = depth.as_slice();
+        let i = (v0 * w + u0) as usize;
+        let (a, b, c, e) = (d[i], d[i + 1], d[i + w as usize], d[i + w as usize + 1]);
+        if a.is_finite() && b.is_finite() && c.is_finite() && e.is_finite() {
+            return Some((a * (1.0 - fu) + b * fu) * (1.0 - fv) + (c * (1.0 - fu) + e * fu) * fv);
+        }
+    }
     let mut sum = 0.0f32;
     let mut weight = 0.0f32;
     for (du, dv, wgt) in
@@ -116,8 +131,9 @@ pub fn profile_into(
     let m = options.bins;
     debug_assert_eq!(out.len(), m);
     let mut valid = 0;
+    let step = 1.0 / (m - 1) as f32;
     for (i, o) in out.iter_mut().enumerate() {
-        let t = i as f32 / (m - 1) as f32;
+        let t = i as f32 * step;
         match depth_at(depth, a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])) {
             Some(d) => {
                 *o = d;
@@ -129,7 +145,9 @@ pub fn profile_into(
     if valid < 2 {
         return false;
     }
-    fill_gaps(out);
+    if valid < m {
+        fill_gaps(out);
+    }
     match options.normalisation {
         Normalisation::Raw => {}
         Normalisation::Start => {
@@ -139,8 +157,7 @@ pub fn profile_into(
         Normalisation::Chord => {
             let (d0, d1) = (out[0], out[m - 1]);
             for (i, d) in out.iter_mut().enumerate() {
-                let t = i as f32 / (m - 1) as f32;
-                *d -= d0 + t * (d1 - d0);
+                *d -= d0 + i as f32 * step * (d1 - d0);
             }
         }
     }
@@ -174,6 +191,13 @@ mod tests {
         // depth = 1 + 0.01 u: a plane tilted along u.
         let d = (0..h).flat_map(|_| (0..w).map(|u| 1.0 + 0.01 * u as f32)).collect();
         DepthImage::from_metres(w, h, d).expect("depth")
+    }
+
+    #[test]
+    fn integer_floor_matches_the_float_floor() {
+        for x in [-2.5f32, -2.0, -0.25, -0.0, 0.0, 0.75, 1.0, 3.999, 639.5, -1e-7] {
+            assert_eq!(floor_i64(x), x.floor() as i64, "{x}");
+        }
     }
 
     #[test]

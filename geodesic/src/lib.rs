@@ -34,9 +34,11 @@ pub mod dataset;
 pub mod eval;
 pub mod features;
 pub mod hull;
+mod inference;
 pub mod model;
 mod opening;
 pub mod overlay;
+mod seeds;
 pub mod segment;
 pub mod train;
 #[cfg(feature = "opencv")]

@@ -3,6 +3,7 @@
 
 use std::collections::HashMap;
 use std::path::Path;
+use std::sync::OnceLock;
 
 use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::{Linear, VarBuilder, linear};
@@ -10,6 +11,7 @@ use heapscan_pointcloud::io::{read_bytes, write_atomic};
 use serde::{Deserialize, Serialize};
 
 use crate::features::FeatureOptions;
+use crate::inference::DenseMlp;
 use crate::{Error, Result};
 
 /// Metadata key holding the JSON configuration.
@@ -41,6 +43,8 @@ pub struct GeodesicNet {
     layers: Vec<Linear>,
     mean: Tensor,
     std: Tensor,
+    /// The weights copied out for inference, at the first [`GeodesicNet::inside_probability`] call.
+    dense: OnceLock<DenseMlp>,
     /// The configuration.
     pub config: ModelConfig,
 }
@@ -72,7 +76,7 @@ impl GeodesicNet {
         let device = vb.device().clone();
         let mean = Tensor::from_slice(&config.feature_mean, (1, m), &device)?;
         let std = Tensor::from_slice(&config.feature_std, (1, m), &device)?;
-        Ok(Self { layers, mean, std, config })
+        Ok(Self { layers, mean, std, dense: OnceLock::new(), config })
     }
 
     /// Logits `(n, 2)` for raw features `(n, m)`.
@@ -92,6 +96,9 @@ impl GeodesicNet {
 
     /// Probability that each geodesic stays inside one item, for features given row-major (`n × m`).
     ///
+    /// Inference only: the weights are copied out of the tensors at the first call (a network trained on
+    /// after that keeps answering with the weights it had then).
+    ///
     /// # Errors
     /// [`Error::Model`] when the slice is not a whole number of rows.
     pub fn inside_probability(&self, features: &[f32]) -> Result<Vec<f32>> {
@@ -102,9 +109,16 @@ impl GeodesicNet {
         if !features.len().is_multiple_of(m) {
             return Err(Error::Model(format!("{} feature values are not rows of {m}", features.len())));
         }
-        let x = Tensor::from_slice(features, (features.len() / m, m), &Device::Cpu)?;
-        let p = candle_nn::ops::softmax_last_dim(&self.logits(&x)?)?;
-        Ok(p.narrow(1, 1, 1)?.flatten_all()?.to_vec1::<f32>()?)
+        let dense = match self.dense.get() {
+            Some(d) => d,
+            None => {
+                let layers: Vec<(Tensor, Option<Tensor>)> =
+                    self.layers.iter().map(|l| (l.weight().clone(), l.bias().cloned())).collect();
+                let d = DenseMlp::new(&layers, &self.config.feature_mean, &self.config.feature_std)?;
+                self.dense.get_or_init(|| d)
+            }
+        };
+        Ok(dense.second_class_probability(features))
     }
 
     /// Reads a model file.
@@ -193,5 +207,46 @@ impl GeodesicNet {
             feature_std: vec![1.0; features.bins],
             class: None,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::rngs::StdRng;
+    use rand::{Rng, SeedableRng};
+
+    /// Probabilities of the inference path and of the training path (candle's softmax) may differ by this.
+    const PATHS_AGREE: f32 = 1e-5;
+
+    #[test]
+    fn inference_and_training_paths_give_the_same_probabilities() {
+        let m = 10;
+        let sizes = layer_sizes(m);
+        let mut rng = StdRng::seed_from_u64(7);
+        let mut tensors = HashMap::new();
+        for i in 0..4 {
+            let (o, n) = (sizes[i + 1], sizes[i]);
+            let w: Vec<f32> = (0..o * n).map(|_| rng.random_range(-0.8..0.8)).collect();
+            let b: Vec<f32> = (0..o).map(|_| rng.random_range(-0.3..0.3)).collect();
+            tensors.insert(format!("fc{i}.weight"), Tensor::from_vec(w, (o, n), &Device::Cpu).unwrap());
+            tensors.insert(format!("fc{i}.bias"), Tensor::from_vec(b, o, &Device::Cpu).unwrap());
+        }
+        let mut config = GeodesicNet::config_for(FeatureOptions::default(), 30.0, None);
+        config.feature_mean = (0..m).map(|j| 0.01 * j as f32 - 0.02).collect();
+        config.feature_std = (0..m).map(|j| 0.02 + 0.005 * j as f32).collect();
+        let net =
+            GeodesicNet::new(VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu), config).unwrap();
+        let rows = 257;
+        let x: Vec<f32> = (0..rows * m).map(|_| rng.random_range(-0.5..0.5)).collect();
+        let fast = net.inside_probability(&x).unwrap();
+        let t = Tensor::from_slice(&x, (rows, m), &Device::Cpu).unwrap();
+        let p = candle_nn::ops::softmax_last_dim(&net.logits(&t).unwrap()).unwrap();
+        let slow = p.narrow(1, 1, 1).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        assert_eq!(fast.len(), rows);
+        let worst = fast.iter().zip(&slow).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        assert!(worst < PATHS_AGREE, "largest difference {worst}");
+        // Both classes occur, so the comparison means something.
+        assert!(slow.iter().any(|&p| p < 0.3) && slow.iter().any(|&p| p > 0.7), "{slow:?}");
     }
 }

@@ -11,18 +11,21 @@
 //! workspace's plane. With intrinsics, "tall" is the height above the workspace's dominant plane (fitted by
 //! RANSAC), so that a tilted camera does not favour the near side of the floor; without, it is the depth.
 
+use heapscan_pointcloud::mask::PixelBox;
 use heapscan_pointcloud::nalgebra::Point3;
 use heapscan_pointcloud::ops::ransac_plane;
 use heapscan_pointcloud::{CameraIntrinsics, DepthImage, Mask};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
+use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::dataset::radius_px;
 use crate::features::profile_into;
 use crate::hull::{contains, convex_hull};
 use crate::model::GeodesicNet;
-use crate::opening::opened;
+use crate::opening::{opened, opened_in};
+use crate::seeds::SeedFinder;
 use crate::{Error, Result};
 
 /// Points the workspace's plane is fitted on.
@@ -31,6 +34,8 @@ const PLANE_POINTS: usize = 2_000;
 const PLANE_THRESHOLD_M: f64 = 0.004;
 /// RANSAC tries of the plane fit.
 const PLANE_ITERATIONS: usize = 200;
+/// The typical depth (for the radius of the pickable-top test) is the median of every this many pixels.
+const TYPICAL_STRIDE: usize = 7;
 
 /// How endpoints are placed around a seed.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -179,13 +184,17 @@ pub fn segment(
     if let Some(r) = roi {
         r.check_size(w, h, "workspace mask")?;
     }
-    let in_roi = |i: usize| roi.is_none_or(|r| r.get(i as u32 % w, i as u32 / w));
+    let roi_px = roi.map(Mask::to_bools);
+    let in_roi = |i: usize| roi_px.as_ref().is_none_or(|r| r[i]);
     let cfg = &net.config;
     let m = cfg.features.bins;
     let d = depth.as_slice();
     // The radius of the pickable-top test, at the typical depth.
     let typical = {
-        let mut v: Vec<f32> = d.iter().copied().filter(|x| x.is_finite()).collect();
+        let mut v: Vec<f32> = d.iter().step_by(TYPICAL_STRIDE).copied().filter(|x| x.is_finite()).collect();
+        if v.is_empty() {
+            v = d.iter().copied().filter(|x| x.is_finite()).collect();
+        }
         let mid = v.len() / 2;
         *v.select_nth_unstable_by(mid, f32::total_cmp).1
     };
@@ -193,18 +202,30 @@ pub fn segment(
         * radius_px(cfg.pick_radius_px, cfg.pick_radius_m, intrinsics, typical))
     .round()
     .max(1.0) as i64;
-    let (tallness, above_plane) = lowness(depth, intrinsics, roi, options.seed);
-    let opened = opened(&tallness, w, h, top_r);
-    let mut excluded: Vec<bool> = (0..d.len()).map(|i| !in_roi(i)).collect();
+    // Seeds lie in the workspace: heights and the opening are needed only within top_r of its bounding box.
+    let region = roi.and_then(Mask::bounding_box).map(|b| PixelBox {
+        x0: b.x0.saturating_sub(top_r as u32),
+        y0: b.y0.saturating_sub(top_r as u32),
+        x1: (b.x1 + top_r as u32).min(w),
+        y1: (b.y1 + top_r as u32).min(h),
+    });
+    let (tallness, above_plane) = lowness(depth, intrinsics, roi, region, options.seed);
+    let opened = match region {
+        Some(b) => opened_in(&tallness, w, b, top_r),
+        None => opened(&tallness, w, h, top_r),
+    };
+    let excluded = match &roi_px {
+        Some(r) => r.iter().map(|&inside| !inside).collect(),
+        None => vec![false; d.len()],
+    };
+    let mut seeds = SeedFinder::new(&opened, &tallness, w as usize, excluded);
     let mut labels = vec![0u16; d.len()];
     let mut instances = Vec::new();
     let mut rng = StdRng::seed_from_u64(options.seed);
     let mut feats = Vec::new();
     let mut buf = vec![0.0f32; m];
     while instances.len() < options.max_instances {
-        let Some(seed) = (0..d.len()).filter(|&i| !excluded[i] && opened[i].is_finite()).min_by(|&a, &b| {
-            opened[a].total_cmp(&opened[b]).then(tallness[a].total_cmp(&tallness[b])).then(a.cmp(&b))
-        }) else {
+        let Some(seed) = seeds.next() else {
             break;
         };
         // A seed on the workspace's plane is the floor: no item is left to pick.
@@ -218,7 +239,7 @@ pub fn segment(
         let ri = r.ceil() as i64;
         for v in (i64::from(sv) - ri).max(0)..=(i64::from(sv) + ri).min(i64::from(h) - 1) {
             for u in (i64::from(su) - ri).max(0)..=(i64::from(su) + ri).min(i64::from(w) - 1) {
-                excluded[(v * i64::from(w) + u) as usize] = true;
+                seeds.exclude((v * i64::from(w) + u) as usize);
             }
         }
         let seed_px = [su as f32, sv as f32];
@@ -251,7 +272,7 @@ pub fn segment(
         let id = instances.len() as u16 + 1;
         for &i in &pixels {
             labels[i] = id;
-            excluded[i] = true;
+            seeds.exclude(i);
         }
         instances.push(Instance {
             id,
@@ -271,7 +292,8 @@ pub fn segment(
     Ok(Segmentation { labels, instances, width: w, height: h })
 }
 
-/// How low each pixel is (smaller = taller), NaN where invalid. With intrinsics, minus the height above the
+/// How low each pixel is (smaller = taller), NaN where invalid (and, with intrinsics, outside `region` when
+/// one is given). With intrinsics, minus the height above the
 /// dominant plane of the workspace (RANSAC: the bin floor or table), so that a tilted camera does not make the
 /// near side of the floor look taller than the items on the far side; without, the depth itself (the paper's
 /// orthographic view).
@@ -279,28 +301,51 @@ pub(crate) fn lowness(
     depth: &DepthImage,
     intrinsics: Option<&CameraIntrinsics>,
     roi: Option<&Mask>,
+    region: Option<PixelBox>,
     seed: u64,
 ) -> (Vec<f32>, bool) {
     let d = depth.as_slice();
     let Some(k) = intrinsics else { return (d.to_vec(), false) };
-    let w = depth.width() as usize;
+    let w = depth.width();
+    let roi_px = roi.map(Mask::to_bools);
+    let eligible = |i: usize| d[i].is_finite() && roi_px.as_ref().is_none_or(|r| r[i]);
     let point = |i: usize| {
-        let p = k.unproject((i % w) as f64, (i / w) as f64, f64::from(d[i]));
+        let p = k.unproject(f64::from(i as u32 % w), f64::from(i as u32 / w), f64::from(d[i]));
         Point3::new(p.x, p.y, p.z)
     };
-    let pool: Vec<usize> = (0..d.len())
-        .filter(|&i| d[i].is_finite() && roi.is_none_or(|r| r.get((i % w) as u32, (i / w) as u32)))
-        .collect();
-    let step = (pool.len() / PLANE_POINTS).max(1);
-    let sample: Vec<Point3<f64>> = pool.iter().step_by(step).map(|&i| point(i)).collect();
+    // Every `step`-th eligible pixel in row-major order, about PLANE_POINTS of them.
+    let step = ((0..d.len()).filter(|&i| eligible(i)).count() / PLANE_POINTS).max(1);
+    let sample: Vec<Point3<f64>> = (0..d.len()).filter(|&i| eligible(i)).step_by(step).map(point).collect();
     let Some(fit) = ransac_plane(&sample, PLANE_THRESHOLD_M, PLANE_ITERATIONS, seed) else {
         return (d.to_vec(), false);
     };
     // Toward the camera (the origin) is up.
     let (n, off) = if fit.offset > 0.0 { (-fit.normal, -fit.offset) } else { (fit.normal, fit.offset) };
-    let low = (0..d.len())
-        .map(|i| if d[i].is_finite() { -((n.dot(&point(i).coords) - off) as f32) } else { f32::NAN })
-        .collect();
+    // Height above the plane = depth · (n · ray) − offset, with ray = (x, y, 1) the pixel's normalised
+    // coordinates: separable in u and v without distortion, undistorted per pixel with it.
+    let mut low = vec![f32::NAN; d.len()];
+    let distorted = k.active_distortion().is_some();
+    let along_u: Vec<f64> = (0..w).map(|u| n.x * (f64::from(u) - k.cx) / k.fx).collect();
+    let b = region.unwrap_or(PixelBox { x0: 0, y0: 0, x1: w, y1: depth.height() });
+    low.par_chunks_mut(w as usize).enumerate().for_each(|(v, row)| {
+        let v = v as u32;
+        if v < b.y0 || v >= b.y1 {
+            return;
+        }
+        let along_v = n.y * (f64::from(v) - k.cy) / k.fy + n.z;
+        for (u, out) in (b.x0..b.x1).zip(row[b.x0 as usize..b.x1 as usize].iter_mut()) {
+            let z = d[(v * w + u) as usize];
+            if z.is_finite() {
+                let dot = if distorted {
+                    let r = k.pixel_to_normalized(f64::from(u), f64::from(v));
+                    n.x * r.x + n.y * r.y + n.z
+                } else {
+                    along_u[u as usize] + along_v
+                };
+                *out = -((f64::from(z) * dot - off) as f32);
+            }
+        }
+    });
     (low, true)
 }
 
@@ -379,8 +424,8 @@ fn draw_endpoints(
         EndpointSampler::Random { count } => {
             for _ in 0..count {
                 let rho = r * rng.random::<f32>().sqrt();
-                let phi = rng.random::<f32>() * std::f32::consts::TAU;
-                out.push([c[0] + rho * phi.cos(), c[1] + rho * phi.sin()]);
+                let (sin, cos) = (rng.random::<f32>() * std::f32::consts::TAU).sin_cos();
+                out.push([c[0] + rho * cos, c[1] + rho * sin]);
             }
         }
         EndpointSampler::Systematic { radii, step_deg } => {

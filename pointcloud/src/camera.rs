@@ -177,7 +177,7 @@ impl CameraIntrinsics {
     }
 
     /// Distortion that is present and not all zero.
-    fn active_distortion(&self) -> Option<&Distortion> {
+    pub fn active_distortion(&self) -> Option<&Distortion> {
         self.distortion.as_ref().filter(|d| !d.is_zero())
     }
 

@@ -34,6 +34,7 @@ pub mod coco;
 pub mod coco_eval;
 pub mod colmap;
 pub mod color;
+pub mod cpu;
 pub mod depth;
 pub mod draw;
 pub mod error;

@@ -91,6 +91,12 @@ impl Mask {
         }
     }
 
+    /// One boolean per pixel, row-major (the inverse of [`Mask::from_bools`]).
+    pub fn to_bools(&self) -> Vec<bool> {
+        let n = self.width as usize * self.height as usize;
+        (0..n).map(|i| self.words[i / 64] >> (i % 64) & 1 == 1).collect()
+    }
+
     /// Number of set pixels.
     pub fn count(&self) -> usize {
         self.words.iter().map(|w| w.count_ones() as usize).sum()
@@ -278,6 +284,10 @@ mod tests {
         }
         assert!((a.iou(&b)? - 12.0 / 15.0).abs() < 1e-12);
         assert!(a.iou(&Mask::new(5, 5)).is_err());
+        let bools = b.to_bools();
+        assert_eq!(bools.iter().filter(|&&x| x).count(), 12);
+        assert!(bools[2 * 10 + 4] && !bools[2 * 10 + 3]);
+        assert_eq!(Mask::from_bools(10, 7, &bools)?, b);
         Ok(())
     }
 
