@@ -9,6 +9,7 @@
 
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Shape, Tensor};
 use faer::{MatMut, MatRef, Par};
+use heapscan_pointcloud::cpu::{clear_upper_simd_state, clear_upper_simd_state_everywhere};
 use rayon::prelude::*;
 
 /// Most floats in one im2col band (16 MB: larger bands measured no faster on a 2-core Xeon, smaller ones slower).
@@ -25,9 +26,16 @@ pub(crate) fn slice<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> candle_cor
     }
 }
 
-/// `C = A·B` on faer.
+/// `C = A·B` on faer, then the vector registers' upper state cleared where the kernels ran (see
+/// [`heapscan_pointcloud::cpu`]: left dirty, every later libm call pays a state transition).
 pub(crate) fn gemm(c: MatMut<'_, f32>, a: MatRef<'_, f32>, b: MatRef<'_, f32>, par: Par) {
+    let parallel = matches!(par, Par::Rayon(_));
     faer::linalg::matmul::matmul(c, faer::Accum::Replace, a, b, 1.0, par);
+    if parallel {
+        clear_upper_simd_state_everywhere();
+    } else {
+        clear_upper_simd_state();
+    }
 }
 
 /// Adds the bias to each row of `[rows, O]` and applies ReLU, in parallel.
