@@ -60,7 +60,7 @@ impl DenseMlp {
     /// row-major `n × inputs` features.
     pub(crate) fn second_class_probability(&self, features: &[f32]) -> Vec<f32> {
         let n = features.len() / self.inputs.max(1);
-        let mut x = features.to_vec();
+        let mut x: Vec<f32> = Vec::new();
         let mut width = self.inputs;
         let last = self.layers.len().saturating_sub(1);
         for (k, layer) in self.layers.iter().enumerate() {
@@ -69,7 +69,7 @@ impl DenseMlp {
             faer::linalg::matmul::matmul(
                 MatMut::from_row_major_slice_mut(&mut y, n, outputs),
                 Accum::Replace,
-                MatRef::from_row_major_slice(&x, n, width),
+                MatRef::from_row_major_slice(if k == 0 { features } else { &x }, n, width),
                 layer.w.as_ref(),
                 1.0,
                 Par::Seq,
@@ -87,8 +87,7 @@ impl DenseMlp {
             x = y;
             width = outputs;
         }
-        // Clamped: past ±30 the probability is 0 or 1 to f32 precision, and glibc's expf is slow where it
-        // overflows.
+        // Clamped: past ±30 the probability is 0 or 1 to f32 precision, and exp never overflows.
         x.chunks_exact(width).map(|l| 1.0 / (1.0 + (l[0] - l[width - 1]).clamp(-30.0, 30.0).exp())).collect()
     }
 }

@@ -209,7 +209,7 @@ pub fn segment(
         x1: (b.x1 + top_r as u32).min(w),
         y1: (b.y1 + top_r as u32).min(h),
     });
-    let (tallness, above_plane) = lowness(depth, intrinsics, roi, region, options.seed);
+    let (tallness, above_plane) = lowness(depth, intrinsics, roi_px.as_deref(), region, options.seed);
     let opened = match region {
         Some(b) => opened_in(&tallness, w, b, top_r),
         None => opened(&tallness, w, h, top_r),
@@ -292,7 +292,7 @@ pub fn segment(
     Ok(Segmentation { labels, instances, width: w, height: h })
 }
 
-/// How low each pixel is (smaller = taller), NaN where invalid (and, with intrinsics, outside `region` when
+/// How low each pixel is (smaller = taller; `roi` one flag per pixel, row-major), NaN where invalid (and, with intrinsics, outside `region` when
 /// one is given). With intrinsics, minus the height above the
 /// dominant plane of the workspace (RANSAC: the bin floor or table), so that a tilted camera does not make the
 /// near side of the floor look taller than the items on the far side; without, the depth itself (the paper's
@@ -300,15 +300,14 @@ pub fn segment(
 pub(crate) fn lowness(
     depth: &DepthImage,
     intrinsics: Option<&CameraIntrinsics>,
-    roi: Option<&Mask>,
+    roi: Option<&[bool]>,
     region: Option<PixelBox>,
     seed: u64,
 ) -> (Vec<f32>, bool) {
     let d = depth.as_slice();
     let Some(k) = intrinsics else { return (d.to_vec(), false) };
     let w = depth.width();
-    let roi_px = roi.map(Mask::to_bools);
-    let eligible = |i: usize| d[i].is_finite() && roi_px.as_ref().is_none_or(|r| r[i]);
+    let eligible = |i: usize| d[i].is_finite() && roi.is_none_or(|r| r[i]);
     let point = |i: usize| {
         let p = k.unproject(f64::from(i as u32 % w), f64::from(i as u32 / w), f64::from(d[i]));
         Point3::new(p.x, p.y, p.z)

@@ -51,7 +51,7 @@ pub fn watershed(
     let fail = |e: opencv::Error| Error::Input { what: "watershed".into(), reason: e.to_string() };
     let (rows, cols) = (h as i32, w as i32);
     let n = (w * h) as usize;
-    let (low, above_plane) = lowness(depth, intrinsics, roi, None, seed);
+    let (low, above_plane) = lowness(depth, intrinsics, roi.map(Mask::to_bools).as_deref(), None, seed);
     // Height above the plane (or above the deepest pixel), NaN where invalid.
     let deepest = low.iter().copied().filter(|v| v.is_finite()).fold(f32::NEG_INFINITY, f32::max);
     let height: Vec<f32> = low.iter().map(|&l| if above_plane { -l } else { deepest - l }).collect();
