@@ -11,12 +11,13 @@ use heapscan_meshvol::{
 };
 use heapscan_pointcloud::nalgebra::Point3;
 
-/// Poisson volume error on exact samples of the unit sphere at depth 7 (measured: 0.003 %).
-const POISSON_SPHERE_VOLUME_REL: f64 = 1e-3;
-/// Poisson vertices lie within this many extraction-lattice cells of the true sphere (measured: 0.55 cells).
-const POISSON_SPHERE_MAX_DEV_CELLS: f64 = 1.0;
-/// Poisson volume error on the noisy `shapes` fixtures (measured ≤ 0.33 %, the box: its edges are rounded).
-const POISSON_SHAPES_VOLUME_REL: f64 = 0.006;
+/// Poisson volume error on exact samples of the unit sphere at depth 7 (measured: −0.005 %).
+const POISSON_SPHERE_VOLUME_REL: f64 = 2e-4;
+/// Poisson vertices lie within this many extraction-lattice cells of the true sphere (measured: 0.09 cells).
+const POISSON_SPHERE_MAX_DEV_CELLS: f64 = 0.25;
+/// Poisson volume error on the noisy `shapes` fixtures at depth 7: the goal (measured ≤ 0.019 %; 0.33 %
+/// on the box while the normals were point masses, which the screening pulled off the flat faces).
+const POISSON_SHAPES_VOLUME_REL: f64 = 1e-3;
 /// Chamfer distance to the true mesh over the shape's size, both methods (measured ≤ 0.0066).
 const SHAPES_CHAMFER_REL: f64 = 0.01;
 /// Ball-pivoting volume error on 20k exact samples of the unit sphere (inscribed chords; measured −0.029 %).
@@ -24,9 +25,10 @@ const BPA_SPHERE_VOLUME_REL: f64 = 5e-4;
 /// Ball-pivoting volume error on the noisy sphere fixture, which it closes but for a few small holes
 /// (measured −0.17 % to −0.38 %).
 const BPA_NOISY_VOLUME_REL: f64 = 0.01;
-/// Heap volume above the ground fitted to the cloud, both methods (measured: Poisson −0.05 % and 0.59 %,
-/// ball pivoting −0.37 % and −0.71 %).
-const HEAP_VOLUME_REL: f64 = 0.015;
+/// Heap volume above the ground fitted to the cloud by Poisson (measured: 0.15 % and 0.011 %).
+const HEAP_POISSON_VOLUME_REL: f64 = 0.005;
+/// The same by ball pivoting (measured: −0.22 % and −0.49 %).
+const HEAP_BPA_VOLUME_REL: f64 = 0.015;
 
 #[test]
 fn poisson_recovers_the_unit_sphere() {
@@ -144,10 +146,12 @@ fn heap_volume_from_a_cloud_of_the_heap_and_its_ground() {
         let p = poisson(&cloud.points, &cloud.normals, &options).unwrap();
         assert!(p.trimmed_faces > 0, "the invented underside is trimmed");
         let b = ball_pivoting(&cloud.points, &cloud.normals, &BallPivotingOptions::default()).unwrap();
-        for (method, mesh) in [("poisson", &p.mesh), ("bpa", &b.mesh)] {
+        for (method, mesh, tolerance) in
+            [("poisson", &p.mesh, HEAP_POISSON_VOLUME_REL), ("bpa", &b.mesh, HEAP_BPA_VOLUME_REL)]
+        {
             let v = volume_above(mesh, &plane);
             assert!(
-                (v / scene.volume_m3 - 1.0).abs() < HEAP_VOLUME_REL,
+                (v / scene.volume_m3 - 1.0).abs() < tolerance,
                 "seed {seed} {method}: {v} vs {}",
                 scene.volume_m3
             );

@@ -20,18 +20,33 @@ pub(crate) fn slot_offset(s: usize) -> [i32; 3] {
     [s % 3 - 1, (s / 3) % 3 - 1, s / 9 - 1]
 }
 
-/// Values and gradients (per unit of cell size) of the 8 corner hats at local position `t` in a cell.
-pub(crate) fn cell_hats(t: &[f64; 3]) -> ([f64; 8], [[f64; 3]; 8]) {
-    let mut value = [0.0; 8];
-    let mut grad = [[0.0; 3]; 8];
-    for (l, (v, g)) in value.iter_mut().zip(grad.iter_mut()).enumerate() {
+/// Values of the 8 corner hats at local position `t` in a cell.
+pub(crate) fn cell_hats(t: &[f64; 3]) -> [f64; 8] {
+    std::array::from_fn(|l| {
         let o = corner_offset(l);
-        let w: [f64; 3] = std::array::from_fn(|a| if o[a] == 1 { t[a] } else { 1.0 - t[a] });
-        let dw: [f64; 3] = std::array::from_fn(|a| if o[a] == 1 { 1.0 } else { -1.0 });
-        *v = w[0] * w[1] * w[2];
-        *g = [dw[0] * w[1] * w[2], w[0] * dw[1] * w[2], w[0] * w[1] * dw[2]];
+        (0..3).map(|a| if o[a] == 1 { t[a] } else { 1.0 - t[a] }).product()
+    })
+}
+
+/// `∫ B_v B_{v+o}` along one axis, in cell units, for lattice vertex `v` of `0..=n` and offset `o` in {-1, 0, 1}:
+/// the 1-D hat mass matrix, restricted to `[0, n]` (a face vertex has half a hat inside).
+pub(crate) fn mass_1d(v: u32, o: i32, n: u32) -> f64 {
+    let (left, right) = (v > 0, v < n);
+    match o {
+        0 => (f64::from(u8::from(left)) + f64::from(u8::from(right))) / 3.0,
+        -1 if left => 1.0 / 6.0,
+        1 if right => 1.0 / 6.0,
+        _ => 0.0,
     }
-    (value, grad)
+}
+
+/// `∫ B_{v+o} B_v'` along one axis (derivative per cell), restricted to `[0, n]`: `+½` from the cell left of `v`,
+/// `-½` from the cell right of it, for the neighbours that share that cell.
+pub(crate) fn cross_1d(v: u32, o: i32, n: u32) -> f64 {
+    let (left, right) = (v > 0, v < n);
+    let from_left = if left && o <= 0 { 0.5 } else { 0.0 };
+    let from_right = if right && o >= 0 { -0.5 } else { 0.0 };
+    from_left + from_right
 }
 
 /// `∫ ∇N_a · ∇N_b` over the unit cell for its 8 corner hats: the element stiffness of a cell of size `h` is
@@ -57,14 +72,46 @@ mod tests {
     use super::*;
 
     #[test]
-    fn hats_are_a_partition_of_unity_with_zero_gradient_sum() {
-        let (v, g) = cell_hats(&[0.2, 0.7, 0.45]);
+    fn hats_are_a_partition_of_unity() {
+        let v = cell_hats(&[0.2, 0.7, 0.45]);
         assert!((v.iter().sum::<f64>() - 1.0).abs() < 1e-15);
-        for a in 0..3 {
-            assert!(g.iter().map(|g| g[a]).sum::<f64>().abs() < 1e-15);
-        }
         // Corner 0 at t: (0.8)(0.3)(0.55).
         assert!((v[0] - 0.8 * 0.3 * 0.55).abs() < 1e-15);
+    }
+
+    #[test]
+    fn one_dimensional_integrals_match_quadrature() {
+        // Hats on [0, 3] by the midpoint rule on a fine grid, against the closed forms, also at the faces.
+        let n = 3u32;
+        let hat = |v: u32, x: f64| (1.0 - (x - f64::from(v)).abs()).max(0.0);
+        let slope = |v: u32, x: f64| {
+            let d = x - f64::from(v);
+            if d.abs() >= 1.0 {
+                0.0
+            } else if d < 0.0 {
+                1.0
+            } else {
+                -1.0
+            }
+        };
+        let steps = 30_000;
+        for v in 0..=n {
+            for o in -1i32..=1 {
+                let w = v as i32 + o;
+                if !(0..=n as i32).contains(&w) {
+                    continue;
+                }
+                let (mut m, mut c) = (0.0, 0.0);
+                for s in 0..steps {
+                    let x = (f64::from(s) + 0.5) / f64::from(steps) * f64::from(n);
+                    let dx = f64::from(n) / f64::from(steps);
+                    m += hat(v, x) * hat(w as u32, x) * dx;
+                    c += hat(w as u32, x) * slope(v, x) * dx;
+                }
+                assert!((m - mass_1d(v, o, n)).abs() < 1e-6, "mass {v} {o}: {m}");
+                assert!((c - cross_1d(v, o, n)).abs() < 1e-6, "cross {v} {o}: {c}");
+            }
+        }
     }
 
     #[test]

@@ -13,8 +13,10 @@
 //! (`iso`: crack-free and manifold by construction), and trimming by sample density (`trim`).
 //!
 //! Each sample stands for the surface area `π r_k² / k` around it (`r_k`: distance to its `k`-th neighbour), so
-//! uneven sampling does not bias the surface. The degree-1 basis is coarser than PoissonRecon's degree-2 default;
-//! the options keep PoissonRecon's names and defaults otherwise.
+//! uneven sampling does not bias the surface; the normals are splatted into the basis as PoissonRecon splats them,
+//! and the iso-value is read on the lattice the surface is extracted on, which keeps flat faces on their samples
+//! (volumes within 0.1 % on the `shapes` fixtures). The degree-1 basis is coarser than PoissonRecon's degree-2
+//! default; the options keep PoissonRecon's names and defaults otherwise.
 
 mod basis;
 mod iso;
@@ -152,7 +154,8 @@ pub struct PoissonResult {
     pub extraction_depth: u32,
     /// Sample density at each vertex: samples within the density radius of it (see `trim_min_density`).
     pub densities: Vec<f32>,
-    /// The iso-value (area-weighted mean of χ at the samples).
+    /// The iso-value: the area-weighted mean of χ at the samples, interpolated on the extraction lattice (the
+    /// function the surface follows, so that a flat face passes through its samples wherever it cuts the cells).
     pub iso_value: f64,
     /// How each depth was solved.
     pub levels: Vec<LevelReport>,
@@ -234,7 +237,7 @@ pub fn poisson(
         .unit
         .iter()
         .zip(&samples.area)
-        .map(|(u, a)| (a * hierarchy.at_point(d, u), *a))
+        .map(|(u, a)| (a * hierarchy.at_point(d, e, u), *a))
         .fold((0.0, 0.0), |acc, x| (acc.0 + x.0, acc.1 + x.1));
     let iso_value = if total > 0.0 { weighted / total } else { 0.5 };
     let mut seeds: Vec<u64> = samples

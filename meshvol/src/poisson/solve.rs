@@ -5,8 +5,11 @@
 //! form of the screened Poisson energy `∫|∇χ - V|² + α_d Σ_p a_p (χ(p) - ½)²`:
 //! `(L + α_d S) x = b - (L + α_d S) c`, with `L` the hat stiffness (integrated over the unit cube, so vertices on
 //! its faces see only their inside cells: the Neumann boundary), `S_ij = Σ_p a_p B_i(p) B_j(p)`,
-//! `b_i = Σ_p a_p (-n_p · ∇B_i(p) + α_d ½ B_i(p))` and `α_d = α 2^d`, so that the screening keeps the same weight
-//! relative to the Laplacian at every depth. Small systems are factored with faer's sparse Cholesky; larger ones
+//! `b_i = -∫ V · ∇B_i + α_d ½ Σ_p a_p B_i(p)` and `α_d = α 2^d`, so that the screening keeps the same weight
+//! relative to the Laplacian at every depth. The normal field is splatted into the depth's hats,
+//! `V = Σ_k V_k B_k / h³` with `V_k = Σ_p a_p n_p B_k(p)`, as PoissonRecon splats it into its basis: a field of
+//! point masses would tell the system only which cell a sample lies in (a hat's gradient is constant across a
+//! cell), and the screening, which does see the position, would then pull flat faces off their samples. Small systems are factored with faer's sparse Cholesky; larger ones
 //! are solved by conjugate gradients with a Jacobi preconditioner, starting from zero (the coarser depths already
 //! carry the solution: a cascadic multigrid).
 
@@ -15,7 +18,9 @@ use faer::sparse::{SparseColMat, Triplet};
 use rayon::prelude::*;
 use rustc_hash::FxHashMap;
 
-use super::basis::{cell_hats, corner_offset, slot_offset, stencil_slot, unit_cell_stiffness};
+use super::basis::{
+    cell_hats, corner_offset, cross_1d, mass_1d, slot_offset, stencil_slot, unit_cell_stiffness,
+};
 use super::octree::{locate, pack, unpack};
 use crate::{Error, Result};
 
@@ -95,14 +100,16 @@ impl Hierarchy {
         sum / (counts[0] * counts[1] * counts[2]) as f64
     }
 
-    /// The indicator at a point of the unit cube, interpolated on the lattice of depth `d`.
-    pub(crate) fn at_point(&self, d: u32, u: &[f64; 3]) -> f64 {
-        let (cell, t) = locate(u, d);
-        let (hats, _) = cell_hats(&t);
+    /// The indicator at a point of the unit cube, with every depth to `d` included, interpolated trilinearly on
+    /// the lattice of depth `e ≤ d` (the interpolant that a surface extracted on that lattice follows).
+    pub(crate) fn at_point(&self, d: u32, e: u32, u: &[f64; 3]) -> f64 {
+        let (cell, t) = locate(u, e);
+        let hats = cell_hats(&t);
         (0..8)
             .map(|l| {
                 let o = corner_offset(l);
-                hats[l] * self.value(d, [cell[0] + o[0], cell[1] + o[1], cell[2] + o[2]])
+                let v: [u32; 3] = std::array::from_fn(|a| (cell[a] + o[a]) << (d - e));
+                hats[l] * self.value(d, v)
             })
             .sum()
     }
@@ -172,24 +179,27 @@ pub(crate) fn solve_level(
         })
         .collect();
 
-    // Screening and the splatted normal field.
+    // Screening, and the normal field splatted into the hats (at active vertices, or beside them).
     let alpha = s.point_weight * f64::from(n);
     let mut rhs = vec![0.0; keys.len()];
+    let mut field = vec![[0.0; 3]; keys.len()];
+    let mut field_outside: FxHashMap<u64, [f64; 3]> = FxHashMap::default();
     for p in 0..samples.unit.len() {
         let (cell, t) = locate(&samples.unit[p], d);
-        let (hats, grads) = cell_hats(&t);
+        let hats = cell_hats(&t);
         let a_p = samples.area[p];
         let normal = samples.normal[p];
         for la in 0..8 {
             let oa = corner_offset(la);
-            let Some(&i) = index.get(&pack(cell[0] + oa[0], cell[1] + oa[1], cell[2] + oa[2])) else {
+            let key = pack(cell[0] + oa[0], cell[1] + oa[1], cell[2] + oa[2]);
+            let Some(&i) = index.get(&key) else {
+                let v = field_outside.entry(key).or_default();
+                (0..3).for_each(|a| v[a] += a_p * normal[a] * hats[la]);
                 continue;
             };
             let i = i as usize;
-            // Gradients per unit cell; per unit length they are n times larger.
-            let div = -(normal[0] * grads[la][0] + normal[1] * grads[la][1] + normal[2] * grads[la][2])
-                * f64::from(n);
-            rhs[i] += a_p * (div + alpha * 0.5 * hats[la]);
+            (0..3).for_each(|a| field[i][a] += a_p * normal[a] * hats[la]);
+            rhs[i] += a_p * alpha * 0.5 * hats[la];
             for lb in 0..8 {
                 let ob = corner_offset(lb);
                 let offset: [i32; 3] = std::array::from_fn(|a| ob[a] as i32 - oa[a] as i32);
@@ -197,6 +207,29 @@ pub(crate) fn solve_level(
             }
         }
     }
+    // The divergence: -∫ V · ∇B_i = -Σ_k V_k · ∫ B_k ∇B_i / h³, the integral a product of 1-D ones, each in cell
+    // units: h² for ∫ B ∂B, so the factor 1/h = n.
+    rhs.par_iter_mut().enumerate().for_each(|(i, r)| {
+        let v = unpack(keys[i]);
+        let mut sum = 0.0;
+        for (slot, &j) in nbr[i].iter().enumerate() {
+            let field_k = match j {
+                NONE => match neighbour_key(v, slot).and_then(|w| field_outside.get(&pack(w[0], w[1], w[2])))
+                {
+                    Some(f) => f,
+                    None => continue,
+                },
+                j => &field[j as usize],
+            };
+            let o = slot_offset(slot);
+            let mass: [f64; 3] = std::array::from_fn(|a| mass_1d(v[a], o[a], n));
+            let cross: [f64; 3] = std::array::from_fn(|a| cross_1d(v[a], o[a], n));
+            sum += field_k[0] * cross[0] * mass[1] * mass[2]
+                + field_k[1] * mass[0] * cross[1] * mass[2]
+                + field_k[2] * mass[0] * mass[1] * cross[2];
+        }
+        *r -= sum * f64::from(n);
+    });
 
     // What the coarser depths already explain.
     let coarse: Vec<f64> = keys.par_iter().map(|&k| hierarchy.value(d, unpack(k))).collect();
