@@ -91,6 +91,8 @@ fn poisson_and_ball_pivoting_on_the_noisy_shapes() {
         let b = ball_pivoting(&cloud.positions, &normals, &BallPivotingOptions::default()).unwrap();
         let t = topology(&b.mesh);
         assert_eq!(t.nonmanifold_edges + t.inconsistent_edges, 0, "{name}: {t:?}");
+        // One sheet: the noisy samples under the surface seed no second one.
+        assert_eq!(t.components, 1, "{name}: {t:?}");
         let d = distances(&sample_surface(&b.mesh, 20_000, 1), &truth_samples).unwrap();
         assert!(d.chamfer < SHAPES_CHAMFER_REL * size, "{name} bpa: {d:?}");
         if name == "sphere" {

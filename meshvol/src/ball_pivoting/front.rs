@@ -1,45 +1,61 @@
 //! The front: seed triangles, edge pivoting and the bookkeeping of which edges are open.
 
 use std::collections::VecDeque;
+use std::sync::OnceLock;
 
 use heapscan_pointcloud::nalgebra::{Point3, Vector3};
 use heapscan_pointcloud::ops::KnnIndex;
 use rayon::prelude::*;
 use rustc_hash::FxHashMap;
 
-use super::geometry::{ball_centre, pivot_angle};
+use super::geometry::{ball_centre, pivot_turn};
 
 /// How many of a sample's nearest neighbours a seed search pairs up.
 const SEED_NEIGHBOURS: usize = 24;
 /// Relative slack of the empty-ball test, so that the ball's own three samples (on its sphere) never count.
 const EMPTY_BALL_SLACK: f64 = 1e-7;
+/// Relative slack of the test that a sample is within reach of a pivoting ball (rounding only).
+const TOUCH_SLACK: f64 = 1e-9;
 
-/// Every sample within a radius of each sample, nearest first (compressed rows).
-pub(crate) struct Neighbourhoods {
-    offsets: Vec<usize>,
-    items: Vec<u32>,
+/// Which samples a [`Neighbourhoods`] lists around each sample.
+#[derive(Clone, Copy)]
+pub(crate) enum Around {
+    /// Every sample within this radius (m), the sample itself included, in no particular order.
+    Within(f32),
+    /// This many nearest samples, the sample itself excluded, nearest first.
+    Nearest(usize),
 }
 
-impl Neighbourhoods {
-    pub(crate) fn new(index: &KnnIndex, points: &[Point3<f32>], radius: f64) -> Self {
-        let lists: Vec<Vec<u32>> = points
-            .par_iter()
-            .map(|p| {
-                let mut found = index.within(p, radius as f32);
-                found.sort_by(|a, b| a.dist2.total_cmp(&b.dist2).then(a.index.cmp(&b.index)));
-                found.into_iter().map(|n| n.index).collect()
-            })
-            .collect();
-        let mut offsets = Vec::with_capacity(lists.len() + 1);
-        offsets.push(0);
-        for l in &lists {
-            offsets.push(offsets[offsets.len() - 1] + l.len());
-        }
-        Self { offsets, items: lists.concat() }
+/// Samples around each sample, found on the k-d tree the first time a sample's list is asked for (from any
+/// thread) and kept: a larger ball needs the lists of the few samples it still works on, not of all.
+pub(crate) struct Neighbourhoods<'i> {
+    index: &'i KnnIndex,
+    points: &'i [Point3<f32>],
+    around: Around,
+    lists: Vec<OnceLock<Box<[u32]>>>,
+}
+
+impl<'i> Neighbourhoods<'i> {
+    pub(crate) fn new(index: &'i KnnIndex, points: &'i [Point3<f32>], around: Around) -> Self {
+        let lists = (0..points.len()).map(|_| OnceLock::new()).collect();
+        Self { index, points, around, lists }
     }
 
     fn of(&self, i: u32) -> &[u32] {
-        &self.items[self.offsets[i as usize]..self.offsets[i as usize + 1]]
+        self.lists[i as usize].get_or_init(|| {
+            let p = &self.points[i as usize];
+            match self.around {
+                Around::Within(radius) => self.index.within(p, radius).into_iter().map(|n| n.index).collect(),
+                Around::Nearest(count) => self
+                    .index
+                    .nearest(p, count + 1)
+                    .into_iter()
+                    .map(|n| n.index)
+                    .filter(|&j| j != i)
+                    .take(count)
+                    .collect(),
+            }
+        })
     }
 }
 
@@ -56,6 +72,7 @@ struct Edge {
 pub(crate) struct Mesher<'a> {
     points: &'a [Point3<f64>],
     normals: &'a [Vector3<f64>],
+    nearest: &'a Neighbourhoods<'a>,
     min_cos: f64,
     faces: Vec<[u32; 3]>,
     edges: FxHashMap<(u32, u32), Edge>,
@@ -70,10 +87,16 @@ fn key(a: u32, b: u32) -> (u32, u32) {
 }
 
 impl<'a> Mesher<'a> {
-    pub(crate) fn new(points: &'a [Point3<f64>], normals: &'a [Vector3<f64>], min_cos: f64) -> Self {
+    pub(crate) fn new(
+        points: &'a [Point3<f64>],
+        normals: &'a [Vector3<f64>],
+        nearest: &'a Neighbourhoods<'a>,
+        min_cos: f64,
+    ) -> Self {
         Self {
             points,
             normals,
+            nearest,
             min_cos,
             faces: Vec::new(),
             edges: FxHashMap::default(),
@@ -107,7 +130,7 @@ impl<'a> Mesher<'a> {
         self.propagate(rho, nbh);
         let mut seeds = 0;
         for v in 0..self.points.len() as u32 {
-            if !self.used[v as usize] && self.seed(v, rho, nbh) {
+            if !self.used[v as usize] && !self.near_the_mesh(v, rho) && self.seed(v, rho, nbh) {
                 seeds += 1;
                 self.propagate(rho, nbh);
             }
@@ -136,8 +159,23 @@ impl<'a> Mesher<'a> {
             .all(|&p| skip.contains(&p) || (self.points[p as usize] - centre).norm_squared() >= limit)
     }
 
+    /// Whether one of the nearest samples of `v` (`nearest`) is in the mesh and within `rho` of it: a seed there
+    /// would start a second sheet over the mesh (a noisy sample just under the surface), so only samples away
+    /// from the mesh seed.
+    fn near_the_mesh(&self, v: u32, rho: f64) -> bool {
+        let p = self.points[v as usize];
+        self.nearest
+            .of(v)
+            .iter()
+            .any(|&j| self.used[j as usize] && (self.points[j as usize] - p).norm_squared() < rho * rho)
+    }
+
     fn seed(&mut self, v: u32, rho: f64, nbh: &Neighbourhoods) -> bool {
-        let around = nbh.of(v);
+        let p = self.points[v as usize];
+        let mut around: Vec<(f64, u32)> =
+            nbh.of(v).iter().map(|&j| ((self.points[j as usize] - p).norm_squared(), j)).collect();
+        around.sort_unstable_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
+        let around: Vec<u32> = around.into_iter().map(|(_, j)| j).collect();
         let close: Vec<u32> = around
             .iter()
             .copied()
@@ -154,7 +192,7 @@ impl<'a> Mesher<'a> {
                 }
                 let [a, b, c] = tri.map(|i| self.points[i as usize]);
                 let Some(centre) = ball_centre(&a, &b, &c, rho) else { continue };
-                if self.ball_is_empty(&centre, rho, around, tri) {
+                if self.ball_is_empty(&centre, rho, &around, tri) {
                     self.add_face(tri);
                     return true;
                 }
@@ -163,48 +201,91 @@ impl<'a> Mesher<'a> {
         false
     }
 
+    /// The edge `a → b` if it is still on the front: one face, not yet found to be boundary, and running this
+    /// way in its face; with the face's third corner.
+    fn front_edge(&self, a: u32, b: u32) -> Option<u32> {
+        let edge = self.edges.get(&key(a, b))?;
+        (edge.faces == 1 && !edge.boundary && edge.from == a && edge.to == b).then_some(edge.opposite)
+    }
+
+    /// Pivots the front's edges in first-in first-out order until none is left. Where the ball lands depends on
+    /// the samples alone, so it is found for a whole generation of edges at once in parallel; whether the face
+    /// it makes fits the mesh is then decided edge by edge in the same order as one edge at a time would.
     fn propagate(&mut self, rho: f64, nbh: &Neighbourhoods) {
-        while let Some((a, b)) = self.front.pop_front() {
-            let Some(edge) = self.edges.get(&key(a, b)) else { continue };
-            if edge.faces != 1 || edge.boundary || edge.from != a || edge.to != b {
-                continue;
-            }
-            let c = edge.opposite;
-            match self.pivot(a, b, c, rho, nbh) {
-                Some(k) => self.add_face([b, a, k]),
-                None => {
-                    if let Some(e) = self.edges.get_mut(&key(a, b)) {
-                        e.boundary = true;
+        while !self.front.is_empty() {
+            let generation: Vec<(u32, u32)> = self.front.drain(..).collect();
+            let landings: Vec<Option<u32>> = generation
+                .par_iter()
+                .with_min_len(8)
+                .map(|&(a, b)| self.front_edge(a, b).and_then(|c| self.landing(a, b, c, rho, nbh)))
+                .collect();
+            for ((a, b), landing) in generation.into_iter().zip(landings) {
+                if self.front_edge(a, b).is_none() {
+                    continue;
+                }
+                match landing.filter(|&k| self.can_join([b, a, k])) {
+                    Some(k) => self.add_face([b, a, k]),
+                    None => {
+                        if let Some(e) = self.edges.get_mut(&key(a, b)) {
+                            e.boundary = true;
+                        }
                     }
                 }
             }
         }
     }
 
-    /// The sample the ball touches first when it pivots about edge `a → b` of face `(a, b, c)`, if the triangle
-    /// it makes can join the mesh.
-    fn pivot(&self, a: u32, b: u32, c: u32, rho: f64, nbh: &Neighbourhoods) -> Option<u32> {
+    /// The sample the ball touches first when it pivots about edge `a → b` of face `(a, b, c)`, its ball empty.
+    fn landing(&self, a: u32, b: u32, c: u32, rho: f64, nbh: &Neighbourhoods) -> Option<u32> {
         let (pa, pb, pc) = (self.points[a as usize], self.points[b as usize], self.points[c as usize]);
         let start = ball_centre(&pa, &pb, &pc, rho)?;
         let m = Point3::from((pa.coords + pb.coords) / 2.0);
         let axis = (pb - pa).normalize();
         let away = m - pc;
         let forward = away - axis * axis.dot(&away);
-        let around = nbh.of(a);
-        let mut candidates: Vec<(f64, u32, Point3<f64>)> = around
-            .iter()
-            .copied()
-            .filter(|&k| k != a && k != b && k != c)
-            .filter_map(|k| {
-                let centre = ball_centre(&pb, &pa, &self.points[k as usize], rho)?;
-                Some((pivot_angle(&m, &axis, &forward, &start, &centre), k, centre))
-            })
-            .collect();
-        candidates.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
-        let (_, k, _) = candidates
-            .into_iter()
-            .find(|(_, k, centre)| self.ball_is_empty(centre, rho, around, [a, b, *k]))?;
-        self.can_join([b, a, k]).then_some(k)
+        // The ball's centre runs on the circle of radius r_c about the edge: a sample farther than ρ from that
+        // circle cannot be touched (its distance² to the circle is t² + (R - r_c)², with t its offset along the
+        // edge and R its distance from the edge's line).
+        let r_c2 = (rho * rho - (pb - pa).norm_squared() / 4.0).max(0.0);
+        let reach2 = rho * rho * (1.0 + TOUCH_SLACK);
+        // Every sample inside a ball on that circle is within reach too: the emptiness tests look at these
+        // (and at `c`, which the ball may pass over) only.
+        let mut reach: Vec<u32> = Vec::with_capacity(64);
+        reach.push(c);
+        let mut candidates: Vec<(f64, u32, Point3<f64>)> = Vec::with_capacity(32);
+        for &k in nbh.of(a) {
+            if k == a || k == b || k == c {
+                continue;
+            }
+            // t² + (R - r_c)² ≤ ρ² with R² = |q|² - t², without the square root: 2 R r_c ≥ |q|² + r_c² - ρ².
+            let q = self.points[k as usize] - m;
+            let q2 = q.norm_squared();
+            let excess = q2 + r_c2 - reach2;
+            if excess > 0.0 {
+                let t = q.dot(&axis);
+                if 4.0 * (q2 - t * t) * r_c2 < excess * excess {
+                    continue;
+                }
+            }
+            reach.push(k);
+            if let Some(centre) = ball_centre(&pb, &pa, &self.points[k as usize], rho) {
+                candidates.push((pivot_turn(&m, &axis, &forward, &start, &centre), k, centre));
+            }
+        }
+        // The first touched: the least turn whose ball is empty (usually the least turn of all).
+        while !candidates.is_empty() {
+            let first = (0..candidates.len())
+                .min_by(|&x, &y| {
+                    let (x, y) = (&candidates[x], &candidates[y]);
+                    x.0.total_cmp(&y.0).then(x.1.cmp(&y.1))
+                })
+                .unwrap_or(0);
+            let (_, k, centre) = candidates.swap_remove(first);
+            if self.ball_is_empty(&centre, rho, &reach, [a, b, k]) {
+                return Some(k);
+            }
+        }
+        None
     }
 
     /// Whether face `tri` (its new corner last) fits the mesh: the corner is not inside the mesh, the normals

@@ -27,9 +27,10 @@ pub(crate) fn ball_centre(
     Some(circumcentre + normal / n2.sqrt() * h2.sqrt())
 }
 
-/// The angle in `[0, 2π)` by which the ball centre turns from `from` to `to` about the edge through `m` with unit
-/// axis `axis`, turning in the direction whose first motion is along `forward`.
-pub(crate) fn pivot_angle(
+/// How far the ball centre turns from `from` to `to` about the edge through `m` with unit axis `axis`, turning in
+/// the direction whose first motion is along `forward`: a pseudo-angle in `[0, 4)` that grows with the angle in
+/// `[0, 2π)` (a quarter turn is 1, half a turn 2), cheaper than `atan2` and enough to order the candidates.
+pub(crate) fn pivot_turn(
     m: &Point3<f64>,
     axis: &Vector3<f64>,
     forward: &Vector3<f64>,
@@ -37,13 +38,18 @@ pub(crate) fn pivot_angle(
     to: &Point3<f64>,
 ) -> f64 {
     let (u, v) = (from - m, to - m);
-    let mut sign = axis.dot(&u.cross(&v));
+    let mut sin = axis.dot(&u.cross(&v));
     // Positive rotation about `axis` moves `from` along axis × u; flip if that is backwards.
     if axis.cross(&u).dot(forward) < 0.0 {
-        sign = -sign;
+        sin = -sin;
     }
-    let angle = sign.atan2(u.dot(&v));
-    if angle < 0.0 { angle + std::f64::consts::TAU } else { angle }
+    let cos = u.dot(&v);
+    let l1 = sin.abs() + cos.abs();
+    if l1 == 0.0 {
+        return 0.0;
+    }
+    // The position on the diamond |x| + |y| = 1, counter-clockwise from (1, 0).
+    if sin >= 0.0 { 1.0 - cos / l1 } else { 3.0 + cos / l1 }
 }
 
 #[cfg(test)]
@@ -65,15 +71,17 @@ mod tests {
     }
 
     #[test]
-    fn pivot_angles_turn_forward() {
+    fn pivot_turns_grow_with_the_angle_forward() {
         let m = Point3::origin();
         let axis = Vector3::x();
         let from = Point3::new(0.0, 0.0, 1.0);
-        // Forward is +y: a quarter turn reaches (0, 1, 0), three quarters reach (0, -1, 0).
+        // Forward is +y: turning from +z toward +y is positive about -x... the turn's sense comes from `forward`.
         let fwd = Vector3::y();
-        let a1 = pivot_angle(&m, &axis, &fwd, &from, &Point3::new(0.0, 1.0, 0.0));
-        let a2 = pivot_angle(&m, &axis, &fwd, &from, &Point3::new(0.0, -1.0, 0.0));
-        assert!((a1 - std::f64::consts::FRAC_PI_2).abs() < 1e-12, "{a1}");
-        assert!((a2 - 3.0 * std::f64::consts::FRAC_PI_2).abs() < 1e-12, "{a2}");
+        let at = |t: f64| pivot_turn(&m, &axis, &fwd, &from, &Point3::new(0.0, t.sin(), t.cos()));
+        assert!((at(std::f64::consts::FRAC_PI_2) - 1.0).abs() < 1e-12);
+        assert!((at(std::f64::consts::PI) - 2.0).abs() < 1e-12);
+        assert!((at(3.0 * std::f64::consts::FRAC_PI_2) - 3.0).abs() < 1e-12);
+        let turns: Vec<f64> = (0..64).map(|i| at(f64::from(i) / 64.0 * std::f64::consts::TAU)).collect();
+        assert!(turns[0].abs() < 1e-12 && turns.windows(2).all(|w| w[1] > w[0]), "{turns:?}");
     }
 }

@@ -6,8 +6,14 @@
 //! the boundary edges of the smaller ones and seeds the samples still unused. Normals decide the ball's side
 //! and orient the triangles, so the mesh faces the way the normals point.
 //!
-//! The neighbourhoods (every sample within 2ρ of each sample: all that a pivot or an emptiness test can
-//! touch) are found on a k-d tree in parallel, once per radius; the front itself is sequential.
+//! A sample seeds only away from the mesh (none of its nearest samples within ρ is meshed): noise leaves samples
+//! just under the surface that no ball reaches, and a seed among them would start a second sheet.
+//!
+//! The neighbourhoods (every sample within 2ρ of a sample: all that a pivot or an emptiness test can touch) are
+//! found on a k-d tree when first needed. Where a pivoting ball lands depends on the samples alone, so the front
+//! is worked in generations: the landings of all its edges in parallel, then the faces added one by one in the
+//! order a single front would add them (the same mesh as sequential pivoting). A pivot looks only at the
+//! samples within ρ of the circle the ball's centre runs on.
 
 mod front;
 mod geometry;
@@ -18,6 +24,9 @@ use heapscan_pointcloud::ops::KnnIndex;
 use rayon::prelude::*;
 
 use crate::{Error, Result};
+
+/// Nearest samples kept per sample: a sample seeds only if none of these within the ball's radius is meshed.
+const NEAREST: usize = 8;
 
 /// Options of [`ball_pivoting`].
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -128,15 +137,21 @@ pub fn ball_pivoting(
 
     let positions: Vec<Point3<f64>> = points.iter().map(|p| p.cast::<f64>()).collect();
     let unit_normals: Vec<Vector3<f64>> = normals.iter().map(|n| n.cast::<f64>().normalize()).collect();
-    let mut mesher =
-        front::Mesher::new(&positions, &unit_normals, options.max_normal_angle_deg.to_radians().cos());
+    let nearest = front::Neighbourhoods::new(&index, points, front::Around::Nearest(NEAREST));
+    let mut mesher = front::Mesher::new(
+        &positions,
+        &unit_normals,
+        &nearest,
+        options.max_normal_angle_deg.to_radians().cos(),
+    );
     let mut reports = Vec::with_capacity(radii.len());
     for &rho in &radii {
         if !mesher.has_work() {
             reports.push(RadiusReport { radius: rho, seeds: 0, faces: 0 });
             continue;
         }
-        let neighbourhoods = front::Neighbourhoods::new(&index, points, 2.0 * rho);
+        let neighbourhoods =
+            front::Neighbourhoods::new(&index, points, front::Around::Within(2.0 * rho as f32));
         let before = mesher.face_count();
         let seeds = mesher.run(rho, &neighbourhoods);
         reports.push(RadiusReport { radius: rho, seeds, faces: mesher.face_count() - before });
