@@ -79,7 +79,7 @@ if pymeshlab is not None:
     tools.append(("pymeshlab", meshlab_run))
 print(f"median of {RUNS} runs of the reconstruction call (no file I/O); volume and Chamfer by heapscan measure")
 print(f"{'cloud':<16} {'method':<8} {'tool':<14} {'s':>7} {'ours/it':>7} {'faces':>8} {'tight':>6} {'vol err %':>10} {'chamfer':>9}")
-for folder in sorted(work.glob("shapes_*")):
+for folder in sorted(p for p in work.glob("shapes_*") if p.is_dir()):
     truth = json.loads((folder / "shapes.json").read_text())
     for shape in truth["shapes"]:
         name, analytic = shape["name"], shape["volume_m3"]

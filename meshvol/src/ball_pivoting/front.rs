@@ -8,14 +8,13 @@ use heapscan_pointcloud::ops::KnnIndex;
 use rayon::prelude::*;
 use rustc_hash::FxHashMap;
 
-use super::geometry::{ball_centre, pivot_turn};
+use super::geometry::ball_centre;
+use super::landing::Ball;
 
+/// Front generations at least this long find their landings in parallel (shorter ones cost more to hand out).
+const PARALLEL_GENERATION: usize = 64;
 /// How many of a sample's nearest neighbours a seed search pairs up.
 const SEED_NEIGHBOURS: usize = 24;
-/// Relative slack of the empty-ball test, so that the ball's own three samples (on its sphere) never count.
-const EMPTY_BALL_SLACK: f64 = 1e-7;
-/// Relative slack of the test that a sample is within reach of a pivoting ball (rounding only).
-const TOUCH_SLACK: f64 = 1e-9;
 
 /// Which samples a [`Neighbourhoods`] lists around each sample.
 #[derive(Clone, Copy)]
@@ -41,7 +40,7 @@ impl<'i> Neighbourhoods<'i> {
         Self { index, points, around, lists }
     }
 
-    fn of(&self, i: u32) -> &[u32] {
+    pub(crate) fn of(&self, i: u32) -> &[u32] {
         self.lists[i as usize].get_or_init(|| {
             let p = &self.points[i as usize];
             match self.around {
@@ -152,13 +151,6 @@ impl<'a> Mesher<'a> {
         norm > 0.0 && tri.iter().all(|&i| n.dot(&self.normals[i as usize]) >= self.min_cos * norm)
     }
 
-    fn ball_is_empty(&self, centre: &Point3<f64>, rho: f64, around: &[u32], skip: [u32; 3]) -> bool {
-        let limit = (rho * (1.0 - EMPTY_BALL_SLACK)).powi(2);
-        around
-            .iter()
-            .all(|&p| skip.contains(&p) || (self.points[p as usize] - centre).norm_squared() >= limit)
-    }
-
     /// Whether one of the nearest samples of `v` (`nearest`) is in the mesh and within `rho` of it: a seed there
     /// would start a second sheet over the mesh (a noisy sample just under the surface), so only samples away
     /// from the mesh seed.
@@ -171,6 +163,7 @@ impl<'a> Mesher<'a> {
     }
 
     fn seed(&mut self, v: u32, rho: f64, nbh: &Neighbourhoods) -> bool {
+        let ball = Ball { points: self.points, rho };
         let p = self.points[v as usize];
         let mut around: Vec<(f64, u32)> =
             nbh.of(v).iter().map(|&j| ((self.points[j as usize] - p).norm_squared(), j)).collect();
@@ -192,7 +185,7 @@ impl<'a> Mesher<'a> {
                 }
                 let [a, b, c] = tri.map(|i| self.points[i as usize]);
                 let Some(centre) = ball_centre(&a, &b, &c, rho) else { continue };
-                if self.ball_is_empty(&centre, rho, &around, tri) {
+                if ball.is_empty(&centre, &around, tri) {
                     self.add_face(tri);
                     return true;
                 }
@@ -212,13 +205,15 @@ impl<'a> Mesher<'a> {
     /// the samples alone, so it is found for a whole generation of edges at once in parallel; whether the face
     /// it makes fits the mesh is then decided edge by edge in the same order as one edge at a time would.
     fn propagate(&mut self, rho: f64, nbh: &Neighbourhoods) {
+        let ball = Ball { points: self.points, rho };
         while !self.front.is_empty() {
             let generation: Vec<(u32, u32)> = self.front.drain(..).collect();
-            let landings: Vec<Option<u32>> = generation
-                .par_iter()
-                .with_min_len(8)
-                .map(|&(a, b)| self.front_edge(a, b).and_then(|c| self.landing(a, b, c, rho, nbh)))
-                .collect();
+            let land = |&(a, b): &(u32, u32)| self.front_edge(a, b).and_then(|c| ball.landing(a, b, c, nbh));
+            let landings: Vec<Option<u32>> = if generation.len() < PARALLEL_GENERATION {
+                generation.iter().map(land).collect()
+            } else {
+                generation.par_iter().with_min_len(8).map(land).collect()
+            };
             for ((a, b), landing) in generation.into_iter().zip(landings) {
                 if self.front_edge(a, b).is_none() {
                     continue;
@@ -233,59 +228,6 @@ impl<'a> Mesher<'a> {
                 }
             }
         }
-    }
-
-    /// The sample the ball touches first when it pivots about edge `a → b` of face `(a, b, c)`, its ball empty.
-    fn landing(&self, a: u32, b: u32, c: u32, rho: f64, nbh: &Neighbourhoods) -> Option<u32> {
-        let (pa, pb, pc) = (self.points[a as usize], self.points[b as usize], self.points[c as usize]);
-        let start = ball_centre(&pa, &pb, &pc, rho)?;
-        let m = Point3::from((pa.coords + pb.coords) / 2.0);
-        let axis = (pb - pa).normalize();
-        let away = m - pc;
-        let forward = away - axis * axis.dot(&away);
-        // The ball's centre runs on the circle of radius r_c about the edge: a sample farther than ρ from that
-        // circle cannot be touched (its distance² to the circle is t² + (R - r_c)², with t its offset along the
-        // edge and R its distance from the edge's line).
-        let r_c2 = (rho * rho - (pb - pa).norm_squared() / 4.0).max(0.0);
-        let reach2 = rho * rho * (1.0 + TOUCH_SLACK);
-        // Every sample inside a ball on that circle is within reach too: the emptiness tests look at these
-        // (and at `c`, which the ball may pass over) only.
-        let mut reach: Vec<u32> = Vec::with_capacity(64);
-        reach.push(c);
-        let mut candidates: Vec<(f64, u32, Point3<f64>)> = Vec::with_capacity(32);
-        for &k in nbh.of(a) {
-            if k == a || k == b || k == c {
-                continue;
-            }
-            // t² + (R - r_c)² ≤ ρ² with R² = |q|² - t², without the square root: 2 R r_c ≥ |q|² + r_c² - ρ².
-            let q = self.points[k as usize] - m;
-            let q2 = q.norm_squared();
-            let excess = q2 + r_c2 - reach2;
-            if excess > 0.0 {
-                let t = q.dot(&axis);
-                if 4.0 * (q2 - t * t) * r_c2 < excess * excess {
-                    continue;
-                }
-            }
-            reach.push(k);
-            if let Some(centre) = ball_centre(&pb, &pa, &self.points[k as usize], rho) {
-                candidates.push((pivot_turn(&m, &axis, &forward, &start, &centre), k, centre));
-            }
-        }
-        // The first touched: the least turn whose ball is empty (usually the least turn of all).
-        while !candidates.is_empty() {
-            let first = (0..candidates.len())
-                .min_by(|&x, &y| {
-                    let (x, y) = (&candidates[x], &candidates[y]);
-                    x.0.total_cmp(&y.0).then(x.1.cmp(&y.1))
-                })
-                .unwrap_or(0);
-            let (_, k, centre) = candidates.swap_remove(first);
-            if self.ball_is_empty(&centre, rho, &reach, [a, b, k]) {
-                return Some(k);
-            }
-        }
-        None
     }
 
     /// Whether face `tri` (its new corner last) fits the mesh: the corner is not inside the mesh, the normals

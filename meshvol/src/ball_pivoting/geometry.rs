@@ -1,6 +1,6 @@
 //! The ball's geometry: where a ball of radius ρ touching three points sits, and how far it turns about an edge.
 
-use heapscan_pointcloud::nalgebra::{Point3, Vector3};
+use heapscan_pointcloud::nalgebra::Point3;
 
 /// The centre of the ball of radius `rho` through `a`, `b`, `c` on the side of the triangle's normal
 /// `(b - a) × (c - a)`, or `None` when the triangle is degenerate or its circumradius exceeds `rho`.
@@ -27,23 +27,9 @@ pub(crate) fn ball_centre(
     Some(circumcentre + normal / n2.sqrt() * h2.sqrt())
 }
 
-/// How far the ball centre turns from `from` to `to` about the edge through `m` with unit axis `axis`, turning in
-/// the direction whose first motion is along `forward`: a pseudo-angle in `[0, 4)` that grows with the angle in
-/// `[0, 2π)` (a quarter turn is 1, half a turn 2), cheaper than `atan2` and enough to order the candidates.
-pub(crate) fn pivot_turn(
-    m: &Point3<f64>,
-    axis: &Vector3<f64>,
-    forward: &Vector3<f64>,
-    from: &Point3<f64>,
-    to: &Point3<f64>,
-) -> f64 {
-    let (u, v) = (from - m, to - m);
-    let mut sin = axis.dot(&u.cross(&v));
-    // Positive rotation about `axis` moves `from` along axis × u; flip if that is backwards.
-    if axis.cross(&u).dot(forward) < 0.0 {
-        sin = -sin;
-    }
-    let cos = u.dot(&v);
+/// A pseudo-angle in `[0, 4)` of the direction `(cos, sin)` (any positive scale): it grows with the angle in
+/// `[0, 2π)` (a quarter turn is 1, half a turn 2), cheaper than `atan2` and enough to order turns.
+pub(crate) fn turn(cos: f64, sin: f64) -> f64 {
     let l1 = sin.abs() + cos.abs();
     if l1 == 0.0 {
         return 0.0;
@@ -71,13 +57,8 @@ mod tests {
     }
 
     #[test]
-    fn pivot_turns_grow_with_the_angle_forward() {
-        let m = Point3::origin();
-        let axis = Vector3::x();
-        let from = Point3::new(0.0, 0.0, 1.0);
-        // Forward is +y: turning from +z toward +y is positive about -x... the turn's sense comes from `forward`.
-        let fwd = Vector3::y();
-        let at = |t: f64| pivot_turn(&m, &axis, &fwd, &from, &Point3::new(0.0, t.sin(), t.cos()));
+    fn turns_grow_with_the_angle() {
+        let at = |t: f64| turn(t.cos(), t.sin());
         assert!((at(std::f64::consts::FRAC_PI_2) - 1.0).abs() < 1e-12);
         assert!((at(std::f64::consts::PI) - 2.0).abs() < 1e-12);
         assert!((at(3.0 * std::f64::consts::FRAC_PI_2) - 3.0).abs() < 1e-12);

@@ -13,10 +13,12 @@
 //! found on a k-d tree when first needed. Where a pivoting ball lands depends on the samples alone, so the front
 //! is worked in generations: the landings of all its edges in parallel, then the faces added one by one in the
 //! order a single front would add them (the same mesh as sequential pivoting). A pivot looks only at the
-//! samples within ρ of the circle the ball's centre runs on.
+//! samples within ρ of the circle the ball's centre runs on, and finds where the ball touches each in closed
+//! form on that circle (`landing`).
 
 mod front;
 mod geometry;
+mod landing;
 
 use heapscan_pointcloud::TriangleMesh;
 use heapscan_pointcloud::nalgebra::{Point3, Vector3};
