@@ -16,7 +16,8 @@ except ImportError:
 
 hs, work = sys.argv[1], Path(sys.argv[2])
 RUNS = 3
-DEPTH = 8
+DEPTHS = (8, 9)  # Poisson at both, as the issue asks
+MESHLAB_BPA_MAX_POINTS = 50_000  # pymeshlab's ball pivoting took 95 s a run on 100k points (2026-12-14)
 RADIUS_FACTORS = (3.0, 6.0)  # times the mean nearest-neighbour spacing, as heapscan's default
 
 
@@ -31,25 +32,25 @@ def judge(mesh_path, truth_path, analytic):
     return r["report"]["topology"]["faces"], r["report"]["topology"]["watertight"], err, r["distance"]["chamfer"]
 
 
-def ours(cloud, out, method, radii):
+def ours(cloud, out, method, radii, depth):
     times = []
     for _ in range(RUNS):
         args = ["mesh", "--cloud", str(cloud), "--method", method, "--out", str(out)]
         if method == "poisson":
-            args += ["--depth", str(DEPTH)]
+            args += ["--depth", str(depth)]
         else:
             args += ["--radii", ",".join(f"{r:.9g}" for r in radii)]
         times.append(run_json(args)["seconds"])
     return statistics.median(times)
 
 
-def open3d_run(cloud, out, method, radii):
+def open3d_run(cloud, out, method, radii, depth):
     pcd = o3d.io.read_point_cloud(str(cloud))
     times = []
     for _ in range(RUNS):
         t = time.perf_counter()
         if method == "poisson":
-            mesh, _ = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pcd, depth=DEPTH)
+            mesh, _ = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pcd, depth=depth)
         else:
             mesh = o3d.geometry.TriangleMesh.create_from_point_cloud_ball_pivoting(pcd, o3d.utility.DoubleVector(radii))
         times.append(time.perf_counter() - t)
@@ -57,14 +58,14 @@ def open3d_run(cloud, out, method, radii):
     return statistics.median(times)
 
 
-def meshlab_run(cloud, out, method, radii):
+def meshlab_run(cloud, out, method, radii, depth):
     times = []
     for _ in range(RUNS):
         ms = pymeshlab.MeshSet()
         ms.load_new_mesh(str(cloud))
         t = time.perf_counter()
         if method == "poisson":
-            ms.generate_surface_reconstruction_screened_poisson(depth=DEPTH)
+            ms.generate_surface_reconstruction_screened_poisson(depth=depth)
         else:
             # pymeshlab takes one radius per call (absolute, via PercentageValue of the bbox diagonal otherwise).
             for r in radii:
@@ -78,7 +79,7 @@ tools = [("open3d " + o3d.__version__, open3d_run)]
 if pymeshlab is not None:
     tools.append(("pymeshlab", meshlab_run))
 print(f"median of {RUNS} runs of the reconstruction call (no file I/O); volume and Chamfer by heapscan measure")
-print(f"{'cloud':<16} {'method':<8} {'tool':<14} {'s':>7} {'ours/it':>7} {'faces':>8} {'tight':>6} {'vol err %':>10} {'chamfer':>9}")
+print(f"{'cloud':<20} {'method':<8} {'tool':<14} {'s':>7} {'ours/it':>7} {'faces':>8} {'tight':>6} {'vol err %':>10} {'chamfer':>9}")
 for folder in sorted(p for p in work.glob("shapes_*") if p.is_dir()):
     truth = json.loads((folder / "shapes.json").read_text())
     for shape in truth["shapes"]:
@@ -87,20 +88,24 @@ for folder in sorted(p for p in work.glob("shapes_*") if p.is_dir()):
         pcd = o3d.io.read_point_cloud(str(cloud))
         spacing = float(np.mean(pcd.compute_nearest_neighbor_distance()))
         radii = [f * spacing for f in RADIUS_FACTORS]
-        label = f"{name} {folder.name.split('_')[1]}"
-        for method in ("poisson", "bpa"):
-            mine = work / f"{folder.name}_{name}_{method}_ours.ply"
-            t_ours = ours(cloud, mine, method, radii)
+        label = f"{name} {folder.name[len('shapes_'):]}"
+        for method, depth in [("poisson", d) for d in DEPTHS] + [("bpa", None)]:
+            tag = method if depth is None else f"{method}{depth}"
+            mine = work / f"{folder.name}_{name}_{tag}_ours.ply"
+            t_ours = ours(cloud, mine, method, radii, depth)
             f, w, e, c = judge(mine, truth_mesh, analytic)
             es = "open" if e is None else f"{e:.3f}"
-            print(f"{label:<16} {method:<8} {'heapscan':<14} {t_ours:>7.3f} {'':>7} {f:>8} {str(w):>6} {es:>10} {c:>9.5f}", flush=True)
+            print(f"{label:<20} {tag:<8} {'heapscan':<14} {t_ours:>7.3f} {'':>7} {f:>8} {str(w):>6} {es:>10} {c:>9.5f}", flush=True)
             for tool, fn in tools:
-                theirs = work / f"{folder.name}_{name}_{method}_{tool.split()[0]}.ply"
+                if tool == "pymeshlab" and method == "bpa" and len(pcd.points) > MESHLAB_BPA_MAX_POINTS:
+                    print(f"{label:<20} {tag:<8} {tool:<14} skipped: about 95 s a run on 100k points")
+                    continue
+                theirs = work / f"{folder.name}_{name}_{tag}_{tool.split()[0]}.ply"
                 try:
-                    t = fn(cloud, theirs, method, radii)
+                    t = fn(cloud, theirs, method, radii, depth)
                 except Exception as exc:  # a peer's failure is reported, not fatal
-                    print(f"{label:<16} {method:<8} {tool:<14} failed: {exc}")
+                    print(f"{label:<20} {tag:<8} {tool:<14} failed: {exc}")
                     continue
                 f, w, e, c = judge(theirs, truth_mesh, analytic)
                 es = "open" if e is None else f"{e:.3f}"
-                print(f"{label:<16} {method:<8} {tool:<14} {t:>7.3f} {t_ours / t:>7.2f} {f:>8} {str(w):>6} {es:>10} {c:>9.5f}", flush=True)
+                print(f"{label:<20} {tag:<8} {tool:<14} {t:>7.3f} {t_ours / t:>7.2f} {f:>8} {str(w):>6} {es:>10} {c:>9.5f}", flush=True)

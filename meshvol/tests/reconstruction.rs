@@ -103,6 +103,25 @@ fn poisson_and_ball_pivoting_on_the_noisy_shapes() {
 }
 
 #[test]
+fn poisson_past_the_samples_depth_keeps_the_volume() {
+    // 20k noisy samples of the box reach depth 7 or 8 at most in half of the cloud: asking for depth 9 must not
+    // move its flat faces (depth-9 corrections around clusters of samples did: +0.17 % to +0.28 %).
+    let (name, shape, centre) = catalogue().into_iter().find(|(n, _, _)| *n == "box").unwrap();
+    let (_, cloud) = make_shape(&shape, centre, &ShapesOptions::default(), 5);
+    let normals = cloud.normals.clone().unwrap();
+    let deep = PoissonOptions { depth: 9, ..PoissonOptions::default() };
+    let r = poisson(&cloud.positions, &normals, &deep).unwrap();
+    assert!(r.extraction_depth < 9, "{name}: extracted at {}", r.extraction_depth);
+    assert_eq!(r.levels.last().map(|l| l.depth), Some(r.extraction_depth));
+    let v = r.mesh.signed_volume();
+    assert!(
+        (v / shape.volume() - 1.0).abs() < POISSON_SHAPES_VOLUME_REL,
+        "{name}: {v} vs {}",
+        shape.volume()
+    );
+}
+
+#[test]
 fn ball_pivoting_closes_the_unit_sphere() {
     let s = fibonacci_sphere(20_000, 1.0, false);
     let r = ball_pivoting(&s.points, &s.normals, &BallPivotingOptions::default()).unwrap();

@@ -6,8 +6,8 @@
 //!
 //! Stages, one file each: the adaptive octree ([`octree`](self) — a cell is split while it holds more than
 //! `samples_per_node` points, to `depth`), the trilinear B-spline basis on the octree's lattice vertices
-//! (`basis`), one Galerkin system per depth from `base_depth` to `depth`, each solving for the correction to the
-//! coarser depths (`solve`: faer's sparse Cholesky where small, Jacobi-preconditioned conjugate gradients
+//! (`basis`), one Galerkin system per depth from `base_depth` to the extraction depth (at most `depth`), each
+//! solving for the correction to the coarser depths (`solve`: faer's sparse Cholesky where small, Jacobi-preconditioned conjugate gradients
 //! otherwise: a cascadic multigrid), marching cubes that trace each cube's loops, following the surface on the
 //! lattice of the deepest depth that half of the samples reach, with every depth's correction evaluated there
 //! (`iso`: crack-free and manifold by construction), and trimming by sample density (`trim`).
@@ -47,6 +47,8 @@ pub enum Boundary {
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct PoissonOptions {
     /// Maximum octree depth (`--depth`, default 8): the finest lattice has `2^depth` cells along the cube's side.
+    /// The surface is extracted on the deepest depth that half of the samples reach, and depths past that one,
+    /// which exist only around clusters of samples, are not solved.
     pub depth: u32,
     /// Depths up to this one are complete grids (`--fullDepth`, default 5).
     pub full_depth: u32,
@@ -218,7 +220,11 @@ pub fn poisson(
         octree::Octree::build(&samples.unit, options.depth, options.full_depth, options.samples_per_node);
     let mut hierarchy = solve::Hierarchy::new(options.base_depth);
     let mut levels = Vec::new();
-    for d in options.base_depth..=options.depth {
+    // Depths past the extraction depth hold functions only around clusters of samples, finer than the lattice the
+    // surface is drawn on: they would only move it where they happen to exist (a flat face by 0.2 % of the
+    // volume), so they are not solved.
+    let e = tree.effective_depth().max(options.base_depth);
+    for d in options.base_depth..=e {
         let settings = solve::LevelSettings {
             depth: d,
             point_weight: options.point_weight,
@@ -230,8 +236,7 @@ pub fn poisson(
     }
 
     // The indicator with every depth's correction, at the lattice of the depth the surface is extracted on.
-    let d = options.depth;
-    let e = tree.effective_depth().max(options.base_depth);
+    let d = e;
     let indicator = |v: [u32; 3]| hierarchy.value(d, v.map(|c| c << (d - e)));
     let (weighted, total) = samples
         .unit
