@@ -22,6 +22,8 @@ const POISSON_SHAPES_VOLUME_REL: f64 = 1e-3;
 const SHAPES_CHAMFER_REL: f64 = 0.01;
 /// Ball-pivoting volume error on 20k exact samples of the unit sphere (inscribed chords; measured −0.029 %).
 const BPA_SPHERE_VOLUME_REL: f64 = 5e-4;
+/// Ball-pivoting volume error on exact samples of the torus and capsule fixtures, closed (measured −0.18 %, −0.08 %).
+const BPA_CLEAN_VOLUME_REL: f64 = 0.005;
 /// Ball-pivoting volume error on the noisy sphere fixture, which it closes but for a few small holes
 /// (measured −0.17 % to −0.38 %).
 const BPA_NOISY_VOLUME_REL: f64 = 0.01;
@@ -133,6 +135,26 @@ fn ball_pivoting_closes_the_unit_sphere() {
     let exact = 4.0 / 3.0 * std::f64::consts::PI;
     let v = r.mesh.signed_volume();
     assert!(v < exact && (v / exact - 1.0).abs() < BPA_SPHERE_VOLUME_REL, "{v} vs {exact}");
+}
+
+#[test]
+fn ball_pivoting_closes_clean_samples_of_the_torus_and_capsule() {
+    for name in ["torus", "capsule"] {
+        let (_, shape, centre) = catalogue().into_iter().find(|(n, _, _)| *n == name).unwrap();
+        let exact = ShapesOptions { noise_rel: 0.0, ..ShapesOptions::default() };
+        let (_, cloud) = make_shape(&shape, centre, &exact, 3);
+        let normals = cloud.normals.clone().unwrap();
+        let raw = BallPivotingOptions { close_triangle_holes: false, ..BallPivotingOptions::default() };
+        let open = ball_pivoting(&cloud.positions, &normals, &raw).unwrap();
+        assert!(open.boundary_edges > 0, "{name}: pivoting alone leaves three-edge holes");
+        let r = ball_pivoting(&cloud.positions, &normals, &BallPivotingOptions::default()).unwrap();
+        let t = topology(&r.mesh);
+        assert!(t.watertight && t.components == 1, "{name}: {t:?}");
+        assert_eq!(r.closed_triangle_holes * 3, open.boundary_edges, "{name}");
+        // Inscribed chords: a little smaller than the shape.
+        let v = r.mesh.signed_volume();
+        assert!(v < shape.volume() && (v / shape.volume() - 1.0).abs() < BPA_CLEAN_VOLUME_REL, "{name}: {v}");
+    }
 }
 
 #[test]

@@ -137,6 +137,40 @@ impl<'a> Mesher<'a> {
         seeds
     }
 
+    /// Closes every hole of three boundary edges with the triangle it misses, oriented like its neighbours (a ball
+    /// on that triangle holds a fourth sample that the front reached from elsewhere, so no pivot makes it).
+    /// Returns how many were closed.
+    pub(crate) fn close_triangle_holes(&mut self) -> usize {
+        // Boundary edges run opposite to their face's edge around a hole.
+        let mut around_holes: FxHashMap<u32, Vec<u32>> = FxHashMap::default();
+        let mut boundary: Vec<(u32, u32)> =
+            self.edges.values().filter(|e| e.faces == 1).map(|e| (e.to, e.from)).collect();
+        boundary.sort_unstable();
+        for &(u, v) in &boundary {
+            around_holes.entry(u).or_default().push(v);
+        }
+        let open = |mesher: &Self, u: u32, v: u32| {
+            mesher.edges.get(&key(u, v)).is_some_and(|e| e.faces == 1 && e.from == v && e.to == u)
+        };
+        let mut closed = 0;
+        for &(u, v) in &boundary {
+            let Some(next) = around_holes.get(&v) else { continue };
+            let third = next.iter().copied().find(|&w| {
+                w != u
+                    && open(self, u, v)
+                    && open(self, v, w)
+                    && open(self, w, u)
+                    && self.normals_agree([u, v, w])
+            });
+            if let Some(w) = third {
+                self.add_face([u, v, w]);
+                closed += 1;
+            }
+        }
+        self.front.clear();
+        closed
+    }
+
     /// Faces, unused samples and boundary edges.
     pub(crate) fn finish(self) -> (Vec<[u32; 3]>, usize, usize) {
         let unused = self.used.iter().filter(|u| !**u).count();

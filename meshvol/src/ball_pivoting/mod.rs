@@ -6,6 +6,9 @@
 //! the boundary edges of the smaller ones and seeds the samples still unused. Normals decide the ball's side
 //! and orient the triangles, so the mesh faces the way the normals point.
 //!
+//! At the end, every hole of three edges is closed with its triangle (its ball holds a fourth sample, so no pivot
+//! makes it; on clean samples of a smooth surface these are the only holes left).
+//!
 //! A sample seeds only away from the mesh (none of its nearest samples within ρ is meshed): noise leaves samples
 //! just under the surface that no ball reaches, and a seed among them would start a second sheet.
 //!
@@ -41,11 +44,20 @@ pub struct BallPivotingOptions {
     /// A triangle is refused when its normal and a corner's sample normal are further apart than this
     /// (degrees, default 90: they only have to face the same way).
     pub max_normal_angle_deg: f64,
+    /// Close the holes of three boundary edges left at the end with their triangle (default true): their ball
+    /// holds a fourth sample, so no pivot makes them, and they are what keeps clean samples of a smooth surface
+    /// from closing.
+    pub close_triangle_holes: bool,
 }
 
 impl Default for BallPivotingOptions {
     fn default() -> Self {
-        Self { radii: Vec::new(), auto_radius_factors: vec![3.0, 6.0], max_normal_angle_deg: 90.0 }
+        Self {
+            radii: Vec::new(),
+            auto_radius_factors: vec![3.0, 6.0],
+            max_normal_angle_deg: 90.0,
+            close_triangle_holes: true,
+        }
     }
 }
 
@@ -105,6 +117,8 @@ pub struct BallPivotingResult {
     pub unused_points: usize,
     /// Front edges no ball could close.
     pub boundary_edges: usize,
+    /// Holes of three edges closed with their triangle (`close_triangle_holes`).
+    pub closed_triangle_holes: usize,
 }
 
 /// Meshes oriented samples by ball pivoting.
@@ -158,6 +172,7 @@ pub fn ball_pivoting(
         let seeds = mesher.run(rho, &neighbourhoods);
         reports.push(RadiusReport { radius: rho, seeds, faces: mesher.face_count() - before });
     }
+    let closed_triangle_holes = if options.close_triangle_holes { mesher.close_triangle_holes() } else { 0 };
     let (faces, unused_points, boundary_edges) = mesher.finish();
     Ok(BallPivotingResult {
         mesh: TriangleMesh { vertices: positions, faces },
@@ -165,5 +180,6 @@ pub fn ball_pivoting(
         radii: reports,
         unused_points,
         boundary_edges,
+        closed_triangle_holes,
     })
 }
