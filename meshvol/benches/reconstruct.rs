@@ -1,4 +1,5 @@
-//! Screened Poisson (depth 8) and ball pivoting on 20,000 noisy samples of the `shapes` sphere and torus.
+//! Screened Poisson (depth 8) and ball pivoting (radii chosen, and given) on 20,000 noisy samples of the `shapes`
+//! sphere and torus.
 #![allow(clippy::expect_used, missing_docs)]
 
 use std::hint::black_box;
@@ -23,6 +24,17 @@ fn reconstruct(c: &mut Criterion) {
                 ball_pivoting(black_box(&cloud.positions), &normals, &BallPivotingOptions::default())
                     .expect("bpa")
             })
+        });
+        // As `ci/peers/surfaces.sh` calls it (and Open3D): the radii given.
+        let radii = ball_pivoting(&cloud.positions, &normals, &BallPivotingOptions::default())
+            .expect("bpa")
+            .radii
+            .iter()
+            .map(|r| r.radius)
+            .collect();
+        let given = BallPivotingOptions { radii, ..BallPivotingOptions::default() };
+        g.bench_function(format!("ball_pivoting_given_radii_{name}"), |b| {
+            b.iter(|| ball_pivoting(black_box(&cloud.positions), &normals, &given).expect("bpa"))
         });
     }
     g.finish();

@@ -158,6 +158,27 @@ fn ball_pivoting_closes_clean_samples_of_the_torus_and_capsule() {
 }
 
 #[test]
+fn given_radii_give_the_same_mesh_and_spacing_as_chosen_ones() {
+    let s = fibonacci_sphere(5_000, 1.0, true);
+    let auto = ball_pivoting(&s.points, &s.normals, &BallPivotingOptions::default()).unwrap();
+    let radii = auto.radii.iter().map(|r| r.radius).collect();
+    let given = ball_pivoting(
+        &s.points,
+        &s.normals,
+        &BallPivotingOptions { radii, ..BallPivotingOptions::default() },
+    )
+    .unwrap();
+    assert_eq!(given.mesh.faces, auto.mesh.faces);
+    // The spacing comes from the neighbourhood lists instead of its own pass: the same nearest neighbours.
+    assert!(
+        (given.mean_spacing / auto.mean_spacing - 1.0).abs() < 1e-12,
+        "{} vs {}",
+        given.mean_spacing,
+        auto.mean_spacing
+    );
+}
+
+#[test]
 fn larger_balls_close_what_a_small_one_leaves_open() {
     // The upper half is four times sparser: one ball sized for the lower half leaves it open.
     let s = fibonacci_sphere(8_000, 1.0, true);

@@ -31,7 +31,8 @@ pub(crate) struct Neighbourhoods<'i> {
     index: &'i KnnIndex,
     points: &'i [Point3<f32>],
     around: Around,
-    lists: Vec<OnceLock<Box<[u32]>>>,
+    /// Each list, with the squared distance to the nearest other sample in it (infinite if none).
+    lists: Vec<OnceLock<(Box<[u32]>, f32)>>,
 }
 
 impl<'i> Neighbourhoods<'i> {
@@ -41,20 +42,35 @@ impl<'i> Neighbourhoods<'i> {
     }
 
     pub(crate) fn of(&self, i: u32) -> &[u32] {
-        self.lists[i as usize].get_or_init(|| {
-            let p = &self.points[i as usize];
-            match self.around {
-                Around::Within(radius) => self.index.within(p, radius).into_iter().map(|n| n.index).collect(),
-                Around::Nearest(count) => self
-                    .index
-                    .nearest(p, count + 1)
-                    .into_iter()
-                    .map(|n| n.index)
-                    .filter(|&j| j != i)
-                    .take(count)
-                    .collect(),
-            }
-        })
+        &self.lists[i as usize]
+            .get_or_init(|| {
+                let p = &self.points[i as usize];
+                let found = match self.around {
+                    Around::Within(radius) => self.index.within(p, radius),
+                    Around::Nearest(count) => self.index.nearest(p, count + 1),
+                };
+                let mut nearest2 = f32::INFINITY;
+                let mut list: Vec<u32> = Vec::with_capacity(found.len());
+                for n in found {
+                    if n.index != i {
+                        nearest2 = nearest2.min(n.dist2);
+                    } else if matches!(self.around, Around::Nearest(_)) {
+                        continue;
+                    }
+                    list.push(n.index);
+                }
+                if let Around::Nearest(count) = self.around {
+                    list.truncate(count);
+                }
+                (list.into_boxed_slice(), nearest2)
+            })
+            .0
+    }
+
+    /// The distance to the nearest other sample, if this sample's list has been found and holds one.
+    pub(crate) fn nearest_distance(&self, i: u32) -> Option<f64> {
+        let (_, d2) = self.lists[i as usize].get()?;
+        d2.is_finite().then(|| f64::from(*d2).sqrt())
     }
 }
 

@@ -135,15 +135,13 @@ pub fn ball_pivoting(
     crate::check_oriented(points, normals, 3, "ball pivoting")?;
     let input = |reason: String| Err(Error::Input { reason });
     let index = KnnIndex::new(points)?;
-    let spacings: Vec<f64> = points
-        .par_iter()
-        .map(|p| index.nearest(p, 2).get(1).map_or(0.0, |n| f64::from(n.dist2).sqrt()))
-        .collect();
-    let mean_spacing = spacings.iter().sum::<f64>() / spacings.len() as f64;
-    let mut radii: Vec<f64> = if options.radii.is_empty() {
-        options.auto_radius_factors.iter().map(|f| f * mean_spacing).collect()
-    } else {
-        options.radii.clone()
+    let spacing_of = |p: &Point3<f32>| index.nearest(p, 2).get(1).map_or(0.0, |n| f64::from(n.dist2).sqrt());
+    let mean = |spacings: Vec<f64>| spacings.iter().sum::<f64>() / spacings.len() as f64;
+    // Radii from the spacing need it first; given radii let it come from the first ball's neighbourhoods.
+    let auto_spacing = options.radii.is_empty().then(|| mean(points.par_iter().map(spacing_of).collect()));
+    let mut radii: Vec<f64> = match auto_spacing {
+        Some(spacing) => options.auto_radius_factors.iter().map(|f| f * spacing).collect(),
+        None => options.radii.clone(),
     };
     radii.sort_by(f64::total_cmp);
     radii.dedup();
@@ -161,6 +159,7 @@ pub fn ball_pivoting(
         options.max_normal_angle_deg.to_radians().cos(),
     );
     let mut reports = Vec::with_capacity(radii.len());
+    let mut first_neighbourhoods = None;
     for &rho in &radii {
         if !mesher.has_work() {
             reports.push(RadiusReport { radius: rho, seeds: 0, faces: 0 });
@@ -171,7 +170,22 @@ pub fn ball_pivoting(
         let before = mesher.face_count();
         let seeds = mesher.run(rho, &neighbourhoods);
         reports.push(RadiusReport { radius: rho, seeds, faces: mesher.face_count() - before });
+        first_neighbourhoods.get_or_insert(neighbourhoods);
     }
+    // Every sample within 2ρ is in a neighbourhood list, so its nearest other sample is the true nearest.
+    let mean_spacing = auto_spacing.unwrap_or_else(|| {
+        let found = first_neighbourhoods.as_ref();
+        mean(
+            (0..points.len() as u32)
+                .into_par_iter()
+                .map(|i| {
+                    found
+                        .and_then(|n| n.nearest_distance(i))
+                        .unwrap_or_else(|| spacing_of(&points[i as usize]))
+                })
+                .collect(),
+        )
+    });
     let closed_triangle_holes = if options.close_triangle_holes { mesher.close_triangle_holes() } else { 0 };
     let (faces, unused_points, boundary_edges) = mesher.finish();
     Ok(BallPivotingResult {
