@@ -49,22 +49,15 @@ pub(crate) fn cross_1d(v: u32, o: i32, n: u32) -> f64 {
     from_left + from_right
 }
 
-/// `∫ ∇N_a · ∇N_b` over the unit cell for its 8 corner hats: the element stiffness of a cell of size `h` is
-/// this matrix times `h`.
-pub(crate) fn unit_cell_stiffness() -> [[f64; 8]; 8] {
-    // 1-D integrals over [0, 1]: mass ∫ N_i N_j and stiffness ∫ N_i' N_j'.
-    let mass = |a: u32, b: u32| if a == b { 1.0 / 3.0 } else { 1.0 / 6.0 };
-    let stiff = |a: u32, b: u32| if a == b { 1.0 } else { -1.0 };
-    let mut k = [[0.0; 8]; 8];
-    for (a, row) in k.iter_mut().enumerate() {
-        for (b, entry) in row.iter_mut().enumerate() {
-            let (oa, ob) = (corner_offset(a), corner_offset(b));
-            let m: [f64; 3] = std::array::from_fn(|i| mass(oa[i], ob[i]));
-            let s: [f64; 3] = std::array::from_fn(|i| stiff(oa[i], ob[i]));
-            *entry = s[0] * m[1] * m[2] + m[0] * s[1] * m[2] + m[0] * m[1] * s[2];
-        }
+/// `∫ B_v' B_{v+o}'` along one axis (derivatives per cell), restricted to `[0, n]`: the 1-D hat stiffness.
+pub(crate) fn stiff_1d(v: u32, o: i32, n: u32) -> f64 {
+    let (left, right) = (v > 0, v < n);
+    match o {
+        0 => f64::from(u8::from(left)) + f64::from(u8::from(right)),
+        -1 if left => -1.0,
+        1 if right => -1.0,
+        _ => 0.0,
     }
-    k
 }
 
 #[cfg(test)]
@@ -101,30 +94,20 @@ mod tests {
                 if !(0..=n as i32).contains(&w) {
                     continue;
                 }
-                let (mut m, mut c) = (0.0, 0.0);
+                let (mut m, mut c, mut k) = (0.0, 0.0, 0.0);
                 for s in 0..steps {
                     let x = (f64::from(s) + 0.5) / f64::from(steps) * f64::from(n);
                     let dx = f64::from(n) / f64::from(steps);
                     m += hat(v, x) * hat(w as u32, x) * dx;
                     c += hat(w as u32, x) * slope(v, x) * dx;
+                    k += slope(w as u32, x) * slope(v, x) * dx;
                 }
                 assert!((m - mass_1d(v, o, n)).abs() < 1e-6, "mass {v} {o}: {m}");
                 assert!((c - cross_1d(v, o, n)).abs() < 1e-6, "cross {v} {o}: {c}");
+                assert!((k - stiff_1d(v, o, n)).abs() < 1e-6, "stiffness {v} {o}: {k}");
             }
-        }
-    }
-
-    #[test]
-    fn unit_stiffness_matches_known_entries() {
-        let k = unit_cell_stiffness();
-        // Diagonal 1/3, face-diagonal... the trilinear hexahedron: K_00 = 1/3, K_01 = 0, K_03 = -1/12, K_07 = -1/12.
-        assert!((k[0][0] - 1.0 / 3.0).abs() < 1e-15);
-        assert!(k[0][1].abs() < 1e-15);
-        assert!((k[0][3] + 1.0 / 12.0).abs() < 1e-15);
-        assert!((k[0][7] + 1.0 / 12.0).abs() < 1e-15);
-        // Constants are in the kernel.
-        for row in &k {
-            assert!(row.iter().sum::<f64>().abs() < 1e-15);
+            // Constants are in the stiffness's kernel.
+            assert_eq!((-1..=1).map(|o| stiff_1d(v, o, n)).sum::<f64>(), 0.0);
         }
     }
 

@@ -235,14 +235,13 @@ pub fn poisson(
         levels.push(solve::solve_level(tree.vertices(d), &samples, &mut hierarchy, &settings)?);
     }
 
-    // The indicator with every depth's correction, at the lattice of the depth the surface is extracted on.
-    let d = e;
-    let indicator = |v: [u32; 3]| hierarchy.value(d, v.map(|c| c << (d - e)));
+    // The indicator with every solved depth's correction, at the lattice of the extraction depth (the finest solved).
+    let indicator = |v: [u32; 3]| hierarchy.value(e, v);
     let (weighted, total) = samples
         .unit
         .iter()
         .zip(&samples.area)
-        .map(|(u, a)| (a * hierarchy.at_point(d, e, u), *a))
+        .map(|(u, a)| (a * hierarchy.at_point(e, u), *a))
         .fold((0.0, 0.0), |acc, x| (acc.0 + x.0, acc.1 + x.1));
     let iso_value = if total > 0.0 { weighted / total } else { 0.5 };
     let mut seeds: Vec<u64> = samples

@@ -18,9 +18,7 @@ use faer::sparse::{SparseColMat, Triplet};
 use rayon::prelude::*;
 use rustc_hash::FxHashMap;
 
-use super::basis::{
-    cell_hats, corner_offset, cross_1d, mass_1d, slot_offset, stencil_slot, unit_cell_stiffness,
-};
+use super::basis::{cell_hats, corner_offset, cross_1d, mass_1d, slot_offset, stencil_slot, stiff_1d};
 use super::octree::{locate, pack, unpack};
 use crate::{Error, Result};
 
@@ -100,16 +98,15 @@ impl Hierarchy {
         sum / (counts[0] * counts[1] * counts[2]) as f64
     }
 
-    /// The indicator at a point of the unit cube, with every depth to `d` included, interpolated trilinearly on
-    /// the lattice of depth `e ≤ d` (the interpolant that a surface extracted on that lattice follows).
-    pub(crate) fn at_point(&self, d: u32, e: u32, u: &[f64; 3]) -> f64 {
-        let (cell, t) = locate(u, e);
+    /// The indicator at a point of the unit cube, interpolated trilinearly on the lattice of depth `d` (the
+    /// interpolant that a surface extracted on that lattice follows).
+    pub(crate) fn at_point(&self, d: u32, u: &[f64; 3]) -> f64 {
+        let (cell, t) = locate(u, d);
         let hats = cell_hats(&t);
         (0..8)
             .map(|l| {
                 let o = corner_offset(l);
-                let v: [u32; 3] = std::array::from_fn(|a| (cell[a] + o[a]) << (d - e));
-                hats[l] * self.value(d, v)
+                hats[l] * self.value(d, [cell[0] + o[0], cell[1] + o[1], cell[2] + o[2]])
             })
             .sum()
     }
@@ -155,27 +152,20 @@ pub(crate) fn solve_level(
         })
         .collect();
 
-    // Stiffness: each row over the (up to 8) cells of the unit cube around its vertex.
-    let unit = unit_cell_stiffness();
+    // Stiffness: `∫ ∇B_i · ∇B_j` over the unit cube (so face vertices see only their inside cells: the Neumann
+    // boundary), a sum of products of 1-D integrals, h for the cells' size.
     let mut rows: Vec<[f64; 27]> = keys
         .par_iter()
         .map(|&k| {
             let v = unpack(k);
-            let mut row = [0.0; 27];
-            for (local, unit_row) in unit.iter().enumerate() {
-                let o = corner_offset(local);
-                // The cell where this vertex is corner `local`.
-                let inside = (0..3).all(|a| v[a] >= o[a] && v[a] - o[a] < n);
-                if !inside {
-                    continue;
-                }
-                for (other, entry) in unit_row.iter().enumerate() {
-                    let p = corner_offset(other);
-                    let offset: [i32; 3] = std::array::from_fn(|a| p[a] as i32 - o[a] as i32);
-                    row[stencil_slot(offset)] += h * entry;
-                }
-            }
-            row
+            std::array::from_fn(|slot| {
+                let o = slot_offset(slot);
+                let mass: [f64; 3] = std::array::from_fn(|a| mass_1d(v[a], o[a], n));
+                let stiff: [f64; 3] = std::array::from_fn(|a| stiff_1d(v[a], o[a], n));
+                h * (stiff[0] * mass[1] * mass[2]
+                    + mass[0] * stiff[1] * mass[2]
+                    + mass[0] * mass[1] * stiff[2])
+            })
         })
         .collect();
 
