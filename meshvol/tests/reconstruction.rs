@@ -138,6 +138,25 @@ fn ball_pivoting_closes_the_unit_sphere() {
 }
 
 #[test]
+fn ball_pivoting_makes_the_same_mesh_on_any_number_of_threads() {
+    // The noisy sphere: seeds, boundary edges and the second ball all come into play.
+    let (_, shape, centre) = catalogue().into_iter().find(|(n, _, _)| *n == "sphere").unwrap();
+    let (_, cloud) = make_shape(&shape, centre, &ShapesOptions::default(), 5);
+    let normals = cloud.normals.clone().unwrap();
+    let faces_on = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| ball_pivoting(&cloud.positions, &normals, &BallPivotingOptions::default()).unwrap())
+            .mesh
+            .faces
+    };
+    let alone = faces_on(1);
+    assert!(alone.len() > cloud.len(), "{} faces", alone.len());
+    for threads in [2, 3] {
+        assert!(faces_on(threads) == alone, "{threads} threads");
+    }
+}
+
+#[test]
 fn ball_pivoting_closes_clean_samples_of_the_torus_and_capsule() {
     for name in ["torus", "capsule"] {
         let (_, shape, centre) = catalogue().into_iter().find(|(n, _, _)| *n == name).unwrap();

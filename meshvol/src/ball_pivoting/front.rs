@@ -1,78 +1,19 @@
 //! The front: seed triangles, edge pivoting and the bookkeeping of which edges are open.
 
 use std::collections::VecDeque;
-use std::sync::OnceLock;
 
 use heapscan_pointcloud::nalgebra::{Point3, Vector3};
-use heapscan_pointcloud::ops::KnnIndex;
-use rayon::prelude::*;
 use rustc_hash::FxHashMap;
 
 use super::geometry::ball_centre;
-use super::landing::Ball;
+use super::landing::{Ball, Scratch};
+use super::neighbourhoods::Neighbourhoods;
+use super::team::{Pivot, Team, with_team};
 
-/// Front generations at least this long find their landings in parallel (shorter ones cost more to hand out).
+/// Front generations at least this long are shared out to the team (shorter ones cost more to hand out).
 const PARALLEL_GENERATION: usize = 64;
 /// How many of a sample's nearest neighbours a seed search pairs up.
 const SEED_NEIGHBOURS: usize = 24;
-
-/// Which samples a [`Neighbourhoods`] lists around each sample.
-#[derive(Clone, Copy)]
-pub(crate) enum Around {
-    /// Every sample within this radius (m), the sample itself included, in no particular order.
-    Within(f32),
-    /// This many nearest samples, the sample itself excluded, nearest first.
-    Nearest(usize),
-}
-
-/// Samples around each sample, found on the k-d tree the first time a sample's list is asked for (from any
-/// thread) and kept: a larger ball needs the lists of the few samples it still works on, not of all.
-pub(crate) struct Neighbourhoods<'i> {
-    index: &'i KnnIndex,
-    points: &'i [Point3<f32>],
-    around: Around,
-    /// Each list, with the squared distance to the nearest other sample in it (infinite if none).
-    lists: Vec<OnceLock<(Box<[u32]>, f32)>>,
-}
-
-impl<'i> Neighbourhoods<'i> {
-    pub(crate) fn new(index: &'i KnnIndex, points: &'i [Point3<f32>], around: Around) -> Self {
-        let lists = (0..points.len()).map(|_| OnceLock::new()).collect();
-        Self { index, points, around, lists }
-    }
-
-    pub(crate) fn of(&self, i: u32) -> &[u32] {
-        &self.lists[i as usize]
-            .get_or_init(|| {
-                let p = &self.points[i as usize];
-                let found = match self.around {
-                    Around::Within(radius) => self.index.within(p, radius),
-                    Around::Nearest(count) => self.index.nearest(p, count + 1),
-                };
-                let mut nearest2 = f32::INFINITY;
-                let mut list: Vec<u32> = Vec::with_capacity(found.len());
-                for n in found {
-                    if n.index != i {
-                        nearest2 = nearest2.min(n.dist2);
-                    } else if matches!(self.around, Around::Nearest(_)) {
-                        continue;
-                    }
-                    list.push(n.index);
-                }
-                if let Around::Nearest(count) = self.around {
-                    list.truncate(count);
-                }
-                (list.into_boxed_slice(), nearest2)
-            })
-            .0
-    }
-
-    /// The distance to the nearest other sample, if this sample's list has been found and holds one.
-    pub(crate) fn nearest_distance(&self, i: u32) -> Option<f64> {
-        let (_, d2) = self.lists[i as usize].get()?;
-        d2.is_finite().then(|| f64::from(*d2).sqrt())
-    }
-}
 
 /// One mesh edge: how many faces use it, and its direction and opposite corner in the first face.
 struct Edge {
@@ -133,24 +74,29 @@ impl<'a> Mesher<'a> {
     /// One radius: the boundary edges of earlier radii pivot again, then seeds grow over the unused samples.
     /// Returns the number of seed triangles.
     pub(crate) fn run(&mut self, rho: f64, nbh: &Neighbourhoods) -> usize {
-        let mut again: Vec<(u32, u32)> = Vec::new();
-        for e in self.edges.values_mut() {
-            if e.faces == 1 && e.boundary {
-                e.boundary = false;
-                again.push((e.from, e.to));
+        let ball = Ball { points: self.points, rho };
+        let land = |&(a, b, c): &Pivot, scratch: &mut Scratch| ball.landing(a, b, c, nbh, scratch);
+        let helpers = rayon::current_num_threads().saturating_sub(1);
+        with_team(helpers, &land, |team| {
+            let mut again: Vec<(u32, u32)> = Vec::new();
+            for e in self.edges.values_mut() {
+                if e.faces == 1 && e.boundary {
+                    e.boundary = false;
+                    again.push((e.from, e.to));
+                }
             }
-        }
-        again.sort_unstable();
-        self.front.extend(again);
-        self.propagate(rho, nbh);
-        let mut seeds = 0;
-        for v in 0..self.points.len() as u32 {
-            if !self.used[v as usize] && !self.near_the_mesh(v, rho) && self.seed(v, rho, nbh) {
-                seeds += 1;
-                self.propagate(rho, nbh);
+            again.sort_unstable();
+            self.front.extend(again);
+            self.propagate(team);
+            let mut seeds = 0;
+            for v in 0..self.points.len() as u32 {
+                if !self.used[v as usize] && !self.near_the_mesh(v, rho) && self.seed(v, rho, nbh) {
+                    seeds += 1;
+                    self.propagate(team);
+                }
             }
-        }
-        seeds
+            seeds
+        })
     }
 
     /// Closes every hole of three boundary edges with the triangle it misses, oriented like its neighbours (a ball
@@ -254,17 +200,22 @@ impl<'a> Mesher<'a> {
     /// Pivots the front's edges in first-in first-out order until none is left. Where the ball lands depends on
     /// the samples alone, so it is found for a whole generation of edges at once in parallel; whether the face
     /// it makes fits the mesh is then decided edge by edge in the same order as one edge at a time would.
-    fn propagate(&mut self, rho: f64, nbh: &Neighbourhoods) {
-        let ball = Ball { points: self.points, rho };
+    fn propagate<F>(&mut self, team: &Team<'_, F>)
+    where
+        F: Fn(&Pivot, &mut Scratch) -> Option<u32> + Sync,
+    {
+        let mut scratch = Scratch::default();
         while !self.front.is_empty() {
-            let generation: Vec<(u32, u32)> = self.front.drain(..).collect();
-            let land = |&(a, b): &(u32, u32)| self.front_edge(a, b).and_then(|c| ball.landing(a, b, c, nbh));
-            let landings: Vec<Option<u32>> = if generation.len() < PARALLEL_GENERATION {
-                generation.iter().map(land).collect()
+            let pivots: Vec<Pivot> = std::mem::take(&mut self.front)
+                .into_iter()
+                .filter_map(|(a, b)| self.front_edge(a, b).map(|c| (a, b, c)))
+                .collect();
+            let landings = if pivots.len() < PARALLEL_GENERATION {
+                pivots.iter().map(|p| team.land_alone(p, &mut scratch)).collect()
             } else {
-                generation.par_iter().with_min_len(8).map(land).collect()
+                team.land_all(&pivots, &mut scratch)
             };
-            for ((a, b), landing) in generation.into_iter().zip(landings) {
+            for (&(a, b, _), landing) in pivots.iter().zip(landings) {
                 if self.front_edge(a, b).is_none() {
                     continue;
                 }

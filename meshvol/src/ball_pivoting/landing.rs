@@ -2,13 +2,29 @@
 
 use heapscan_pointcloud::nalgebra::Point3;
 
-use super::front::Neighbourhoods;
 use super::geometry::{ball_centre, turn};
+use super::neighbourhoods::Neighbourhoods;
 
 /// Relative slack of the empty-ball test, so that the ball's own three samples (on its sphere) never count.
 const EMPTY_BALL_SLACK: f64 = 1e-7;
 /// Relative slack of the test that a sample is within reach of a pivoting ball (rounding only).
 const TOUCH_SLACK: f64 = 1e-9;
+
+/// A sample the pivoting ball can touch: its turn (pseudo-angle) and where on the circle (`(cos θ, sin θ) · l2`).
+struct Candidate {
+    turn: f64,
+    k: u32,
+    x: f64,
+    y: f64,
+    l2: f64,
+}
+
+/// Buffers that [`Ball::landing`] reuses from one pivot to the next.
+#[derive(Default)]
+pub(crate) struct Scratch {
+    reach: Vec<u32>,
+    candidates: Vec<Candidate>,
+}
 
 /// A ball of radius `rho` among the samples.
 pub(crate) struct Ball<'p> {
@@ -34,7 +50,14 @@ impl Ball<'_> {
     /// no solution when `D > √(A² + B²)` (out of reach), every ball holds it when `D < -√(A² + B²)`, and
     /// otherwise the ball on the outer side of the face `(b, a, sample)` is at
     /// `cos θ = (A D + B s) / (A² + B²)`, `sin θ = (B D - A s) / (A² + B²)`, `s = √(A² + B² - D²)`.
-    pub(crate) fn landing(&self, a: u32, b: u32, c: u32, nbh: &Neighbourhoods) -> Option<u32> {
+    pub(crate) fn landing(
+        &self,
+        a: u32,
+        b: u32,
+        c: u32,
+        nbh: &Neighbourhoods,
+        scratch: &mut Scratch,
+    ) -> Option<u32> {
         let rho = self.rho;
         let (pa, pb, pc) = (self.points[a as usize], self.points[b as usize], self.points[c as usize]);
         let start = ball_centre(&pa, &pb, &pc, rho)?;
@@ -49,45 +72,47 @@ impl Ball<'_> {
         let e2 = axis.cross(&e1);
         // Pivot forward, away from `c`: positive θ when e2 points that way.
         let forward = if e2.dot(&(m - pc)) < 0.0 { -1.0 } else { 1.0 };
-        let (rho2, reach2) = (rho * rho, rho * rho * (1.0 + TOUCH_SLACK));
+        let inv = 1.0 / (2.0 * r_c);
+        let (offset, slack) = ((r_c * r_c - rho * rho) * inv, rho * rho * TOUCH_SLACK * inv);
         // The samples within ρ of `C`: all that a ball on it can touch or hold. The emptiness tests look at these
         // and at `c`, which the ball may pass over.
-        let mut reach: Vec<u32> = Vec::with_capacity(64);
+        let Scratch { reach, candidates } = scratch;
+        reach.clear();
+        candidates.clear();
         reach.push(c);
-        let mut candidates: Vec<(f64, u32, f64, f64)> = Vec::with_capacity(32);
         for &k in nbh.of(a) {
             if k == a || k == b || k == c {
                 continue;
             }
             let q = self.points[k as usize] - m;
-            let q2 = q.norm_squared();
             let (ca, cb) = (q.dot(&e1), q.dot(&e2));
             let l2 = ca * ca + cb * cb;
-            let d_reach = (r_c * r_c + q2 - reach2) / (2.0 * r_c);
+            let d = q.norm_squared() * inv + offset;
+            let d_reach = d - slack;
             if d_reach > 0.0 && d_reach * d_reach > l2 {
                 continue;
             }
             reach.push(k);
-            let d = (r_c * r_c + q2 - rho2) / (2.0 * r_c);
             let disc = l2 - d * d;
             if disc < 0.0 || l2 == 0.0 {
                 continue;
             }
             let s = disc.sqrt();
-            let (cos, sin) = ((ca * d + cb * s) / l2, (cb * d - ca * s) / l2);
-            candidates.push((turn(cos, forward * sin), k, cos, sin));
+            // (cos θ, sin θ) · l2; the pseudo-angle needs no normalisation.
+            let (x, y) = (ca * d + cb * s, cb * d - ca * s);
+            candidates.push(Candidate { turn: turn(x, forward * y), k, x, y, l2 });
         }
         // The first touched: the least turn whose ball is empty (usually the least turn of all).
         while !candidates.is_empty() {
             let first = (0..candidates.len())
                 .min_by(|&x, &y| {
                     let (x, y) = (&candidates[x], &candidates[y]);
-                    x.0.total_cmp(&y.0).then(x.1.cmp(&y.1))
+                    x.turn.total_cmp(&y.turn).then(x.k.cmp(&y.k))
                 })
                 .unwrap_or(0);
-            let (_, k, cos, sin) = candidates.swap_remove(first);
-            let centre = m + (e1 * cos + e2 * sin) * r_c;
-            if self.is_empty(&centre, &reach, [a, b, k]) {
+            let Candidate { k, x, y, l2, .. } = candidates.swap_remove(first);
+            let centre = m + (e1 * x + e2 * y) * (r_c / l2);
+            if self.is_empty(&centre, reach, [a, b, k]) {
                 return Some(k);
             }
         }
@@ -101,7 +126,7 @@ mod tests {
     use rand::{Rng, SeedableRng, rngs::StdRng};
 
     use super::*;
-    use crate::ball_pivoting::front::Around;
+    use crate::ball_pivoting::neighbourhoods::Around;
 
     /// The landing as the paper states it: every neighbour's ball centre, the angle it turns by, the least
     /// angle whose ball is empty.
@@ -156,7 +181,11 @@ mod tests {
                         continue;
                     }
                     let expected = landing_by_angles(&ball, a, b, c, nbh.of(a));
-                    assert_eq!(ball.landing(a, b, c, &nbh), expected, "edge {a} -> {b}, opposite {c}");
+                    assert_eq!(
+                        ball.landing(a, b, c, &nbh, &mut Scratch::default()),
+                        expected,
+                        "edge {a} -> {b}, opposite {c}"
+                    );
                     compared += 1;
                     landed += usize::from(expected.is_some());
                 }

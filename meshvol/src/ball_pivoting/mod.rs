@@ -13,15 +13,18 @@
 //! just under the surface that no ball reaches, and a seed among them would start a second sheet.
 //!
 //! The neighbourhoods (every sample within 2ρ of a sample: all that a pivot or an emptiness test can touch) are
-//! found on a k-d tree when first needed. Where a pivoting ball lands depends on the samples alone, so the front
-//! is worked in generations: the landings of all its edges in parallel, then the faces added one by one in the
-//! order a single front would add them (the same mesh as sequential pivoting). A pivot looks only at the
+//! found for the first ball all at once on a grid of cubes, for larger balls on a k-d tree when first needed.
+//! Where a pivoting ball lands depends on the samples alone, so the front is worked in generations: the landings
+//! of all its edges shared out among a team of threads that stays awake between generations (`team`), then the
+//! faces added one by one in the order a single front would add them (the same mesh on any number of threads). A pivot looks only at the
 //! samples within ρ of the circle the ball's centre runs on, and finds where the ball touches each in closed
 //! form on that circle (`landing`).
 
 mod front;
 mod geometry;
 mod landing;
+mod neighbourhoods;
+mod team;
 
 use heapscan_pointcloud::TriangleMesh;
 use heapscan_pointcloud::nalgebra::{Point3, Vector3};
@@ -151,7 +154,8 @@ pub fn ball_pivoting(
 
     let positions: Vec<Point3<f64>> = points.iter().map(|p| p.cast::<f64>()).collect();
     let unit_normals: Vec<Vector3<f64>> = normals.iter().map(|n| n.cast::<f64>().normalize()).collect();
-    let nearest = front::Neighbourhoods::new(&index, points, front::Around::Nearest(NEAREST));
+    let nearest =
+        neighbourhoods::Neighbourhoods::new(&index, points, neighbourhoods::Around::Nearest(NEAREST));
     let mut mesher = front::Mesher::new(
         &positions,
         &unit_normals,
@@ -165,8 +169,15 @@ pub fn ball_pivoting(
             reports.push(RadiusReport { radius: rho, seeds: 0, faces: 0 });
             continue;
         }
-        let neighbourhoods =
-            front::Neighbourhoods::new(&index, points, front::Around::Within(2.0 * rho as f32));
+        let neighbourhoods = neighbourhoods::Neighbourhoods::new(
+            &index,
+            points,
+            neighbourhoods::Around::Within(2.0 * rho as f32),
+        );
+        // The first ball works on nearly every sample; larger ones only where it left holes.
+        if first_neighbourhoods.is_none() {
+            neighbourhoods.find_all();
+        }
         let before = mesher.face_count();
         let seeds = mesher.run(rho, &neighbourhoods);
         reports.push(RadiusReport { radius: rho, seeds, faces: mesher.face_count() - before });
