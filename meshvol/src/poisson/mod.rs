@@ -9,7 +9,7 @@
 //! (`basis`), one Galerkin system per depth from `base_depth` to the extraction depth (at most `depth`), each
 //! solving for the correction to the coarser depths (`solve`: faer's sparse Cholesky where small, Jacobi-preconditioned conjugate gradients
 //! otherwise: a cascadic multigrid), marching cubes that trace each cube's loops, following the surface on the
-//! lattice of the deepest depth that half of the samples reach, with every depth's correction evaluated there
+//! lattice of the deepest depth that two thirds of the samples reach, with every depth's correction evaluated there
 //! (`iso`: crack-free and manifold by construction), and trimming by sample density (`trim`).
 //!
 //! Each sample stands for the surface area `π r_k² / k` around it (`r_k`: distance to its `k`-th neighbour), so
@@ -47,7 +47,7 @@ pub enum Boundary {
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct PoissonOptions {
     /// Maximum octree depth (`--depth`, default 8): the finest lattice has `2^depth` cells along the cube's side.
-    /// The surface is extracted on the deepest depth that half of the samples reach, and depths past that one,
+    /// The surface is extracted on the deepest depth that two thirds of the samples reach, and depths past that one,
     /// which exist only around clusters of samples, are not solved.
     pub depth: u32,
     /// Depths up to this one are complete grids (`--fullDepth`, default 5).
@@ -152,7 +152,7 @@ impl PoissonOptions {
 pub struct PoissonResult {
     /// The surface, in the samples' frame; outward-facing triangles.
     pub mesh: TriangleMesh,
-    /// The depth whose lattice the surface was extracted on: the deepest that half of the samples reach.
+    /// The depth whose lattice the surface was extracted on: the deepest that two thirds of the samples reach.
     pub extraction_depth: u32,
     /// Sample density at each vertex: samples within the density radius of it (see `trim_min_density`).
     pub densities: Vec<f32>,

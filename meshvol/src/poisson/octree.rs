@@ -77,11 +77,12 @@ impl Octree {
         Self { full_depth, cells, reached }
     }
 
-    /// The deepest depth that at least half of the points reach: finer cells exist only around denser clusters,
-    /// so a surface extracted there would have more triangles, not more detail.
+    /// The deepest depth that at least two thirds of the points reach: finer cells exist only around denser
+    /// clusters, so a surface extracted there would have more triangles, not more detail. (With half, the 20k-point
+    /// torus and capsule fixtures were drawn a depth finer, with 4× the triangles and 3–6× the volume error.)
     pub(crate) fn effective_depth(&self) -> u32 {
         let total = self.reached.first().copied().unwrap_or(0);
-        self.reached.iter().rposition(|&r| 2 * r >= total).unwrap_or(0) as u32
+        self.reached.iter().rposition(|&r| 3 * r >= 2 * total).unwrap_or(0) as u32
     }
 
     /// Whether every cell exists at depth `d`.
