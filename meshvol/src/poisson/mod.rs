@@ -15,8 +15,9 @@
 //! Each sample stands for the surface area `π r_k² / k` around it (`r_k`: distance to its `k`-th neighbour), so
 //! uneven sampling does not bias the surface; the normals are splatted into the basis as PoissonRecon splats them,
 //! and the iso-value is read on the lattice the surface is extracted on, which keeps flat faces on their samples
-//! (volumes within 0.1 % on the `shapes` fixtures). The degree-1 basis is coarser than PoissonRecon's degree-2
-//! default; the options keep PoissonRecon's names and defaults otherwise.
+//! (volumes within 0.1 % on the `shapes` fixtures). The finite elements are degree 1, as in PoissonRecon's default
+//! (which Open3D uses), but the normals go into the same hats where PoissonRecon splats them into degree-2
+//! B-splines; the options keep PoissonRecon's names and defaults otherwise.
 
 mod basis;
 mod iso;
