@@ -124,7 +124,7 @@ pub fn run(args: &MeshArgs, json_out: bool) -> Result<()> {
             pb.finish_and_clear();
             let details = json!({
                 "mean_spacing_m": r.mean_spacing, "radii": r.radii, "unused_points": r.unused_points,
-                "boundary_edges": r.boundary_edges, "closed_triangle_holes": r.closed_triangle_holes,
+                "boundary_edges": r.boundary_edges, "closed_holes": r.closed_holes,
             });
             let mut mesh = r.mesh;
             // Every sample is a vertex; the file holds only those that faces use.

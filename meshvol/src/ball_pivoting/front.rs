@@ -99,10 +99,52 @@ impl<'a> Mesher<'a> {
         })
     }
 
-    /// Closes every hole of three boundary edges with the triangle it misses, oriented like its neighbours (a ball
-    /// on that triangle holds a fourth sample that the front reached from elsewhere, so no pivot makes it).
-    /// Returns how many were closed.
-    pub(crate) fn close_triangle_holes(&mut self) -> usize {
+    /// Closes every hole of at most `max_edges` boundary edges that runs through no vertex twice: three edges with
+    /// the triangle it misses (its ball holds a fourth sample, so no pivot makes it), more by clipping ears, the
+    /// shortest new edge first, each ear facing the way its corners' normals do on average and adding no edge the
+    /// mesh has (at a sharp edge or corner the ball cannot roll over, a hole's triangles lie in one side's plane,
+    /// square to the other side's normals). Returns how many holes were closed.
+    pub(crate) fn close_small_holes(&mut self, max_edges: usize) -> usize {
+        if max_edges < 3 {
+            return 0;
+        }
+        // Three-edge holes first, also where they touch another hole at a vertex.
+        let mut closed = self.close_triangle_holes();
+        // A boundary edge runs `from → to` in its face; the hole runs the other way.
+        let mut hole_next: FxHashMap<u32, Vec<u32>> = FxHashMap::default();
+        for e in self.edges.values().filter(|e| e.faces == 1) {
+            hole_next.entry(e.to).or_default().push(e.from);
+        }
+        let mut starts: Vec<u32> = hole_next.keys().copied().collect();
+        starts.sort_unstable();
+        let mut seen: FxHashMap<u32, ()> = FxHashMap::default();
+        for start in starts {
+            if seen.insert(start, ()).is_some() {
+                continue;
+            }
+            let mut hole = vec![start];
+            let simple = loop {
+                let cur = *hole.last().unwrap_or(&start);
+                let [next] = hole_next.get(&cur).map_or(&[][..], Vec::as_slice) else { break false };
+                if *next == start {
+                    break hole.len() >= 3;
+                }
+                if hole.len() >= max_edges || seen.insert(*next, ()).is_some() {
+                    break false;
+                }
+                hole.push(*next);
+            };
+            if simple && self.fill_hole(hole) {
+                closed += 1;
+            }
+        }
+        self.front.clear();
+        closed
+    }
+
+    /// Closes every hole of three boundary edges with the triangle it misses, found edge by edge (so also where
+    /// the hole touches another at a vertex); returns how many.
+    fn close_triangle_holes(&mut self) -> usize {
         // Boundary edges run opposite to their face's edge around a hole.
         let mut around_holes: FxHashMap<u32, Vec<u32>> = FxHashMap::default();
         let mut boundary: Vec<(u32, u32)> =
@@ -122,15 +164,61 @@ impl<'a> Mesher<'a> {
                     && open(self, u, v)
                     && open(self, v, w)
                     && open(self, w, u)
-                    && self.normals_agree([u, v, w])
+                    && self.faces_the_normals([u, v, w])
             });
             if let Some(w) = third {
                 self.add_face([u, v, w]);
                 closed += 1;
             }
         }
-        self.front.clear();
         closed
+    }
+
+    /// Triangulates one hole (its vertices in the hole's direction) by clipping ears; false, and nothing added,
+    /// when no ear fits.
+    fn fill_hole(&mut self, mut ring: Vec<u32>) -> bool {
+        let mut faces = Vec::with_capacity(ring.len() - 2);
+        while ring.len() > 4 {
+            let n = ring.len();
+            let ear = (0..n)
+                .filter_map(|i| {
+                    let tri = [ring[(i + n - 1) % n], ring[i], ring[(i + 1) % n]];
+                    let fits = self.faces_the_normals(tri) && !self.edges.contains_key(&key(tri[0], tri[2]));
+                    fits.then(|| {
+                        ((self.points[tri[0] as usize] - self.points[tri[2] as usize]).norm_squared(), i, tri)
+                    })
+                })
+                .min_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
+            let Some((_, i, tri)) = ear else { return false };
+            faces.push(tri);
+            ring.remove(i);
+        }
+        if ring.len() == 4 {
+            // The two ways to split the last four, the shorter diagonal first.
+            let splits = [0, 1].map(|s| {
+                let [a, b, c, d] = [0, 1, 2, 3].map(|k| ring[(k + s) % 4]);
+                let diagonal = (self.points[a as usize] - self.points[c as usize]).norm_squared();
+                (diagonal, [[a, b, c], [c, d, a]])
+            });
+            let mut order = splits;
+            order.sort_by(|x, y| x.0.total_cmp(&y.0));
+            let fits = |pair: &[[u32; 3]; 2]| {
+                pair.iter().all(|&t| self.faces_the_normals(t))
+                    && !self.edges.contains_key(&key(pair[0][0], pair[0][2]))
+            };
+            let Some((_, pair)) = order.iter().find(|(_, pair)| fits(pair)) else { return false };
+            faces.extend_from_slice(pair);
+        } else {
+            let last = [ring[0], ring[1], ring[2]];
+            if !self.faces_the_normals(last) {
+                return false;
+            }
+            faces.push(last);
+        }
+        for tri in faces {
+            self.add_face(tri);
+        }
+        true
     }
 
     /// Faces, unused samples and boundary edges.
@@ -138,6 +226,15 @@ impl<'a> Mesher<'a> {
         let unused = self.used.iter().filter(|u| !**u).count();
         let boundary = self.edges.values().filter(|e| e.faces == 1).count();
         (self.faces, unused, boundary)
+    }
+
+    /// Whether triangle `tri` faces the way its corners' normals do on average (a hole's triangle at a sharp edge
+    /// lies in one side's plane, square to the other side's normals, so each corner alone cannot be asked to agree).
+    fn faces_the_normals(&self, tri: [u32; 3]) -> bool {
+        let [a, b, c] = tri.map(|i| self.points[i as usize]);
+        let n = (b - a).cross(&(c - a));
+        let mean: Vector3<f64> = tri.iter().map(|&i| self.normals[i as usize]).sum();
+        n.norm() > 0.0 && n.dot(&mean) > 0.0
     }
 
     fn normals_agree(&self, tri: [u32; 3]) -> bool {

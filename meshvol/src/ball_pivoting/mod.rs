@@ -6,8 +6,9 @@
 //! the boundary edges of the smaller ones and seeds the samples still unused. Normals decide the ball's side
 //! and orient the triangles, so the mesh faces the way the normals point.
 //!
-//! At the end, every hole of three edges is closed with its triangle (its ball holds a fourth sample, so no pivot
-//! makes it; on clean samples of a smooth surface these are the only holes left).
+//! At the end, the small holes are closed (`close_holes_max_edges`): a hole of three edges with its triangle (its
+//! ball holds a fourth sample, so no pivot makes it; on clean samples of a smooth surface these are the only holes
+//! left), slivers at sharp edges and corners by clipping ears.
 //!
 //! A sample seeds only away from the mesh (none of its nearest samples within ρ is meshed): noise leaves samples
 //! just under the surface that no ball reaches, and a seed among them would start a second sheet.
@@ -47,10 +48,11 @@ pub struct BallPivotingOptions {
     /// A triangle is refused when its normal and a corner's sample normal are further apart than this
     /// (degrees, default 90: they only have to face the same way).
     pub max_normal_angle_deg: f64,
-    /// Close the holes of three boundary edges left at the end with their triangle (default true): their ball
-    /// holds a fourth sample, so no pivot makes them, and they are what keeps clean samples of a smooth surface
-    /// from closing.
-    pub close_triangle_holes: bool,
+    /// Close the holes of at most this many boundary edges left at the end (default 6; 0 or 1 or 2: none): those
+    /// of three edges are triangles whose ball holds a fourth sample, so no pivot makes them, and they are what
+    /// keeps clean samples of a smooth surface from closing; at sharp edges and corners, which the ball cannot
+    /// roll over, the holes are slivers of three to six edges.
+    pub close_holes_max_edges: usize,
 }
 
 impl Default for BallPivotingOptions {
@@ -59,7 +61,7 @@ impl Default for BallPivotingOptions {
             radii: Vec::new(),
             auto_radius_factors: vec![3.0, 6.0],
             max_normal_angle_deg: 90.0,
-            close_triangle_holes: true,
+            close_holes_max_edges: 6,
         }
     }
 }
@@ -120,8 +122,8 @@ pub struct BallPivotingResult {
     pub unused_points: usize,
     /// Front edges no ball could close.
     pub boundary_edges: usize,
-    /// Holes of three edges closed with their triangle (`close_triangle_holes`).
-    pub closed_triangle_holes: usize,
+    /// Holes closed at the end (`close_holes_max_edges`).
+    pub closed_holes: usize,
 }
 
 /// Meshes oriented samples by ball pivoting.
@@ -197,7 +199,7 @@ pub fn ball_pivoting(
                 .collect(),
         )
     });
-    let closed_triangle_holes = if options.close_triangle_holes { mesher.close_triangle_holes() } else { 0 };
+    let closed_holes = mesher.close_small_holes(options.close_holes_max_edges);
     let (faces, unused_points, boundary_edges) = mesher.finish();
     Ok(BallPivotingResult {
         mesh: TriangleMesh { vertices: positions, faces },
@@ -205,6 +207,6 @@ pub fn ball_pivoting(
         radii: reports,
         unused_points,
         boundary_edges,
-        closed_triangle_holes,
+        closed_holes,
     })
 }
