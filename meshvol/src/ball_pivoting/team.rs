@@ -70,10 +70,15 @@ where
         for _ in 0..helpers {
             s.spawn(|| help(&shared, land));
         }
-        let team = Team { shared: &shared, land, helpers };
-        let result = body(&team);
-        shared.stop.store(true, Ordering::Release);
-        result
+        // Stops the helpers when the body returns or unwinds (the scope waits for them either way).
+        struct StopOnDrop<'s>(&'s AtomicBool);
+        impl Drop for StopOnDrop<'_> {
+            fn drop(&mut self) {
+                self.0.store(true, Ordering::Release);
+            }
+        }
+        let _stop = StopOnDrop(&shared.stop);
+        body(&Team { shared: &shared, land, helpers })
     })
 }
 
@@ -166,6 +171,13 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_panic_in_the_body_stops_the_helpers() {
+        let land = |_: &Pivot, _: &mut Scratch| None;
+        let unwound = std::panic::catch_unwind(|| with_team(2, &land, |_| -> usize { panic!("body fails") }));
+        assert!(unwound.is_err());
+    }
 
     #[test]
     fn every_pivot_gets_its_own_answer_in_order() {
