@@ -140,20 +140,30 @@ fn ball_pivoting_closes_the_unit_sphere() {
 #[test]
 fn ball_pivoting_closes_clean_samples_of_the_box_at_its_sharp_edges() {
     // The ball cannot roll over the box's edges and corners and leaves slivers of three to six edges there (some
-    // touching at a vertex); closing them leaves the box watertight on 9 of the seeds 0–15 (seed 3 here), 3 to 9
-    // boundary edges on the others (holes whose diagonals the mesh already has).
+    // touching at a vertex, some under a face folded over them: seeds 4, 5 and 10); closing them leaves the box
+    // watertight on 13 of the seeds 0–15 (3 to 9 boundary edges on seeds 1, 11 and 15).
     let (_, shape, centre) = catalogue().into_iter().find(|(n, _, _)| *n == "box").unwrap();
     let exact = ShapesOptions { noise_rel: 0.0, ..ShapesOptions::default() };
-    let (_, cloud) = make_shape(&shape, centre, &exact, 3);
-    let normals = cloud.normals.clone().unwrap();
-    let raw = BallPivotingOptions { close_holes_max_edges: 0, ..BallPivotingOptions::default() };
-    let open = ball_pivoting(&cloud.positions, &normals, &raw).unwrap();
-    assert!(open.boundary_edges > 40, "{} boundary edges before closing", open.boundary_edges);
-    let r = ball_pivoting(&cloud.positions, &normals, &BallPivotingOptions::default()).unwrap();
-    let t = topology(&r.mesh);
-    assert!(t.watertight && t.components == 1 && t.nonmanifold_vertices == 0, "{t:?}");
-    let v = r.mesh.signed_volume();
-    assert!((v / shape.volume() - 1.0).abs() < BPA_CLEAN_VOLUME_REL, "{v} vs {}", shape.volume());
+    for seed in [3, 4, 5, 10] {
+        let (_, cloud) = make_shape(&shape, centre, &exact, seed);
+        let normals = cloud.normals.clone().unwrap();
+        let raw = BallPivotingOptions { close_holes_max_edges: 0, ..BallPivotingOptions::default() };
+        let open = ball_pivoting(&cloud.positions, &normals, &raw).unwrap();
+        assert!(
+            open.boundary_edges > 40,
+            "seed {seed}: {} boundary edges before closing",
+            open.boundary_edges
+        );
+        let r = ball_pivoting(&cloud.positions, &normals, &BallPivotingOptions::default()).unwrap();
+        let t = topology(&r.mesh);
+        assert!(t.watertight && t.components == 1 && t.nonmanifold_vertices == 0, "seed {seed}: {t:?}");
+        let v = r.mesh.signed_volume();
+        assert!(
+            (v / shape.volume() - 1.0).abs() < BPA_CLEAN_VOLUME_REL,
+            "seed {seed}: {v} vs {}",
+            shape.volume()
+        );
+    }
 }
 
 #[test]

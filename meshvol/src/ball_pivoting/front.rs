@@ -134,12 +134,72 @@ impl<'a> Mesher<'a> {
                 }
                 hole.push(*next);
             };
-            if simple && self.fill_hole(hole) {
+            if simple && (self.fill_hole(hole.clone()) || self.unfold_and_fill(hole)) {
                 closed += 1;
             }
         }
         self.front.clear();
         closed
+    }
+
+    /// A hole that no ear fits because a face folds over it (a face on two of its consecutive edges, its third
+    /// edge a diagonal of the hole that the mesh already has): removes that face and fills the smaller hole left.
+    fn unfold_and_fill(&mut self, hole: Vec<u32>) -> bool {
+        let n = hole.len();
+        for i in 0..n {
+            let (a, b, c) = (hole[i], hole[(i + 1) % n], hole[(i + 2) % n]);
+            // The hole runs a → b → c, so a face on both edges runs c → b → a.
+            let Some(f) = self
+                .faces
+                .iter()
+                .position(|t| (0..3).any(|r| [t[r], t[(r + 1) % 3], t[(r + 2) % 3]] == [c, b, a]))
+            else {
+                continue;
+            };
+            let Some(diagonal) = self.edges.get(&key(a, c)) else { continue };
+            if diagonal.faces != 2 {
+                continue;
+            }
+            let mut smaller = hole.clone();
+            smaller.remove((i + 1) % n);
+            let removed = self.faces.swap_remove(f);
+            self.remove_face_edges(removed);
+            if self.fill_hole(smaller) {
+                return true;
+            }
+            // Put the face back as it was.
+            self.add_face(removed);
+            let last = self.faces.len() - 1;
+            self.faces.swap(f, last);
+            return false;
+        }
+        false
+    }
+
+    /// Takes face `tri`'s edges out of the edge table (the face itself is already gone): an edge of two faces keeps
+    /// the other one's direction and third corner.
+    fn remove_face_edges(&mut self, tri: [u32; 3]) {
+        for i in 0..3 {
+            let (from, to) = (tri[i], tri[(i + 1) % 3]);
+            let k = key(from, to);
+            let Some(e) = self.edges.get(&k) else { continue };
+            if e.faces <= 1 {
+                self.edges.remove(&k);
+                self.open[from as usize] -= 1;
+                self.open[to as usize] -= 1;
+                continue;
+            }
+            // The other face runs to → from; find its third corner.
+            let other = self
+                .faces
+                .iter()
+                .find_map(|t| (0..3).find(|&r| t[r] == to && t[(r + 1) % 3] == from).map(|r| t[(r + 2) % 3]));
+            if let (Some(e), Some(opposite)) = (self.edges.get_mut(&k), other) {
+                *e = Edge { faces: 1, from: to, to: from, opposite, boundary: true };
+                self.open[from as usize] += 1;
+                self.open[to as usize] += 1;
+            }
+        }
     }
 
     /// Closes every hole of three boundary edges with the triangle it misses, found edge by edge (so also where

@@ -8,7 +8,7 @@
 //!
 //! At the end, the small holes are closed (`close_holes_max_edges`): a hole of three edges with its triangle (its
 //! ball holds a fourth sample, so no pivot makes it; on clean samples of a smooth surface these are the only holes
-//! left), slivers at sharp edges and corners by clipping ears.
+//! left), slivers at sharp edges and corners by clipping ears, after taking out a face folded over the hole.
 //!
 //! A sample seeds only away from the mesh (none of its nearest samples within ρ is meshed): noise leaves samples
 //! just under the surface that no ball reaches, and a seed among them would start a second sheet.
