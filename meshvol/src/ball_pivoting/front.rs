@@ -148,7 +148,13 @@ impl<'a> Mesher<'a> {
         let n = hole.len();
         for i in 0..n {
             let (a, b, c) = (hole[i], hole[(i + 1) % n], hole[(i + 2) % n]);
-            // The hole runs a → b → c, so a face on both edges runs c → b → a.
+            // The hole runs a → b → c, so a face on both edges runs c → b → a: the face of boundary edge b → a
+            // has c for its third corner.
+            let flap = self.edges.get(&key(a, b)).is_some_and(|e| e.faces == 1 && e.opposite == c)
+                && self.edges.get(&key(a, c)).is_some_and(|e| e.faces == 2);
+            if !flap {
+                continue;
+            }
             let Some(f) = self
                 .faces
                 .iter()
@@ -156,10 +162,6 @@ impl<'a> Mesher<'a> {
             else {
                 continue;
             };
-            let Some(diagonal) = self.edges.get(&key(a, c)) else { continue };
-            if diagonal.faces != 2 {
-                continue;
-            }
             let mut smaller = hole.clone();
             smaller.remove((i + 1) % n);
             let removed = self.faces.swap_remove(f);
