@@ -141,7 +141,7 @@ fn ball_pivoting_closes_the_unit_sphere() {
 fn ball_pivoting_closes_clean_samples_of_the_box_at_its_sharp_edges() {
     // The ball cannot roll over the box's edges and corners and leaves slivers of three to six edges there (some
     // touching at a vertex, some under a face folded over them: seeds 4, 5 and 10); closing them leaves the box
-    // watertight on 13 of the seeds 0–15 (3 to 9 boundary edges on seeds 1, 11 and 15).
+    // watertight on 14 of the seeds 0–15 (seed 1 keeps 6 boundary edges, seed 11 a pinched vertex).
     let (_, shape, centre) = catalogue().into_iter().find(|(n, _, _)| *n == "box").unwrap();
     let exact = ShapesOptions { noise_rel: 0.0, ..ShapesOptions::default() };
     for seed in [3, 4, 5, 10] {

@@ -205,6 +205,14 @@ impl<'a> Mesher<'a> {
     }
 
     /// Closes every hole of three boundary edges with the triangle it misses, found edge by edge (so also where
+    /// the hole touches another at a vertex); returns how many. The hole's edges give the triangle its
+    /// orientation, so its normals are not asked: at a sharp edge a sliver's normal may face any way.
+    fn is_triangle(&self, tri: [u32; 3]) -> bool {
+        let [a, b, c] = tri.map(|i| self.points[i as usize]);
+        (b - a).cross(&(c - a)).norm() > 0.0
+    }
+
+    /// Closes every hole of three boundary edges with the triangle it misses, found edge by edge (so also where
     /// the hole touches another at a vertex); returns how many.
     fn close_triangle_holes(&mut self) -> usize {
         // Boundary edges run opposite to their face's edge around a hole.
@@ -226,7 +234,7 @@ impl<'a> Mesher<'a> {
                     && open(self, u, v)
                     && open(self, v, w)
                     && open(self, w, u)
-                    && self.faces_the_normals([u, v, w])
+                    && self.is_triangle([u, v, w])
             });
             if let Some(w) = third {
                 self.add_face([u, v, w]);
