@@ -3,7 +3,7 @@
 use std::collections::VecDeque;
 
 use heapscan_pointcloud::nalgebra::{Point3, Vector3};
-use rustc_hash::FxHashMap;
+use rustc_hash::{FxHashMap, FxHashSet};
 
 use super::geometry::ball_centre;
 use super::landing::{Ball, Scratch};
@@ -99,8 +99,8 @@ impl<'a> Mesher<'a> {
         })
     }
 
-    /// Closes every hole of at most `max_edges` boundary edges that runs through no vertex twice: three edges with
-    /// the triangle it misses (its ball holds a fourth sample, so no pivot makes it), more by clipping ears, the
+    /// Closes every hole of at most `max_edges` boundary edges: three edges with the triangle it misses (its ball
+    /// holds a fourth sample, so no pivot makes it), more (where the hole runs through no vertex twice) by clipping ears, the
     /// shortest new edge first, each ear facing the way its corners' normals do on average and adding no edge the
     /// mesh has (at a sharp edge or corner the ball cannot roll over, a hole's triangles lie in one side's plane,
     /// square to the other side's normals). Returns how many holes were closed.
@@ -117,9 +117,9 @@ impl<'a> Mesher<'a> {
         }
         let mut starts: Vec<u32> = hole_next.keys().copied().collect();
         starts.sort_unstable();
-        let mut seen: FxHashMap<u32, ()> = FxHashMap::default();
+        let mut seen: FxHashSet<u32> = FxHashSet::default();
         for start in starts {
-            if seen.insert(start, ()).is_some() {
+            if !seen.insert(start) {
                 continue;
             }
             let mut hole = vec![start];
@@ -129,7 +129,7 @@ impl<'a> Mesher<'a> {
                 if *next == start {
                     break hole.len() >= 3;
                 }
-                if hole.len() >= max_edges || seen.insert(*next, ()).is_some() {
+                if hole.len() >= max_edges || !seen.insert(*next) {
                     break false;
                 }
                 hole.push(*next);
@@ -204,16 +204,15 @@ impl<'a> Mesher<'a> {
         }
     }
 
-    /// Closes every hole of three boundary edges with the triangle it misses, found edge by edge (so also where
-    /// the hole touches another at a vertex); returns how many. The hole's edges give the triangle its
-    /// orientation, so its normals are not asked: at a sharp edge a sliver's normal may face any way.
+    /// Whether `tri` has an area.
     fn is_triangle(&self, tri: [u32; 3]) -> bool {
         let [a, b, c] = tri.map(|i| self.points[i as usize]);
         (b - a).cross(&(c - a)).norm() > 0.0
     }
 
     /// Closes every hole of three boundary edges with the triangle it misses, found edge by edge (so also where
-    /// the hole touches another at a vertex); returns how many.
+    /// the hole touches another at a vertex); returns how many. The hole's edges give the triangle its
+    /// orientation, so its normals are not asked: at a sharp edge a sliver's normal may face any way.
     fn close_triangle_holes(&mut self) -> usize {
         // Boundary edges run opposite to their face's edge around a hole.
         let mut around_holes: FxHashMap<u32, Vec<u32>> = FxHashMap::default();
