@@ -9,7 +9,8 @@
 //! Heap volume: an open surface closed against a given or RANSAC-fitted ground plane ([`ground`]).
 //!
 //! Surface reconstruction from oriented points, our own: screened Poisson ([`poisson`]: adaptive octree,
-//! trilinear B-splines, cascadic solve with faer and conjugate gradients, crack-free marching cubes, density
+//! trilinear B-splines, one energy over every depth solved by a cascade and conjugate gradients over the whole
+//! hierarchy (faer for the blocks), crack-free marching cubes, density
 //! trimming) and ball pivoting ([`ball_pivoting`]: several radii from the sample spacing, on a k-d tree).
 //! [`render`] draws a mesh to an RGB picture.
 //!

@@ -18,6 +18,9 @@ const POISSON_SPHERE_MAX_DEV_CELLS: f64 = 0.25;
 /// Poisson volume error on the noisy `shapes` fixtures at depth 7: the goal (measured ≤ 0.019 %; 0.33 %
 /// on the box while the normals were point masses, which the screening pulled off the flat faces).
 const POISSON_SHAPES_VOLUME_REL: f64 = 1e-3;
+/// The whole hierarchy's residual after the default iterations, over its value after the cascade (measured 0.12:
+/// the inner solves are inexact, so it does not fall every iteration).
+const HIERARCHY_RESIDUAL_REL: f64 = 0.3;
 /// Chamfer distance to the true mesh over the shape's size, both methods (measured ≤ 0.0066).
 const SHAPES_CHAMFER_REL: f64 = 0.01;
 /// Ball-pivoting volume error on 20k exact samples of the unit sphere (inscribed chords; measured −0.029 %).
@@ -27,9 +30,10 @@ const BPA_CLEAN_VOLUME_REL: f64 = 0.005;
 /// Ball-pivoting volume error on the noisy sphere fixture, which it closes but for a few small holes
 /// (measured −0.17 % to −0.38 %).
 const BPA_NOISY_VOLUME_REL: f64 = 0.01;
-/// Heap volume above the ground fitted to the cloud by Poisson (measured: 0.15 % and 0.011 %).
+/// Heap volume above the ground fitted to the cloud by Poisson (measured: +0.008 % and +0.145 %; the cascade alone,
+/// `hierarchy_iterations: 0`, leaves the ground of seed 3 2 mm high: +2.4 %).
 const HEAP_POISSON_VOLUME_REL: f64 = 0.005;
-/// The same by ball pivoting (measured: −0.22 % and −0.49 %).
+/// The same by ball pivoting (measured: −0.021 % and −0.025 %).
 const HEAP_BPA_VOLUME_REL: f64 = 0.015;
 
 #[test]
@@ -45,8 +49,15 @@ fn poisson_recovers_the_unit_sphere() {
     let cell = 2.0 * options.scale / f64::from(1u32 << r.extraction_depth);
     let max_dev = r.mesh.vertices.iter().map(|p| (p.coords.norm() - 1.0).abs()).fold(0.0, f64::max);
     assert!(max_dev < POISSON_SPHERE_MAX_DEV_CELLS * cell, "{max_dev} vs cell {cell}");
-    // The coarse depths are factored, the finer ones iterated to the tolerance.
+    // The coarse depths are factored, the finer ones iterated to the tolerance in the cascade; the iterations over
+    // the whole hierarchy then take its residual down.
     assert!(r.levels[0].direct && r.levels.iter().all(|l| l.relative_residual <= options.tolerance));
+    assert_eq!(r.hierarchy_residuals.len(), options.hierarchy_iterations);
+    assert!(
+        r.hierarchy_residuals.last().is_some_and(|&x| x < HIERARCHY_RESIDUAL_REL),
+        "{:?}",
+        r.hierarchy_residuals
+    );
     assert!((r.iso_value - 0.5).abs() < 0.05, "screening holds χ near ½ at the samples: {}", r.iso_value);
 }
 

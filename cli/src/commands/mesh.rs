@@ -70,6 +70,9 @@ pub struct MeshArgs {
     /// Poisson: most conjugate-gradient iterations per depth.
     #[arg(long, default_value_t = 200)]
     iters: usize,
+    /// Poisson: conjugate-gradient iterations over all depths together after the coarse-to-fine cascade.
+    #[arg(long, default_value_t = 4)]
+    hierarchy_iters: usize,
     /// Poisson: remove triangles at vertices with fewer samples than this nearby (e.g. 1 under a heap).
     #[arg(long)]
     trim: Option<f32>,
@@ -102,6 +105,7 @@ pub fn run(args: &MeshArgs, json_out: bool) -> Result<()> {
                     BoundaryArg::Dirichlet => Boundary::Dirichlet,
                 },
                 max_iterations: args.iters,
+                hierarchy_iterations: args.hierarchy_iters,
                 min_component_fraction: args.min_piece,
                 trim_min_density: args.trim,
                 ..PoissonOptions::default()
@@ -112,6 +116,7 @@ pub fn run(args: &MeshArgs, json_out: bool) -> Result<()> {
             pb.finish_and_clear();
             let details = json!({
                 "options": options, "iso_value": r.iso_value, "levels": r.levels,
+                "hierarchy_residuals": r.hierarchy_residuals,
                 "small_piece_faces_removed": r.small_component_faces, "trimmed_faces": r.trimmed_faces,
             });
             (r.mesh, details)

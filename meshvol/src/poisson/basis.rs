@@ -10,7 +10,7 @@ pub(crate) fn corner_offset(l: usize) -> [u32; 3] {
 }
 
 /// The slot of a neighbour offset in {-1, 0, 1}³ within a 27-point stencil (centre = 13).
-pub(crate) fn stencil_slot(offset: [i32; 3]) -> usize {
+pub(crate) const fn stencil_slot(offset: [i32; 3]) -> usize {
     ((offset[0] + 1) + 3 * (offset[1] + 1) + 9 * (offset[2] + 1)) as usize
 }
 

@@ -6,11 +6,14 @@
 //!
 //! Stages, one file each: the adaptive octree ([`octree`](self) — a cell is split while it holds more than
 //! `samples_per_node` points, to `depth`), the trilinear B-spline basis on the octree's lattice vertices
-//! (`basis`), one Galerkin system per depth from `base_depth` to the extraction depth (at most `depth`), each
-//! solving for the correction to the coarser depths (`solve`: faer's sparse Cholesky where small, Jacobi-preconditioned conjugate gradients
-//! otherwise: a cascadic multigrid), marching cubes that trace each cube's loops, following the surface on the
-//! lattice of the deepest depth that two thirds of the samples reach, with every depth's correction evaluated there
-//! (`iso`: crack-free and manifold by construction), and trimming by sample density (`trim`).
+//! (`basis`), one screened Poisson energy over the hats of every depth from `base_depth` to the extraction depth
+//! (at most `depth`) — a hierarchical basis, coarse hats everywhere and fine ones around the samples — solved by a
+//! cascade from coarse to fine, then by conjugate gradients over the whole hierarchy (`multigrid`: a depth's block
+//! by faer's sparse Cholesky where small and Jacobi-preconditioned conjugate gradients otherwise, the outer
+//! iterations preconditioned by a block Gauss–Seidel sweep over the depths), marching cubes that trace each cube's
+//! loops, following the surface on the lattice of the deepest depth that two thirds of the samples reach, with
+//! every depth's correction evaluated there (`iso`: crack-free and manifold by construction), and trimming by
+//! sample density (`trim`).
 //!
 //! Each sample stands for the surface area `π r_k² / k` around it (`r_k`: distance to its `k`-th neighbour), so
 //! uneven sampling does not bias the surface; the normals are splatted into the basis as PoissonRecon splats them,
@@ -21,6 +24,7 @@
 
 mod basis;
 mod iso;
+mod multigrid;
 mod octree;
 mod solve;
 mod trim;
@@ -64,10 +68,17 @@ pub struct PoissonOptions {
     pub point_weight: f64,
     /// Boundary condition on the cube's faces (`--bType`, default Neumann).
     pub boundary: Boundary,
-    /// Most conjugate-gradient iterations per depth (`--iters`; default 200, as a cap on a tolerance-driven solve).
+    /// Most conjugate-gradient iterations of one depth's block in the cascade (`--iters`; default 200, a cap on
+    /// a tolerance-driven solve).
     pub max_iterations: usize,
-    /// Conjugate gradients stop at this relative residual (default 1e-6).
+    /// A depth's block solve stops at this relative residual (default 1e-2: the iterations over the hierarchy
+    /// correct what the blocks leave).
     pub tolerance: f64,
+    /// Conjugate-gradient iterations over the whole hierarchy after the coarse-to-fine cascade (default 4). The
+    /// cascade alone (0, PoissonRecon's scheme) leaves what a fine depth's few functions cannot hold to the
+    /// coarse ones that never see it again: an open sheet of samples, a heap and its ground, kept its ground
+    /// 2 mm off (+2.4 % of the heap's volume); four iterations bring that within 0.15 %.
+    pub hierarchy_iterations: usize,
     /// Neighbours that define each sample's area weight (default 10).
     pub area_neighbours: usize,
     /// Remove the connected pieces of the surface with fewer triangles than this fraction of the largest
@@ -91,7 +102,8 @@ impl Default for PoissonOptions {
             point_weight: 4.0,
             boundary: Boundary::Neumann,
             max_iterations: 200,
-            tolerance: 1e-6,
+            tolerance: 1e-2,
+            hierarchy_iterations: 4,
             area_neighbours: 10,
             min_component_fraction: 0.01,
             trim_min_density: None,
@@ -160,8 +172,10 @@ pub struct PoissonResult {
     /// The iso-value: the area-weighted mean of χ at the samples, interpolated on the extraction lattice (the
     /// function the surface follows, so that a flat face passes through its samples wherever it cuts the cells).
     pub iso_value: f64,
-    /// How each depth was solved.
+    /// How each depth was solved (its block in the cascade and inside the preconditioner).
     pub levels: Vec<LevelReport>,
+    /// The residual of the whole hierarchy's system after each iteration over it, over its value after the cascade.
+    pub hierarchy_residuals: Vec<f64>,
     /// Triangles removed with the small pieces (`min_component_fraction`).
     pub small_component_faces: usize,
     /// Triangles removed by trimming.
@@ -216,25 +230,23 @@ pub fn poisson(
             .collect(),
         area,
     };
-
     let tree =
         octree::Octree::build(&samples.unit, options.depth, options.full_depth, options.samples_per_node);
-    let mut hierarchy = solve::Hierarchy::new(options.base_depth);
-    let mut levels = Vec::new();
     // Depths past the extraction depth hold functions only around clusters of samples, finer than the lattice the
     // surface is drawn on: they would only move it where they happen to exist (a flat face by 0.2 % of the
     // volume), so they are not solved.
     let e = tree.effective_depth().max(options.base_depth);
-    for d in options.base_depth..=e {
-        let settings = solve::LevelSettings {
-            depth: d,
-            point_weight: options.point_weight,
-            dirichlet: options.boundary == Boundary::Dirichlet,
-            max_iterations: options.max_iterations,
-            tolerance: options.tolerance,
-        };
-        levels.push(solve::solve_level(tree.vertices(d), &samples, &mut hierarchy, &settings)?);
-    }
+    let settings = multigrid::Settings {
+        base_depth: options.base_depth,
+        depth: e,
+        point_weight: options.point_weight,
+        dirichlet: options.boundary == Boundary::Dirichlet,
+        max_iterations: options.max_iterations,
+        tolerance: options.tolerance,
+        hierarchy_iterations: options.hierarchy_iterations,
+    };
+    let multigrid::Solution { hierarchy, levels, hierarchy_residuals } =
+        multigrid::solve(&tree, &samples, &settings)?;
 
     // The indicator with every solved depth's correction, at the lattice of the extraction depth (the finest solved).
     let indicator = |v: [u32; 3]| hierarchy.value(e, v);
@@ -282,6 +294,7 @@ pub fn poisson(
         densities,
         iso_value,
         levels,
+        hierarchy_residuals,
         small_component_faces,
         trimmed_faces,
     })

@@ -15,6 +15,12 @@ pub(crate) fn pack(x: u32, y: u32, z: u32) -> u64 {
     u64::from(x) | (u64::from(y) << AXIS_BITS) | (u64::from(z) << (2 * AXIS_BITS))
 }
 
+/// What adding the lattice offset `o` to a vertex adds to its key (when the vertex it reaches is in the lattice):
+/// keys stay sorted when one offset is added to each.
+pub(crate) fn key_offset(o: [i32; 3]) -> i64 {
+    i64::from(o[0]) + (i64::from(o[1]) << AXIS_BITS) + (i64::from(o[2]) << (2 * AXIS_BITS))
+}
+
 /// Unpacks a key into lattice coordinates.
 pub(crate) fn unpack(key: u64) -> [u32; 3] {
     [
@@ -46,6 +52,9 @@ pub(crate) struct Octree {
     pub cells: Vec<Vec<u64>>,
     /// How many points lie in cells that exist at each depth (the octree reaches them).
     pub reached: Vec<usize>,
+    /// The depth of each point's leaf: the first past `full_depth` whose cell holds at most `samples_per_node`
+    /// points, or `depth`.
+    pub leaf_depth: Vec<u32>,
 }
 
 impl Octree {
@@ -55,6 +64,7 @@ impl Octree {
     pub(crate) fn build(points: &[[f64; 3]], depth: u32, full_depth: u32, samples_per_node: f64) -> Self {
         let mut cells = vec![Vec::new(); depth as usize + 1];
         let mut reached = vec![0; depth as usize + 1];
+        let mut leaf_depth = vec![depth; points.len()];
         // Points still inside a split cell at the current depth.
         let mut live: Vec<usize> = (0..points.len()).collect();
         for d in 0..=depth {
@@ -71,10 +81,14 @@ impl Octree {
             live.retain(|&i| {
                 let (c, _) = locate(&points[i], d);
                 let count = counts.get(&pack(c[0], c[1], c[2])).copied().unwrap_or(0);
-                d < full_depth || f64::from(count) > samples_per_node
+                let split = d < full_depth || f64::from(count) > samples_per_node;
+                if !split {
+                    leaf_depth[i] = d;
+                }
+                split
             });
         }
-        Self { full_depth, cells, reached }
+        Self { full_depth, cells, reached, leaf_depth }
     }
 
     /// The deepest depth that at least two thirds of the points reach: finer cells exist only around denser
