@@ -1,17 +1,7 @@
-//! One depth's linear system and its solve, and the hierarchy of solutions.
-//!
-//! At depth `d` the unknowns are corrections `x` at the active vertices; the function so far, `χ_<d`, is known
-//! exactly by its values `c` at the lattice vertices of depth `d` (nested hats). The system is the Galerkin
-//! form of the screened Poisson energy `∫|∇χ - V|² + α_d Σ_p a_p (χ(p) - ½)²`:
-//! `(L + α_d S) x = b - (L + α_d S) c`, with `L` the hat stiffness (integrated over the unit cube, so vertices on
-//! its faces see only their inside cells: the Neumann boundary), `S_ij = Σ_p a_p B_i(p) B_j(p)`,
-//! `b_i = -∫ V · ∇B_i + α_d ½ Σ_p a_p B_i(p)` and `α_d = α 2^d`, so that the screening keeps the same weight
-//! relative to the Laplacian at every depth. The normal field is splatted into the depth's hats,
-//! `V = Σ_k V_k B_k / h³` with `V_k = Σ_p a_p n_p B_k(p)`, as PoissonRecon splats it into its basis: a field of
-//! point masses would tell the system only which cell a sample lies in (a hat's gradient is constant across a
-//! cell), and the screening, which does see the position, would then pull flat faces off their samples. Small systems are factored with faer's sparse Cholesky; larger ones
-//! are solved by conjugate gradients with a Jacobi preconditioner, starting from zero (the coarser depths already
-//! carry the solution: a cascadic multigrid).
+//! What the solve over the depths shares: the oriented samples, the report of each depth, the indicator as
+//! totals per depth (a vertex missing at a depth takes its value from the depth above: the hats are nested), and
+//! one block's system stored as 27-point stencil rows, factored with faer's sparse Cholesky where small and solved
+//! by Jacobi-preconditioned conjugate gradients otherwise. The energy and its solve are in `multigrid`.
 
 use faer::linalg::solvers::Solve;
 use faer::sparse::linalg::solvers::Llt;
@@ -47,11 +37,12 @@ pub struct LevelReport {
     pub depth: u32,
     /// Unknowns (active basis functions).
     pub unknowns: usize,
-    /// Conjugate-gradient iterations (0 for a direct solve).
+    /// Conjugate-gradient iterations on this depth's block, in the cascade and inside the preconditioner of the
+    /// iterations over the hierarchy together (0 for a factored block).
     pub iterations: usize,
-    /// Final residual norm over the right-hand side's norm.
+    /// The block's residual norm over its right-hand side's in the cascade.
     pub relative_residual: f64,
-    /// Whether the system was factored (sparse Cholesky) rather than iterated.
+    /// Whether the block was factored (sparse Cholesky) rather than iterated.
     pub direct: bool,
 }
 

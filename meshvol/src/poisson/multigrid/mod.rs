@@ -4,9 +4,13 @@
 //! The unknowns are the coefficients of every depth's hats at that depth's active vertices (a hierarchical basis:
 //! coarse hats everywhere, fine hats only around the samples), and the energy is that of the finest depth `e`,
 //! `∫|∇χ - V|² + α Σ_p a_p (χ(p) - ½)²` with `V` splatted into the hats of the finest depth (or the one above
-//! where the samples are sparse) and `α = point_weight 2^e`. A pass from coarse to fine (the cascade,
-//! PoissonRecon's scheme) gives a first solution; conjugate gradients over the whole hierarchy then take up what
-//! the cascade leaves: the part of a depth's correction that its few fine functions cannot hold (a fine depth
+//! where the samples are sparse) and `α = point_weight 2^e`. The normals go into hats, as PoissonRecon splats them
+//! into its basis: a field of point masses would tell the system only which cell a sample lies in (a hat's
+//! gradient is constant across a cell), and the screening, which does see the position, would then pull flat
+//! faces off their samples.
+//!
+//! A pass from coarse to fine (the cascade, PoissonRecon's scheme) gives a first solution; conjugate gradients over
+//! the whole hierarchy then take up what the cascade leaves: the part of a depth's correction that its few fine functions cannot hold (a fine depth
 //! exists only a cell or two around the samples) is carried by the coarser depths, which exist everywhere.
 //!
 //! Solving each depth for an energy of its own instead (its own splat, `α 2^d`), as this crate did before, moved
