@@ -1,6 +1,6 @@
-//! Inference on a 640×480 single-class `bin` scene: one whole `segment` call (5 instances, 1000 random
-//! endpoints per round; the default three rounds per instance and the paper's one), and training on three
-//! 320×240 scenes.
+//! Inference on a 640×480 single-class `bin` scene: one whole `segment` call (5 instances) with each preset —
+//! accurate (star masks, 5 rounds of 4000 random endpoints), fast (hulls, 3 rounds of 1000) and the paper's
+//! (one round of 1000) — and training on three 320×240 scenes.
 #![allow(clippy::expect_used, missing_docs)]
 
 use std::hint::black_box;
@@ -48,20 +48,20 @@ fn bench(c: &mut Criterion) {
     let big = scenes(640, 480, 0..5);
     let (net, _) = train(&big[..3], &big[3..4], &TrainOptions::default(), |_| {}).expect("train");
     let test = &big[4];
-    let options = SegmentOptions::default();
-    let found =
-        segment(&net, &test.depth, test.intrinsics.as_ref(), test.roi.as_ref(), &options).expect("segment");
-    assert_eq!(found.instances.len(), 5);
-    g.bench_function("segment_640x480_5_instances", |b| {
-        b.iter(|| {
-            segment(&net, black_box(&test.depth), test.intrinsics.as_ref(), test.roi.as_ref(), &options)
-        })
-    });
-    // The paper's procedure: one round of 1000 endpoints per instance, no re-centring.
-    let paper = SegmentOptions { recentre: 0, ..options };
-    g.bench_function("segment_640x480_5_instances_one_round", |b| {
-        b.iter(|| segment(&net, black_box(&test.depth), test.intrinsics.as_ref(), test.roi.as_ref(), &paper))
-    });
+    for (name, options) in [
+        ("segment_640x480_5_instances_accurate", SegmentOptions::default()),
+        ("segment_640x480_5_instances_fast", SegmentOptions::fast()),
+        ("segment_640x480_5_instances_paper", SegmentOptions::paper()),
+    ] {
+        let found = segment(&net, &test.depth, test.intrinsics.as_ref(), test.roi.as_ref(), &options)
+            .expect("segment");
+        assert_eq!(found.instances.len(), 5);
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                segment(&net, black_box(&test.depth), test.intrinsics.as_ref(), test.roi.as_ref(), &options)
+            })
+        });
+    }
     g.finish();
 }
 

@@ -40,6 +40,7 @@ mod opening;
 pub mod overlay;
 mod seeds;
 pub mod segment;
+pub mod star;
 pub mod train;
 #[cfg(feature = "opencv")]
 pub mod watershed;
@@ -48,7 +49,7 @@ pub use dataset::{AnnotatedDepth, PairOptions};
 pub use eval::{EvalReport, Method, evaluate};
 pub use features::{FeatureOptions, Normalisation};
 pub use model::{GeodesicNet, ModelConfig};
-pub use segment::{EndpointSampler, Instance, SegmentOptions, Segmentation, segment};
+pub use segment::{EndpointSampler, Instance, MaskShape, SegmentOptions, Segmentation, segment};
 pub use train::{EpochReport, TrainOptions, TrainReport, train};
 
 use std::path::PathBuf;

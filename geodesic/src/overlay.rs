@@ -1,5 +1,6 @@
 //! A picture of a segmentation like the paper's Fig. 5: the depth in grey (near is bright), each mask tinted,
-//! its hull outlined, its endpoints dotted (inside red, outside blue) and its seed crossed in white.
+//! its hull outlined (or, for masks that are not a hull, its boundary pixels), its endpoints dotted (inside red,
+//! outside blue) and its seed crossed in white.
 
 use heapscan_pointcloud::DepthImage;
 
@@ -36,6 +37,20 @@ pub fn overlay(depth: &DepthImage, seg: &Segmentation) -> Vec<u8> {
     for (i, &l) in seg.labels.iter().enumerate() {
         if l > 0 {
             put(i as i64 % w, i as i64 / w, TINTS[(l as usize - 1) % TINTS.len()], 0.35);
+        }
+    }
+    // Masks without a hull: their boundary (pixels with a 4-neighbour of another label or off the image).
+    let outlined: Vec<u16> = seg.instances.iter().filter(|i| i.hull.is_empty()).map(|i| i.id).collect();
+    let label = |u: i64, v: i64| {
+        if u < 0 || v < 0 || u >= w || v >= h { 0 } else { seg.labels[(v * w + u) as usize] }
+    };
+    for (i, &l) in seg.labels.iter().enumerate() {
+        let (u, v) = (i as i64 % w, i as i64 / w);
+        if l > 0
+            && outlined.contains(&l)
+            && [(-1, 0), (1, 0), (0, -1), (0, 1)].iter().any(|(du, dv)| label(u + du, v + dv) != l)
+        {
+            put(u, v, TINTS[(l as usize - 1) % TINTS.len()], 1.0);
         }
     }
     for inst in &seg.instances {

@@ -3,13 +3,15 @@
 //! The seed is the tallest point of the image that is broad enough to pick (the least "opened" depth: a pixel
 //! counts only as tall as the farthest valid depth within `top_radius_frac` pick radii of it, so thin rims such
 //! as a bin's walls do not win); endpoints are drawn within the pick radius around it; each seed → endpoint
-//! geodesic is classified; the endpoints classified inside, cut per angular sector at the first outside one
-//! (a robust hull: a stray "inside" beyond an outside endpoint does not stretch it), give the convex hull that is
-//! the instance's mask; `recentre` more rounds classify again from the centre of the inside endpoints found so
-//! far (the tallest point of a tilted item lies near its rim; 0 rounds is the paper's procedure). The next seed is the tallest point outside the squares of side 2r around the earlier
-//! seeds and outside the earlier masks, up to `max_instances`, or until the tallest point left lies on the
-//! workspace's plane. With intrinsics, "tall" is the height above the workspace's dominant plane (fitted by
-//! RANSAC), so that a tilted camera does not favour the near side of the floor; without, it is the depth.
+//! geodesic is classified; the endpoints classified inside are cut per angular sector at the first outside one
+//! (robust: a stray "inside" beyond an outside endpoint does not stretch the mask); `recentre` more rounds
+//! classify again from the centre of the inside endpoints found so far (the tallest point of a tilted item lies
+//! near its rim; 0 rounds is the paper's procedure). The mask is the convex hull of every round's kept endpoints
+//! (the paper) or the union of each round's star ([`MaskShape`]). The next seed is the tallest point outside
+//! the squares of side 2r around the earlier seeds and outside the earlier masks, up to `max_instances`, or
+//! until the tallest point left lies on the workspace's plane. With intrinsics, "tall" is the height above the
+//! workspace's dominant plane (fitted by RANSAC), so that a tilted camera does not favour the near side of the
+//! floor; without, it is the depth.
 
 use heapscan_pointcloud::mask::PixelBox;
 use heapscan_pointcloud::nalgebra::Point3;
@@ -26,6 +28,7 @@ use crate::hull::{contains, convex_hull};
 use crate::model::GeodesicNet;
 use crate::opening::{opened, opened_in};
 use crate::seeds::SeedFinder;
+use crate::star::{Star, star_pixels};
 use crate::{Error, Result};
 
 /// Points the workspace's plane is fitted on.
@@ -55,10 +58,21 @@ pub enum EndpointSampler {
     },
 }
 
+/// What an instance's mask is made of, from the inside endpoints the robust cut keeps in every round.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum MaskShape {
+    /// Their convex hull, with the seed (the paper).
+    Hull,
+    /// The union of each round's star about its centre: in each of `sectors` angular sectors out to the
+    /// farthest kept endpoint, interpolated between sector middles ([`crate::star`]). Follows concave
+    /// outlines that the hull fills; wants denser endpoints (a sector's reach is its farthest sample).
+    Star,
+}
+
 /// Options of [`segment`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct SegmentOptions {
-    /// Endpoint placement (default 1000 random endpoints).
+    /// Endpoint placement (default 4000 random endpoints).
     pub sampler: EndpointSampler,
     /// Most instances per image (default 5).
     pub max_instances: usize,
@@ -66,10 +80,12 @@ pub struct SegmentOptions {
     pub threshold: f32,
     /// Radius of the pickable-top test as a share of the pick radius (default 0.25).
     pub top_radius_frac: f32,
-    /// Angular sectors of the robust hull (default 36).
+    /// Angular sectors of the robust cut and of the star mask (default 36).
     pub sectors: usize,
+    /// The mask's shape (default [`MaskShape::Star`]).
+    pub mask: MaskShape,
     /// Extra rounds that classify again from the centre of the inside endpoints found so far, for items whose
-    /// tallest point lies near their rim (default 2; 0 is the paper's single round from the seed).
+    /// tallest point lies near their rim (default 4; 0 is the paper's single round from the seed).
     pub recentre: usize,
     /// Instances with fewer mask pixels than this are dropped and their seed skipped (default 20).
     pub min_area_px: usize,
@@ -81,14 +97,17 @@ pub struct SegmentOptions {
 }
 
 impl Default for SegmentOptions {
+    /// The accurate preset: star masks from 4000 random endpoints per round, 4 re-centred rounds (20,000
+    /// geodesics per instance; at or above the paper's mean IoU on all four `bin` fixture classes).
     fn default() -> Self {
         Self {
-            sampler: EndpointSampler::Random { count: 1000 },
+            sampler: EndpointSampler::Random { count: 4000 },
             max_instances: 5,
             threshold: 0.5,
             top_radius_frac: 0.25,
             sectors: 36,
-            recentre: 2,
+            mask: MaskShape::Star,
+            recentre: 4,
             min_area_px: 20,
             min_height_m: 0.005,
             seed: 1,
@@ -97,6 +116,22 @@ impl Default for SegmentOptions {
 }
 
 impl SegmentOptions {
+    /// The fast preset: convex hulls from 1000 random endpoints per round, 2 re-centred rounds (3,000 geodesics
+    /// per instance; a few points of mean IoU below the accurate preset on large or concave items).
+    pub fn fast() -> Self {
+        Self {
+            sampler: EndpointSampler::Random { count: 1000 },
+            mask: MaskShape::Hull,
+            recentre: 2,
+            ..Self::default()
+        }
+    }
+
+    /// The paper's procedure: the convex hull of one round of 1000 random endpoints from the seed.
+    pub fn paper() -> Self {
+        Self { recentre: 0, ..Self::fast() }
+    }
+
     /// Checks the options.
     ///
     /// # Errors
@@ -141,7 +176,7 @@ pub struct Instance {
     pub score: f32,
     /// The seed in camera coordinates (m), when intrinsics are given: where to pick.
     pub pick_point_cam: Option<[f64; 3]>,
-    /// Hull corners (u, v).
+    /// Hull corners (u, v) when the mask is the convex hull ([`MaskShape::Hull`]); empty otherwise.
     pub hull: Vec<[f32; 2]>,
     /// Endpoints (u, v) and whether each was classified inside (for the overlay).
     #[serde(skip)]
@@ -243,28 +278,38 @@ pub fn segment(
             }
         }
         let seed_px = [su as f32, sv as f32];
-        let Round { mut classified, inside: mut hull_points, mut score } =
+        let Round { mut classified, inside: mut kept, mut score } =
             classify_around(net, depth, seed_px, r, w, h, options, &mut rng, &mut feats, &mut buf)?;
+        // Each round's star, when the mask is made of them.
+        let star = |c: [f32; 2], pts: &[[f32; 2]]| {
+            (options.mask == MaskShape::Star).then(|| Star::new(c, pts, options.sectors))
+        };
+        let mut stars: Vec<Star> = star(seed_px, &kept).into_iter().collect();
         // The tallest point of a tilted item lies near its rim: look again from the middle of what was found.
         for _ in 0..options.recentre {
-            if hull_points.is_empty() {
+            if kept.is_empty() {
                 break;
             }
-            let n = hull_points.len() as f32;
-            let c = [
-                hull_points.iter().map(|p| p[0]).sum::<f32>() / n,
-                hull_points.iter().map(|p| p[1]).sum::<f32>() / n,
-            ];
+            let n = kept.len() as f32;
+            let c = [kept.iter().map(|p| p[0]).sum::<f32>() / n, kept.iter().map(|p| p[1]).sum::<f32>() / n];
             let Round { classified: more, inside: more_points, score: more_score } =
                 classify_around(net, depth, c, r, w, h, options, &mut rng, &mut feats, &mut buf)?;
-            let total = (hull_points.len() + more_points.len()).max(1) as f32;
-            score = (score * hull_points.len() as f32 + more_score * more_points.len() as f32) / total;
+            let total = (kept.len() + more_points.len()).max(1) as f32;
+            score = (score * kept.len() as f32 + more_score * more_points.len() as f32) / total;
+            stars.extend(star(c, &more_points));
             classified.extend(more);
-            hull_points.extend(more_points);
+            kept.extend(more_points);
         }
-        hull_points.push(seed_px);
-        let hull = convex_hull(&hull_points);
-        let pixels: Vec<usize> = hull_pixels(&hull, w, h).filter(|&i| labels[i] == 0 && in_roi(i)).collect();
+        let free = |i: &usize| labels[*i] == 0 && in_roi(*i);
+        let (hull, pixels): (Vec<[f32; 2]>, Vec<usize>) = match options.mask {
+            MaskShape::Hull => {
+                kept.push(seed_px);
+                let hull = convex_hull(&kept);
+                let pixels = hull_pixels(&hull, w, h).filter(free).collect();
+                (hull, pixels)
+            }
+            MaskShape::Star => (Vec::new(), star_pixels(&stars, w, h).filter(free).collect()),
+        };
         let area = pixels.len();
         if area < options.min_area_px {
             continue;
@@ -480,7 +525,7 @@ mod tests {
         let c = [50.0, 50.0];
         let along = |r: f32, p: f32| ([50.0 + r, 50.0], p);
         let classified = [along(5.0, 0.9), along(10.0, 0.2), along(15.0, 0.9)];
-        let (kept, score) = robust_inside(&classified, c, &SegmentOptions::default());
+        let (kept, score) = robust_inside(&classified, c, &SegmentOptions::fast());
         assert_eq!(kept, vec![[55.0, 50.0]]);
         assert!((score - 0.9).abs() < 1e-6);
     }

@@ -4,18 +4,22 @@
 use heapscan_fixtures::bin::{BinOptions, BinScene, opening_mask, render_scene};
 use heapscan_fixtures::items::ItemClass;
 use heapscan_geodesic::{
-    AnnotatedDepth, EndpointSampler, GeodesicNet, Method, SegmentOptions, TrainOptions, evaluate, segment,
-    train,
+    AnnotatedDepth, EndpointSampler, GeodesicNet, MaskShape, Method, SegmentOptions, TrainOptions, evaluate,
+    segment, train,
 };
 use heapscan_pointcloud::nalgebra::{Point3, Vector3};
 use heapscan_pointcloud::{DepthImage, LabelImage, Mask};
 
 type Shade = fn(&BinScene, u16, &Point3<f64>, &Vector3<f64>) -> [f64; 3];
 
-/// The paper's mean IoU on taro is 0.844; ours on 10 held-out taro scenes at 320×240 (measured 0.90 with one
-/// round, more with the default re-centring).
-const TARO_MIN_MEAN_IOU: f64 = 0.80;
-/// The systematic sampler (β = 15, ζ = 2°) on the same scenes (measured 0.89).
+/// The paper's mean IoU on taro is 0.844; ours on 10 held-out taro scenes at 320×240 with the default (accurate)
+/// preset (measured 0.935; the fast preset 0.919, the paper's procedure 0.896).
+const TARO_MIN_MEAN_IOU: f64 = 0.85;
+/// The accurate preset beats the fast one by at least this on the same scenes (measured 0.016).
+const ACCURATE_OVER_FAST: f64 = 0.008;
+/// The paper's procedure (one round, convex hull) on the same scenes (measured 0.896).
+const PAPER_MIN_MEAN_IOU: f64 = 0.80;
+/// The systematic sampler (β = 15, ζ = 2°) on the same scenes (measured 0.89 with convex hulls).
 const SYSTEMATIC_MIN_MEAN_IOU: f64 = 0.78;
 
 fn scenes(class: ItemClass, seed: u64, range: std::ops::Range<u64>) -> Vec<AnnotatedDepth> {
@@ -51,6 +55,10 @@ fn taro_from_three_images_beats_the_paper_and_the_baselines() {
     let geodesic = evaluate(Method::Geodesic, Some(&net), &test, &SegmentOptions::default()).unwrap();
     assert!(geodesic.mean_iou >= TARO_MIN_MEAN_IOU, "{geodesic:?}");
     assert_eq!(geodesic.instances, 50, "five instances in each of the ten scenes");
+    let fast = evaluate(Method::Geodesic, Some(&net), &test, &SegmentOptions::fast()).unwrap();
+    assert!(geodesic.mean_iou >= fast.mean_iou + ACCURATE_OVER_FAST, "{geodesic:?} vs {fast:?}");
+    let paper = evaluate(Method::Geodesic, Some(&net), &test, &SegmentOptions::paper()).unwrap();
+    assert!(paper.mean_iou >= PAPER_MIN_MEAN_IOU && paper.mean_iou < fast.mean_iou, "{paper:?}");
     for method in [Method::KMeans, Method::Gmm] {
         let baseline = evaluate(method, None, &test, &SegmentOptions::default()).unwrap();
         assert!(
@@ -69,7 +77,7 @@ fn taro_from_three_images_beats_the_paper_and_the_baselines() {
     }
     let systematic = SegmentOptions {
         sampler: EndpointSampler::Systematic { radii: 15, step_deg: 2.0 },
-        ..SegmentOptions::default()
+        ..SegmentOptions::fast()
     };
     let r = evaluate(Method::Geodesic, Some(&net), &test, &systematic).unwrap();
     assert!(r.mean_iou >= SYSTEMATIC_MIN_MEAN_IOU, "{r:?}");
@@ -97,6 +105,12 @@ fn taro_from_three_images_beats_the_paper_and_the_baselines() {
     )
     .unwrap();
     assert_eq!(a, b);
+    // The same rounds made into convex hulls: the star masks (no hull corners) differ from them.
+    let hulls = SegmentOptions { mask: MaskShape::Hull, ..SegmentOptions::default() };
+    let h = segment(&net, &test[0].depth, test[0].intrinsics.as_ref(), test[0].roi.as_ref(), &hulls).unwrap();
+    assert!(a.instances.iter().all(|i| i.hull.is_empty()) && h.instances.iter().all(|i| i.hull.len() >= 3));
+    assert_eq!(a.instances[0].seed, h.instances[0].seed);
+    assert_ne!(a.instances[0].area_px, h.instances[0].area_px);
     // Training is seeded: the same data and options give the same model.
     let (again, _) = train(&train_set, &validation, &TrainOptions::default(), |_| {}).unwrap();
     let c = segment(

@@ -6,8 +6,8 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use heapscan_geodesic::{
-    AnnotatedDepth, EndpointSampler, FeatureOptions, GeodesicNet, Method, Normalisation, PairOptions,
-    SegmentOptions, TrainOptions, evaluate, segment, train,
+    AnnotatedDepth, EndpointSampler, FeatureOptions, GeodesicNet, MaskShape, Method, Normalisation,
+    PairOptions, SegmentOptions, TrainOptions, evaluate, segment, train,
 };
 use heapscan_pointcloud::io::png::write_rgb8;
 use heapscan_pointcloud::io::write_atomic;
@@ -25,7 +25,8 @@ pub enum GeodesicCommand {
     Segment(SegmentArgs),
     /// Evaluate on annotated depth images: the paper's mean IoU, matched IoU, mask AP, time; baselines alongside.
     Eval(EvalArgs),
-    /// The paper's ablations: train and evaluate once per value of bins, training images, β or normalisation.
+    /// The paper's ablations: train and evaluate once per value of bins, training images, β or normalisation
+    /// (inference with the fast preset: convex hulls, 1000 endpoints, 2 re-centred rounds).
     Ablate(AblateArgs),
 }
 
@@ -78,15 +79,38 @@ pub enum SamplerArg {
     Systematic,
 }
 
+/// Mask shapes.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum MaskArg {
+    /// The convex hull of the inside endpoints (the paper).
+    Hull,
+    /// The union of each round's star: follows concave outlines; wants more endpoints.
+    Star,
+}
+
+/// Inference presets.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum PresetArg {
+    /// Star masks, 4000 endpoints, 4 re-centred rounds.
+    Accurate,
+    /// Convex hulls, 1000 endpoints, 2 re-centred rounds.
+    Fast,
+    /// The paper's procedure: the convex hull of one round of 1000 endpoints.
+    Paper,
+}
+
 /// Inference options shared by `segment` and `eval`.
 #[derive(Args, Clone)]
 pub struct InferenceArgs {
+    /// Preset of the endpoint count, re-centred rounds and mask shape; the options below override it.
+    #[arg(long, value_enum, default_value = "accurate")]
+    preset: PresetArg,
     /// Endpoint sampler.
     #[arg(long, value_enum, default_value = "random")]
     sampler: SamplerArg,
-    /// Random endpoints per seed.
-    #[arg(long, default_value_t = 1000)]
-    endpoints: usize,
+    /// Random endpoints per round [accurate: 4000, fast and paper: 1000].
+    #[arg(long)]
+    endpoints: Option<usize>,
     /// Systematic sampler: circles (β).
     #[arg(long, default_value_t = 15)]
     beta: usize,
@@ -96,22 +120,41 @@ pub struct InferenceArgs {
     /// Most instances per image.
     #[arg(long, default_value_t = 5)]
     max_instances: usize,
-    /// Extra rounds from the centre of what was found (0: the paper's single round from the seed).
-    #[arg(long, default_value_t = 2)]
-    recentre: usize,
+    /// Extra rounds from the centre of what was found, 0 for the paper's single round from the seed
+    /// [accurate: 4, fast: 2, paper: 0].
+    #[arg(long)]
+    recentre: Option<usize>,
+    /// The mask's shape [accurate: star, fast and paper: hull].
+    #[arg(long, value_enum)]
+    mask: Option<MaskArg>,
 }
 
 impl InferenceArgs {
     fn options(&self) -> SegmentOptions {
-        let sampler = match self.sampler {
-            SamplerArg::Random => EndpointSampler::Random { count: self.endpoints },
-            SamplerArg::Systematic => EndpointSampler::Systematic { radii: self.beta, step_deg: self.zeta },
+        let preset = match self.preset {
+            PresetArg::Accurate => SegmentOptions::default(),
+            PresetArg::Fast => SegmentOptions::fast(),
+            PresetArg::Paper => SegmentOptions::paper(),
+        };
+        let sampler = match (self.sampler, preset.sampler) {
+            (SamplerArg::Systematic, _) => {
+                EndpointSampler::Systematic { radii: self.beta, step_deg: self.zeta }
+            }
+            (SamplerArg::Random, EndpointSampler::Random { count }) => {
+                EndpointSampler::Random { count: self.endpoints.unwrap_or(count) }
+            }
+            (SamplerArg::Random, other) => other,
         };
         SegmentOptions {
             sampler,
             max_instances: self.max_instances,
-            recentre: self.recentre,
-            ..SegmentOptions::default()
+            recentre: self.recentre.unwrap_or(preset.recentre),
+            mask: match self.mask {
+                None => preset.mask,
+                Some(MaskArg::Hull) => MaskShape::Hull,
+                Some(MaskArg::Star) => MaskShape::Star,
+            },
+            ..preset
         }
     }
 }
@@ -442,7 +485,7 @@ fn run_ablate(a: &AblateArgs, json_out: bool) -> Result<()> {
     };
     // (label, training options, training images, inference options) per value.
     let mut runs: Vec<(String, TrainOptions, usize, SegmentOptions)> = Vec::new();
-    let plain = SegmentOptions::default();
+    let plain = SegmentOptions::fast();
     match a.vary {
         AblationArg::Bins => {
             for bins in [5, 10, 20, 40] {

@@ -1,0 +1,180 @@
+//! Star-shaped masks: a region bounded, in each direction about a centre, by the farthest point kept in that
+//! direction. Where the convex hull of the inside endpoints fills an item's concave bays (a bitten piece, a
+//! bent carrot, the gap between two lobes of fried batter), the star follows the outline the endpoints trace.
+
+use std::f32::consts::TAU;
+
+/// A star about `centre`: the outline's distance from it in each of `sectors` equal angular sectors is the
+/// farthest point given in that sector (0 where the sector has none); between sector middles the distance is
+/// interpolated linearly in angle.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Star {
+    centre: [f32; 2],
+    radius: Vec<f32>,
+}
+
+impl Star {
+    /// The star of `points` about `centre` over `sectors` sectors (at least 1); non-finite points are skipped.
+    pub fn new(centre: [f32; 2], points: &[[f32; 2]], sectors: usize) -> Self {
+        let sectors = sectors.max(1);
+        let mut radius = vec![0.0f32; sectors];
+        for p in points {
+            let (dx, dy) = (p[0] - centre[0], p[1] - centre[1]);
+            let d = (dx * dx + dy * dy).sqrt();
+            if d.is_finite() {
+                let s = sector_of(dy.atan2(dx), sectors);
+                radius[s] = radius[s].max(d);
+            }
+        }
+        Self { centre, radius }
+    }
+
+    /// The centre.
+    pub fn centre(&self) -> [f32; 2] {
+        self.centre
+    }
+
+    /// The largest distance of the outline from the centre.
+    pub fn reach(&self) -> f32 {
+        self.radius.iter().copied().fold(0.0, f32::max)
+    }
+
+    /// The outline's distance from the centre in the direction of angle `a` (radians, image coordinates).
+    pub fn radius_at(&self, a: f32) -> f32 {
+        let n = self.radius.len();
+        // Position in sector units measured from the first sector's middle.
+        let x = a.rem_euclid(TAU) / TAU * n as f32 - 0.5;
+        let lo = x.floor();
+        let t = x - lo;
+        let s0 = (lo as i64).rem_euclid(n as i64) as usize;
+        let s1 = (s0 + 1) % n;
+        self.radius[s0] * (1.0 - t) + self.radius[s1] * t
+    }
+
+    /// Whether pixel centre `(u, v)` lies inside or on the outline (the centre always does).
+    pub fn contains(&self, u: f32, v: f32) -> bool {
+        let (dx, dy) = (u - self.centre[0], v - self.centre[1]);
+        let d2 = dx * dx + dy * dy;
+        if d2 == 0.0 {
+            return true;
+        }
+        let r = self.radius_at(dy.atan2(dx));
+        d2 <= r * r
+    }
+}
+
+fn sector_of(a: f32, sectors: usize) -> usize {
+    ((a.rem_euclid(TAU) / TAU * sectors as f32) as usize).min(sectors - 1)
+}
+
+/// The pixels (row-major indices) of a `width × height` image inside any of the stars, each once, visiting
+/// only the stars' bounding box.
+pub fn star_pixels(stars: &[Star], width: u32, height: u32) -> impl Iterator<Item = usize> + '_ {
+    let (mut lo, mut hi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
+    for s in stars {
+        let r = s.reach();
+        for a in 0..2 {
+            lo[a] = lo[a].min(s.centre[a] - r);
+            hi[a] = hi[a].max(s.centre[a] + r);
+        }
+    }
+    let span = |l: f32, h: f32, n: u32| {
+        if n == 0 || l.is_nan() || h.is_nan() || l > h || h < 0.0 || l > (n - 1) as f32 {
+            return 0..0;
+        }
+        (l.ceil().max(0.0) as u32)..((h.floor() as u32).min(n - 1) + 1)
+    };
+    let (us, vs) = (span(lo[0], hi[0], width), span(lo[1], hi[1], height));
+    vs.flat_map(move |v| us.clone().map(move |u| (u, v)))
+        .filter(move |&(u, v)| stars.iter().any(|s| s.contains(u as f32, v as f32)))
+        .map(move |(u, v)| (v * width + u) as usize)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Points on the outline of an "L" (the union of two 20 × 6 bars at a right angle, corner at the origin
+    /// shifted to (10, 10)), traced densely, as the inside endpoints of a round centred in the corner square.
+    fn l_outline() -> Vec<[f32; 2]> {
+        let mut pts = Vec::new();
+        let inside = |u: f32, v: f32| {
+            (10.0..=30.0).contains(&u) && (10.0..=16.0).contains(&v)
+                || (10.0..=16.0).contains(&u) && (10.0..=30.0).contains(&v)
+        };
+        for i in 0..=80 {
+            for j in 0..=80 {
+                let (u, v) = (10.0 + i as f32 * 0.25, 10.0 + j as f32 * 0.25);
+                if inside(u, v) {
+                    pts.push([u, v]);
+                }
+            }
+        }
+        pts
+    }
+
+    #[test]
+    fn a_star_follows_a_concave_outline_that_the_hull_fills() {
+        let pts = l_outline();
+        let star = Star::new([13.0, 13.0], &pts, 72);
+        let mask: Vec<usize> = star_pixels(std::slice::from_ref(&star), 40, 40).collect();
+        let has = |u: u32, v: u32| mask.contains(&((v * 40 + u) as usize));
+        // The two bars' far ends and the corner are in.
+        assert!(has(28, 13) && has(13, 28) && has(13, 13) && has(20, 15));
+        // The bay between the bars (which the convex hull fills) is out.
+        assert!(!has(20, 20) && !has(22, 22) && !has(25, 20));
+        let hull = crate::hull::rasterise(&crate::hull::convex_hull(&pts), 40, 40);
+        assert!(hull[20 * 40 + 20] && hull[22 * 40 + 22] && hull[20 * 40 + 25]);
+        // Nothing outside the L is in, and the star covers most of it: 2 · 21 · 7 − 7 · 7 = 245 pixel centres.
+        let truth = 2 * 21 * 7 - 7 * 7;
+        let outside = mask.iter().filter(|&&i| !(pts.contains(&[(i % 40) as f32, (i / 40) as f32]))).count();
+        assert!(outside <= truth / 20, "{outside} pixels outside the L");
+        assert!(mask.len() >= truth * 8 / 10, "{} of {truth} pixels", mask.len());
+    }
+
+    #[test]
+    fn a_disc_of_points_gives_its_disc() {
+        // Points on a circle of radius 10 about (20, 20), one per degree: the star is the disc.
+        let pts: Vec<[f32; 2]> = (0..360)
+            .map(|k| {
+                let a = (k as f32).to_radians();
+                [20.0 + 10.0 * a.cos(), 20.0 + 10.0 * a.sin()]
+            })
+            .collect();
+        let star = Star::new([20.0, 20.0], &pts, 36);
+        assert!((star.reach() - 10.0).abs() < 1e-4);
+        for k in 0..100 {
+            let a = k as f32 * 0.0628;
+            // Between sector middles the chord of two points on the circle lies inside it by ≤ 1 − cos 5°.
+            let r = star.radius_at(a);
+            assert!(r <= 10.0 + 1e-4 && r >= 10.0 * (5.0f32.to_radians().cos()) - 1e-3, "{a}: {r}");
+        }
+        let n = star_pixels(std::slice::from_ref(&star), 40, 40).count();
+        // π · 10² ≈ 314 pixel centres, give or take the rim.
+        assert!((290..=330).contains(&n), "{n}");
+    }
+
+    #[test]
+    fn the_union_counts_each_pixel_once_and_clips_to_the_image() {
+        let ring = |c: [f32; 2]| -> Vec<[f32; 2]> {
+            (0..72)
+                .map(|k| (k as f32 * 5.0).to_radians())
+                .map(|a| [c[0] + 6.0 * a.cos(), c[1] + 6.0 * a.sin()])
+                .collect()
+        };
+        let a = Star::new([2.0, 2.0], &ring([2.0, 2.0]), 36);
+        let b = Star::new([5.0, 2.0], &ring([5.0, 2.0]), 36);
+        let both: Vec<usize> = star_pixels(&[a.clone(), b.clone()], 20, 10).collect();
+        let mut sorted = both.clone();
+        sorted.dedup();
+        assert_eq!(sorted, both, "row-major, no repeats");
+        let one = star_pixels(std::slice::from_ref(&a), 20, 10).count();
+        assert!(both.len() > one && both.iter().all(|&i| i < 200));
+        // A star with no points is its centre pixel; none at all is empty.
+        assert_eq!(
+            star_pixels(&[Star::new([3.0, 4.0], &[], 36)], 20, 10).collect::<Vec<_>>(),
+            vec![4 * 20 + 3]
+        );
+        assert_eq!(star_pixels(&[], 20, 10).count(), 0);
+    }
+}
