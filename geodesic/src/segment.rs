@@ -28,7 +28,7 @@ use crate::hull::{contains, convex_hull};
 use crate::model::GeodesicNet;
 use crate::opening::{opened, opened_in};
 use crate::seeds::SeedFinder;
-use crate::star::{Star, star_pixels};
+use crate::star::{Star, polar, star_pixels};
 use crate::{Error, Result};
 
 /// Points the workspace's plane is fitted on.
@@ -208,6 +208,18 @@ pub fn segment(
     roi: Option<&Mask>,
     options: &SegmentOptions,
 ) -> Result<Segmentation> {
+    // On one of the pool's threads, so that each round's parallel classification does not put the caller to
+    // sleep and wake it again (a few hundred microseconds a round from a thread outside the pool).
+    rayon::scope(|_| segment_in_pool(net, depth, intrinsics, roi, options))
+}
+
+fn segment_in_pool(
+    net: &GeodesicNet,
+    depth: &DepthImage,
+    intrinsics: Option<&CameraIntrinsics>,
+    roi: Option<&Mask>,
+    options: &SegmentOptions,
+) -> Result<Segmentation> {
     options.validate()?;
     let (w, h) = (depth.width(), depth.height());
     if depth.valid_count() == 0 {
@@ -222,7 +234,6 @@ pub fn segment(
     let roi_px = roi.map(Mask::to_bools);
     let in_roi = |i: usize| roi_px.as_ref().is_none_or(|r| r[i]);
     let cfg = &net.config;
-    let m = cfg.features.bins;
     let d = depth.as_slice();
     // The radius of the pickable-top test, at the typical depth.
     let typical = {
@@ -257,8 +268,6 @@ pub fn segment(
     let mut labels = vec![0u16; d.len()];
     let mut instances = Vec::new();
     let mut rng = StdRng::seed_from_u64(options.seed);
-    let mut feats = Vec::new();
-    let mut buf = vec![0.0f32; m];
     while instances.len() < options.max_instances {
         let Some(seed) = seeds.next() else {
             break;
@@ -278,13 +287,13 @@ pub fn segment(
             }
         }
         let seed_px = [su as f32, sv as f32];
-        let Round { mut classified, inside: mut kept, mut score } =
-            classify_around(net, depth, seed_px, r, w, h, options, &mut rng, &mut feats, &mut buf)?;
+        let Round { mut classified, inside: mut kept, inside_polar, mut score } =
+            classify_around(net, depth, seed_px, r, w, h, options, &mut rng)?;
         // Each round's star, when the mask is made of them.
-        let star = |c: [f32; 2], pts: &[[f32; 2]]| {
-            (options.mask == MaskShape::Star).then(|| Star::new(c, pts, options.sectors))
+        let star = |c: [f32; 2], pts: Vec<(usize, f32)>| {
+            (options.mask == MaskShape::Star).then(|| Star::from_polar(c, pts, options.sectors))
         };
-        let mut stars: Vec<Star> = star(seed_px, &kept).into_iter().collect();
+        let mut stars: Vec<Star> = star(seed_px, inside_polar).into_iter().collect();
         // The tallest point of a tilted item lies near its rim: look again from the middle of what was found.
         for _ in 0..options.recentre {
             if kept.is_empty() {
@@ -292,11 +301,11 @@ pub fn segment(
             }
             let n = kept.len() as f32;
             let c = [kept.iter().map(|p| p[0]).sum::<f32>() / n, kept.iter().map(|p| p[1]).sum::<f32>() / n];
-            let Round { classified: more, inside: more_points, score: more_score } =
-                classify_around(net, depth, c, r, w, h, options, &mut rng, &mut feats, &mut buf)?;
+            let Round { classified: more, inside: more_points, inside_polar, score: more_score } =
+                classify_around(net, depth, c, r, w, h, options, &mut rng)?;
             let total = (kept.len() + more_points.len()).max(1) as f32;
             score = (score * kept.len() as f32 + more_score * more_points.len() as f32) / total;
-            stars.extend(star(c, &more_points));
+            stars.extend(star(c, inside_polar));
             classified.extend(more);
             kept.extend(more_points);
         }
@@ -413,8 +422,12 @@ fn hull_pixels(hull: &[[f32; 2]], w: u32, h: u32) -> impl Iterator<Item = usize>
         .map(move |(u, v)| (v * w + u) as usize)
 }
 
+/// Endpoints per parallel task of a round: a task's profiles and forward pass take some 100 µs.
+const CLASSIFY_CHUNK: usize = 512;
+
 /// Classifies the geodesics from `centre` to endpoints around it; returns them with their probabilities, the
-/// inside ones kept by the robust hull, and those ones' mean probability.
+/// inside ones kept by the robust cut, and those ones' mean probability. Profiles and forward passes run in
+/// parallel over chunks of endpoints, in order (the same answers on any number of threads).
 #[allow(clippy::too_many_arguments)]
 fn classify_around(
     net: &GeodesicNet,
@@ -425,30 +438,49 @@ fn classify_around(
     h: u32,
     options: &SegmentOptions,
     rng: &mut StdRng,
-    feats: &mut Vec<f32>,
-    buf: &mut [f32],
 ) -> Result<Round> {
     let endpoints = draw_endpoints(&options.sampler, centre, r, w, h, rng);
-    feats.clear();
-    let mut kept = Vec::with_capacity(endpoints.len());
-    for e in &endpoints {
-        if profile_into(depth, centre, *e, &net.config.features, buf) {
-            feats.extend_from_slice(buf);
-            kept.push(*e);
-        }
-    }
-    let probs = net.inside_probability(feats)?;
-    let classified: Vec<([f32; 2], f32)> = kept.into_iter().zip(probs).collect();
-    let (inside, score) = robust_inside(&classified, centre, options);
-    Ok(Round { classified, inside, score })
+    let m = net.config.features.bins;
+    let sectors = options.sectors;
+    let chunks: Vec<Vec<Classified>> = endpoints
+        .par_chunks(CLASSIFY_CHUNK)
+        .map(|chunk| {
+            let mut buf = vec![0.0f32; m];
+            let mut feats = Vec::with_capacity(chunk.len() * m);
+            let mut kept = Vec::with_capacity(chunk.len());
+            for e in chunk {
+                if let Some(p) = polar(centre, *e, sectors)
+                    && profile_into(depth, centre, *e, &net.config.features, &mut buf)
+                {
+                    feats.extend_from_slice(&buf);
+                    kept.push((*e, p));
+                }
+            }
+            let probs = net.inside_probability(&feats)?;
+            Ok(kept.into_iter().zip(probs).map(|((e, p), prob)| (e, prob, p)).collect())
+        })
+        .collect::<Result<_>>()?;
+    let all: Vec<Classified> = chunks.into_iter().flatten().collect();
+    let (kept, score) = robust_inside(&all, options);
+    Ok(Round {
+        inside: kept.iter().map(|k| k.0).collect(),
+        inside_polar: kept.iter().map(|k| k.2).collect(),
+        classified: all.into_iter().map(|(e, prob, _)| (e, prob)).collect(),
+        score,
+    })
 }
+
+/// An endpoint, its inside probability, and its sector and distance about the round's centre.
+type Classified = ([f32; 2], f32, (usize, f32));
 
 /// One round of classification around a centre.
 struct Round {
     /// Endpoints with their inside probabilities.
     classified: Vec<([f32; 2], f32)>,
-    /// The inside endpoints the robust hull keeps.
+    /// The inside endpoints the robust cut keeps.
     inside: Vec<[f32; 2]>,
+    /// Their sectors and distances about the round's centre.
+    inside_polar: Vec<(usize, f32)>,
     /// Their mean probability.
     score: f32,
 }
@@ -487,33 +519,22 @@ fn draw_endpoints(
     out
 }
 
-/// The inside endpoints that make the hull, cut per angular sector at the nearest outside endpoint, and their mean
-/// probability.
-fn robust_inside(
-    classified: &[([f32; 2], f32)],
-    c: [f32; 2],
-    options: &SegmentOptions,
-) -> (Vec<[f32; 2]>, f32) {
-    let sectors = options.sectors;
-    let sector = |p: &[f32; 2]| {
-        let a = (p[1] - c[1]).atan2(p[0] - c[0]).rem_euclid(std::f32::consts::TAU);
-        ((a / std::f32::consts::TAU * sectors as f32) as usize).min(sectors - 1)
-    };
-    let dist = |p: &[f32; 2]| ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2)).sqrt();
-    let mut nearest_out = vec![f32::INFINITY; sectors];
-    for (p, prob) in classified {
-        if *prob < options.threshold {
-            let s = sector(p);
-            nearest_out[s] = nearest_out[s].min(dist(p));
+/// The inside endpoints (with their sector and distance about the round's centre), cut per angular sector at
+/// the nearest outside endpoint, and their mean probability.
+fn robust_inside(classified: &[Classified], options: &SegmentOptions) -> (Vec<Classified>, f32) {
+    let mut nearest_out = vec![f32::INFINITY; options.sectors];
+    for &(_, prob, (s, d)) in classified {
+        if prob < options.threshold {
+            nearest_out[s] = nearest_out[s].min(d);
         }
     }
-    let kept: Vec<([f32; 2], f32)> = classified
+    let kept: Vec<_> = classified
         .iter()
-        .filter(|(p, prob)| *prob >= options.threshold && dist(p) < nearest_out[sector(p)])
+        .filter(|&&(_, prob, (s, d))| prob >= options.threshold && d < nearest_out[s])
         .copied()
         .collect();
     let score = if kept.is_empty() { 0.0 } else { kept.iter().map(|k| k.1).sum::<f32>() / kept.len() as f32 };
-    (kept.into_iter().map(|k| k.0).collect(), score)
+    (kept, score)
 }
 
 #[cfg(test)]
@@ -523,10 +544,13 @@ mod tests {
     #[test]
     fn the_robust_hull_stops_at_the_first_outside_endpoint() {
         let c = [50.0, 50.0];
-        let along = |r: f32, p: f32| ([50.0 + r, 50.0], p);
+        let along = |r: f32, p: f32| {
+            let e = [50.0 + r, 50.0];
+            (e, p, polar(c, e, 36).unwrap())
+        };
         let classified = [along(5.0, 0.9), along(10.0, 0.2), along(15.0, 0.9)];
-        let (kept, score) = robust_inside(&classified, c, &SegmentOptions::fast());
-        assert_eq!(kept, vec![[55.0, 50.0]]);
+        let (kept, score) = robust_inside(&classified, &SegmentOptions::fast());
+        assert_eq!(kept.iter().map(|k| k.0).collect::<Vec<_>>(), vec![[55.0, 50.0]]);
         assert!((score - 0.9).abs() < 1e-6);
     }
 

@@ -17,13 +17,19 @@ impl Star {
     /// The star of `points` about `centre` over `sectors` sectors (at least 1); non-finite points are skipped.
     pub fn new(centre: [f32; 2], points: &[[f32; 2]], sectors: usize) -> Self {
         let sectors = sectors.max(1);
-        let mut radius = vec![0.0f32; sectors];
-        for p in points {
-            let (dx, dy) = (p[0] - centre[0], p[1] - centre[1]);
-            let d = (dx * dx + dy * dy).sqrt();
-            if d.is_finite() {
-                let s = sector_of(dy.atan2(dx), sectors);
-                radius[s] = radius[s].max(d);
+        Self::from_polar(centre, points.iter().filter_map(|p| polar(centre, *p, sectors)), sectors)
+    }
+
+    /// The star from points already in polar form about `centre` ([`polar`]: sector and distance).
+    pub fn from_polar(
+        centre: [f32; 2],
+        points: impl IntoIterator<Item = (usize, f32)>,
+        sectors: usize,
+    ) -> Self {
+        let mut radius = vec![0.0f32; sectors.max(1)];
+        for (s, d) in points {
+            if let Some(r) = radius.get_mut(s) {
+                *r = r.max(d);
             }
         }
         Self { centre, radius }
@@ -63,31 +69,58 @@ impl Star {
     }
 }
 
-fn sector_of(a: f32, sectors: usize) -> usize {
-    ((a.rem_euclid(TAU) / TAU * sectors as f32) as usize).min(sectors - 1)
+/// The sector (of `sectors` equal ones, counter-clockwise in image coordinates from the +u axis) and distance
+/// of `p` about `centre`; `None` when not finite.
+pub fn polar(centre: [f32; 2], p: [f32; 2], sectors: usize) -> Option<(usize, f32)> {
+    let (dx, dy) = (p[0] - centre[0], p[1] - centre[1]);
+    let d = (dx * dx + dy * dy).sqrt();
+    d.is_finite()
+        .then(|| (((dy.atan2(dx).rem_euclid(TAU) / TAU * sectors as f32) as usize).min(sectors - 1), d))
 }
 
-/// The pixels (row-major indices) of a `width × height` image inside any of the stars, each once, visiting
-/// only the stars' bounding box.
-pub fn star_pixels(stars: &[Star], width: u32, height: u32) -> impl Iterator<Item = usize> + '_ {
-    let (mut lo, mut hi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
-    for s in stars {
-        let r = s.reach();
-        for a in 0..2 {
-            lo[a] = lo[a].min(s.centre[a] - r);
-            hi[a] = hi[a].max(s.centre[a] + r);
+/// The pixels (row-major indices) of a `width × height` image inside any of the stars, each once, in row-major
+/// order, visiting only the stars' bounding boxes (a pixel's angle is computed only within a star's reach and
+/// only until one star holds it).
+pub fn star_pixels(stars: &[Star], width: u32, height: u32) -> impl Iterator<Item = usize> {
+    let clip = |l: f32, h: f32, n: u32| -> (u32, u32) {
+        if n == 0 || l.is_nan() || h.is_nan() || l > h || h < 0.0 || l > (n - 1) as f32 {
+            return (0, 0);
+        }
+        (l.ceil().max(0.0) as u32, (h.floor() as u32).min(n - 1) + 1)
+    };
+    let boxes: Vec<((u32, u32), (u32, u32))> = stars
+        .iter()
+        .map(|s| {
+            let r = s.reach();
+            (clip(s.centre[0] - r, s.centre[0] + r, width), clip(s.centre[1] - r, s.centre[1] + r, height))
+        })
+        .collect();
+    // The union of the boxes, and a flag per pixel of it.
+    let (u0, u1) =
+        boxes.iter().filter(|b| b.0.0 < b.0.1).fold((u32::MAX, 0), |a, b| (a.0.min(b.0.0), a.1.max(b.0.1)));
+    let (v0, v1) =
+        boxes.iter().filter(|b| b.1.0 < b.1.1).fold((u32::MAX, 0), |a, b| (a.0.min(b.1.0), a.1.max(b.1.1)));
+    let (bw, bh) = (u1.saturating_sub(u0) as usize, v1.saturating_sub(v0) as usize);
+    let mut inside = vec![false; bw * bh];
+    for (s, ((su0, su1), (sv0, sv1))) in stars.iter().zip(&boxes) {
+        let reach2 = s.reach() * s.reach();
+        for v in *sv0..*sv1 {
+            let dy = v as f32 - s.centre[1];
+            let row = (v - v0) as usize * bw;
+            for u in *su0..*su1 {
+                let k = row + (u - u0) as usize;
+                let dx = u as f32 - s.centre[0];
+                if !inside[k] && dx * dx + dy * dy <= reach2 && s.contains(u as f32, v as f32) {
+                    inside[k] = true;
+                }
+            }
         }
     }
-    let span = |l: f32, h: f32, n: u32| {
-        if n == 0 || l.is_nan() || h.is_nan() || l > h || h < 0.0 || l > (n - 1) as f32 {
-            return 0..0;
-        }
-        (l.ceil().max(0.0) as u32)..((h.floor() as u32).min(n - 1) + 1)
-    };
-    let (us, vs) = (span(lo[0], hi[0], width), span(lo[1], hi[1], height));
-    vs.flat_map(move |v| us.clone().map(move |u| (u, v)))
-        .filter(move |&(u, v)| stars.iter().any(|s| s.contains(u as f32, v as f32)))
-        .map(move |(u, v)| (v * width + u) as usize)
+    inside
+        .into_iter()
+        .enumerate()
+        .filter(|&(_, f)| f)
+        .map(move |(k, _)| (v0 as usize + k / bw.max(1)) * width as usize + u0 as usize + k % bw.max(1))
 }
 
 #[cfg(test)]
@@ -164,7 +197,7 @@ mod tests {
         };
         let a = Star::new([2.0, 2.0], &ring([2.0, 2.0]), 36);
         let b = Star::new([5.0, 2.0], &ring([5.0, 2.0]), 36);
-        let both: Vec<usize> = star_pixels(&[a.clone(), b.clone()], 20, 10).collect();
+        let both: Vec<usize> = star_pixels(&[a.clone(), b], 20, 10).collect();
         let mut sorted = both.clone();
         sorted.dedup();
         assert_eq!(sorted, both, "row-major, no repeats");
