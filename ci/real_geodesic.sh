@@ -2,13 +2,16 @@
 # Few-shot segmentation on real sensor depth with holes: the five Redwood frames of rgbd_open3d_testdata
 # (640x480 PrimeSense, ~13 % invalid pixels). The data has no instance labels, so this measures that inference
 # runs on real depth (instances found, milliseconds per frame, the overlays written), not accuracy. The model is
-# trained on `bin` fixtures of one class unless one is given. Takes the data folder:
+# trained on `bin` fixtures of one class unless one is given. Given a folder of labelled real scenes (one folder
+# per scene with depth.png and labels.png, 16-bit, and intrinsics.json), it also prints the evaluation table
+# there (mean IoU, matched IoU, mask AP per method, as `heapscan geodesic eval`). Takes the data folder:
 #
-#   bash ci/real_geodesic.sh DATA_DIR [MODEL.safetensors] [WORK_DIR]
+#   bash ci/real_geodesic.sh DATA_DIR [MODEL.safetensors] [WORK_DIR] [LABELLED_SCENES_DIR]
 set -euo pipefail
 data="${1:?usage: ci/real_geodesic.sh DATA_DIR [MODEL] [WORK_DIR]}"
 model="${2:-}"
 work="${3:-$(mktemp -d)}"
+labelled="${4:-}"
 source "$(dirname "$0")/heapscan-bin.sh"
 rgbd="$data/rgbd_open3d_testdata"
 if [ -z "$model" ]; then
@@ -23,3 +26,7 @@ for depth in "$rgbd"/RGBD/depth/*.png; do
   "$hs" geodesic segment --model "$model" --depth "$depth" --intrinsics "$rgbd/camera_primesense.json" --out "$work/$name" | head -1
 done
 echo "overlays in $work/<frame>/overlay.png"
+if [ -n "$labelled" ]; then
+  echo "== labelled scenes in $labelled"
+  "$hs" geodesic eval --model "$model" --scenes "$labelled"
+fi

@@ -162,10 +162,12 @@ fn demo_runs_every_pipeline() {
     assert_eq!(sfm["scale_source"], "marker", "{sfm}");
     assert!(sfm["scale_error_percent"].as_f64().is_some_and(|e| e.abs() < 8.0), "{sfm}");
     assert!(out.join("heap/sfm/images.txt").exists());
-    // Few-shot segmentation: the geodesic method above both baselines, its overlay written.
+    // Few-shot segmentation: the geodesic method (accurate preset) above the paper's procedure and both
+    // baselines, its overlay written.
     let geo = &v["steps"][8]["summary"]["methods"];
     let iou = |i: usize| geo[i]["mean_iou"].as_f64().expect("mean IoU");
-    assert!(iou(0) > 0.75 && iou(0) > iou(1) && iou(0) > iou(2), "{geo}");
+    assert_eq!(geo[1]["method"], "geodesic, paper", "{geo}");
+    assert!(iou(0) > 0.75 && iou(0) > iou(1) && iou(1) > iou(2) && iou(1) > iou(3), "{geo}");
     assert!(out.join("geodesic/overlay.png").exists());
     // Quick demo: Poisson at depth 6 on 2000 noisy points per shape; the box's edges round the most.
     let surfaces = v["steps"][9]["summary"]["meshes"].as_array().expect("surfaces");

@@ -130,6 +130,17 @@ fn geodesic_trains_segments_evaluates_and_names_bad_files() {
     let methods: Vec<&str> =
         v.as_array().expect("reports").iter().filter_map(|r| r["method"].as_str()).collect();
     assert_eq!(methods, ["geodesic", "kmeans", "gmm", "watershed"]);
+    // The presets and the mask shape are options; a preset's parts can be overridden.
+    for extra in [&["--preset", "paper"][..], &["--preset", "fast", "--mask", "star", "--endpoints", "300"]] {
+        let mut args = vec!["--json", "geodesic", "eval", "--method", "geodesic", "--model"];
+        let (m, sc) = (s(&model), s(&scene));
+        args.extend([m.as_str(), "--scenes", sc.as_str()]);
+        args.extend(extra);
+        let o = heapscan(&args);
+        assert!(o.status.success(), "{extra:?}: {}", String::from_utf8_lossy(&o.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+        assert!(v[0]["mean_iou"].as_f64().is_some_and(|x| x > 0.0 && x <= 1.0), "{extra:?}: {v}");
+    }
     // One ablation: a run per normalisation, each trained on one image.
     let o = heapscan(&[
         "--json",

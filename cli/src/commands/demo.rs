@@ -174,12 +174,13 @@ fn geodesic_step(root: &std::path::Path, seed: u64, quick: bool) -> Result<serde
             "instances": r.instances, "ms_per_instance": r.ms_per_instance,
         }));
     }
-    // The paper's own procedure beside ours: the convex hull of one round of 1000 endpoints.
+    // The paper's own procedure beside the default (accurate) preset: the convex hull of one round of 1000
+    // endpoints.
     let r = evaluate(Method::Geodesic, Some(&net), &test, &SegmentOptions::paper())?;
     rows.insert(
         1,
         json!({
-            "method": "geodesic (paper's procedure)", "mean_iou": r.mean_iou, "matched_iou": r.matched_iou,
+            "method": "geodesic, paper", "mean_iou": r.mean_iou, "matched_iou": r.matched_iou,
             "instances": r.instances, "ms_per_instance": r.ms_per_instance,
         }),
     );

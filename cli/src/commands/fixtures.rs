@@ -310,7 +310,7 @@ pub fn print_summary(summary: &Value, json: bool) {
                 summary["overlay"].as_str().unwrap_or("?")
             );
             outln!(
-                "{:<10} {:>10} {:>12} {:>10} {:>12}",
+                "{:<16} {:>10} {:>12} {:>10} {:>12}",
                 "method",
                 "mean IoU",
                 "matched IoU",
@@ -319,7 +319,7 @@ pub fn print_summary(summary: &Value, json: bool) {
             );
             for m in summary["methods"].as_array().map(Vec::as_slice).unwrap_or_default() {
                 outln!(
-                    "{:<10} {:>10.3} {:>12.3} {:>10} {:>12.2}",
+                    "{:<16} {:>10.3} {:>12.3} {:>10} {:>12.2}",
                     m["method"].as_str().unwrap_or("?"),
                     m["mean_iou"].as_f64().unwrap_or(f64::NAN),
                     m["matched_iou"].as_f64().unwrap_or(f64::NAN),
