@@ -28,6 +28,7 @@ pub mod matching;
 pub mod photo;
 pub mod pipeline;
 pub mod reconstruction;
+pub mod refine;
 pub mod registration;
 pub mod scale;
 pub mod synthetic;

@@ -16,7 +16,8 @@ use crate::mapper::{MapperOptions, MapperSummary, VerifiedPair, map};
 use crate::marker::{MarkerScale, measure_marker};
 use crate::matching::{MatchOptions, PairSelection, guided_match, match_features};
 use crate::photo::{FocalSource, Photo};
-use crate::reconstruction::{Image, Reconstruction};
+use crate::reconstruction::{Image, Observation, Reconstruction};
+use crate::refine::{GradientImage, RefineOptions, refine_tracks};
 use crate::scale::{GpsAlignOptions, align_robust};
 use crate::tracks::build_tracks;
 use crate::two_view::{TwoViewConfig, TwoViewOptions, verify};
@@ -53,6 +54,10 @@ pub struct SfmOptions {
     /// Side (m) of the printed square marker in the scene, if one was placed: it sets the scale (GPS then only
     /// orients the model).
     pub marker_size_m: Option<f64>,
+    /// Sub-pixel agreement of each track's keypoints before mapping, observations that do not align leaving
+    /// their track ([`crate::refine`]; `None`, the default: off until it is measured on more sets — on 8 photos
+    /// over 180° it brings the rotation error from 0.31–0.60° to 0.04–0.10°).
+    pub refine: Option<RefineOptions>,
 }
 
 impl Default for SfmOptions {
@@ -70,6 +75,7 @@ impl Default for SfmOptions {
             gps: GpsAlignOptions::default(),
             known_intrinsics: None,
             marker_size_m: None,
+            refine: None,
         }
     }
 }
@@ -159,6 +165,8 @@ pub struct SfmSummary {
     pub loop_closure_skipped: bool,
     /// Seconds per stage: features, matching, mapping.
     pub seconds: [f64; 3],
+    /// Track observations moved by the sub-pixel refinement, and dropped from their tracks as unaligned.
+    pub refined: [usize; 2],
 }
 
 /// The result of [`reconstruct`].
@@ -416,7 +424,32 @@ fn reconstruct_once(
         rec.images.iter().map(|im| im.keypoints.clone()).collect();
     let track_input: Vec<((usize, usize), Vec<crate::matching::Match>)> =
         verified.iter().map(|p| ((p.i, p.j), p.geometry.inliers.clone())).collect();
-    let tracks = build_tracks(&keypoints, &track_input);
+    let mut tracks = build_tracks(&keypoints, &track_input);
+    let mut refined = [0, 0];
+    // Without the refinement, for a second try when the refined tracks leave photos unregistered.
+    let mut unrefined: Option<(Reconstruction, Vec<Vec<Observation>>)> = None;
+    if let Some(refine) = &options.refine {
+        unrefined = Some((rec.clone(), tracks.clone()));
+        let grey: Option<Vec<GradientImage>> =
+            photos.iter().map(|p| GradientImage::new(&p.gray, p.width, p.height)).collect();
+        if let Some(grey) = grey {
+            let sift: Vec<Vec<crate::features::Keypoint>> =
+                features.iter().map(|f| f.keypoints.clone()).collect();
+            let mut moved: Vec<Vec<nalgebra::Point2<f64>>> = keypoints;
+            let (r, unaligned) = refine_tracks(&grey, &mut moved, &sift, &tracks, refine);
+            for (im, k) in rec.images.iter_mut().zip(moved) {
+                im.keypoints = k;
+            }
+            refined = [r.moved, r.kept];
+            // An observation whose patch does not align with the reference's does not see the same point
+            // precisely enough to sit beside the aligned ones: it leaves the track.
+            let unaligned: std::collections::HashSet<Observation> = unaligned.into_iter().collect();
+            for t in &mut tracks {
+                t.retain(|o| !unaligned.contains(o));
+            }
+            tracks.retain(|t| t.len() >= 2);
+        }
+    }
 
     let t2 = Instant::now();
     let mut mapper_options = options.mapper.clone();
@@ -425,9 +458,27 @@ fn reconstruct_once(
         mapper_options.refine_distortion = false;
         mapper_options.refine_principal_point = false;
     }
-    let mapper = map(&mut rec, &tracks, &verified, &mapper_options, &|done, total| {
+    let mut mapper = map(&mut rec, &tracks, &verified, &mapper_options, &|done, total| {
         progress(Stage::Mapping, done, total)
     })?;
+    // Dropping unaligned observations can cut weak links (photos far apart): map the unrefined tracks too
+    // then, and keep whichever registers more photos — in the last run only, so that a plain-SIFT run that
+    // leaves photos out still hands over to affine SIFT (which links them, refined, more precisely).
+    let last_run = options.features.affine_max_tilt > 0 || options.affine_fallback_tilt == 0;
+    if let (Some((mut plain, plain_tracks)), false, true) =
+        (unrefined, mapper.unregistered.is_empty(), last_run)
+    {
+        let plain_mapper = map(&mut plain, &plain_tracks, &verified, &mapper_options, &|done, total| {
+            progress(Stage::Mapping, done, total)
+        })?;
+        if plain_mapper.unregistered.len() < mapper.unregistered.len() {
+            warnings.push(format!(
+                "keypoint refinement left {} photos unregistered; the model uses the unrefined keypoints",
+                mapper.unregistered.len()
+            ));
+            (rec, mapper, refined) = (plain, plain_mapper, [0, 0]);
+        }
+    }
     let t_mapping = t2.elapsed().as_secs_f64();
     colourise(&mut rec, photos);
 
@@ -471,6 +522,7 @@ fn reconstruct_once(
         affine: options.features.affine_max_tilt > 0,
         loop_closure_skipped,
         seconds: [t_features, t_matching, t_mapping],
+        refined,
     };
     Ok(SfmResult { reconstruction: rec, photos: reports, pairs, mapper, scale, summary, warnings })
 }
