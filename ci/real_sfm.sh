@@ -5,9 +5,11 @@
 # alignment. Sceaux castle (11 handheld JPEGs with EXIF, intrinsics only): registered count, reprojection
 # error, and the refined focal length against openMVG's K. Takes the data folder:
 #
-#   bash ci/real_sfm.sh DATA_DIR
+#   bash ci/real_sfm.sh DATA_DIR [SFM OPTIONS...]     (e.g. --refine; passed to every run)
 set -euo pipefail
-data="${1:?usage: ci/real_sfm.sh DATA_DIR}"
+data="${1:?usage: ci/real_sfm.sh DATA_DIR [SFM OPTIONS...]}"
+shift
+extra=("$@")
 root="$(cd "$(dirname "$0")/.." && pwd)"
 source "$root/ci/heapscan-bin.sh"
 work="$(mktemp -d)"
@@ -23,7 +25,7 @@ run() {
   local name="$1"; shift
   local t0 t1
   t0=$(date +%s.%N)
-  if "$hs" --json sfm "$@" --out "$work/$name.model" > "$work/$name.json" 2> "$work/$name.err"; then :; else
+  if "$hs" --json sfm "$@" "${extra[@]}" --out "$work/$name.model" > "$work/$name.json" 2> "$work/$name.err"; then :; else
     echo "$name: heapscan sfm failed: $(tail -1 "$work/$name.err")"; return 0
   fi
   t1=$(date +%s.%N)
