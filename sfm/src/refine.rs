@@ -3,7 +3,8 @@
 //! track's first observation is kept as its reference; every other observation is moved to where a patch about
 //! the reference best matches its own photo, by Gauss–Newton on an affine warp with gain and bias (Lucas–Kanade),
 //! started from the similarity the two keypoints' scales give. A move is kept only when the alignment converged,
-//! the patches correlate, and the keypoint moved less than [`RefineOptions::max_shift_px`].
+//! the patches correlate, and the keypoint moved less than [`RefineOptions::max_shift_px`]; the pipeline takes
+//! the observations that do not align out of their tracks.
 
 use nalgebra::{Point2, SMatrix, SVector};
 use rayon::prelude::*;
