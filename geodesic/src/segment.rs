@@ -208,8 +208,8 @@ pub fn segment(
     roi: Option<&Mask>,
     options: &SegmentOptions,
 ) -> Result<Segmentation> {
-    // On one of the pool's threads, so that each round's parallel classification does not put the caller to
-    // sleep and wake it again (a few hundred microseconds a round from a thread outside the pool).
+    // On one of the pool's threads, so that each round's parallel classification is split from inside the pool
+    // rather than handed to it by a caller that then sleeps until the round is done.
     rayon::scope(|_| segment_in_pool(net, depth, intrinsics, roi, options))
 }
 

@@ -17,7 +17,7 @@ use crate::marker::{MarkerScale, measure_marker};
 use crate::matching::{MatchOptions, PairSelection, guided_match, match_features};
 use crate::photo::{FocalSource, Photo};
 use crate::reconstruction::{Image, Observation, Reconstruction};
-use crate::refine::{GradientImage, RefineOptions, refine_tracks};
+use crate::refine::{RefineOptions, refine_and_prune};
 use crate::scale::{GpsAlignOptions, align_robust};
 use crate::tracks::build_tracks;
 use crate::two_view::{TwoViewConfig, TwoViewOptions, verify};
@@ -430,25 +430,7 @@ fn reconstruct_once(
     let mut unrefined: Option<(Reconstruction, Vec<Vec<Observation>>)> = None;
     if let Some(refine) = &options.refine {
         unrefined = Some((rec.clone(), tracks.clone()));
-        let grey: Option<Vec<GradientImage>> =
-            photos.iter().map(|p| GradientImage::new(&p.gray, p.width, p.height)).collect();
-        if let Some(grey) = grey {
-            let sift: Vec<Vec<crate::features::Keypoint>> =
-                features.iter().map(|f| f.keypoints.clone()).collect();
-            let mut moved: Vec<Vec<nalgebra::Point2<f64>>> = keypoints;
-            let (r, unaligned) = refine_tracks(&grey, &mut moved, &sift, &tracks, refine);
-            for (im, k) in rec.images.iter_mut().zip(moved) {
-                im.keypoints = k;
-            }
-            refined = [r.moved, r.kept];
-            // An observation whose patch does not align with the reference's does not see the same point
-            // precisely enough to sit beside the aligned ones: it leaves the track.
-            let unaligned: std::collections::HashSet<Observation> = unaligned.into_iter().collect();
-            for t in &mut tracks {
-                t.retain(|o| !unaligned.contains(o));
-            }
-            tracks.retain(|t| t.len() >= 2);
-        }
+        refined = refine_and_prune(photos, &features, &mut rec.images, &mut tracks, refine);
     }
 
     let t2 = Instant::now();

@@ -9,8 +9,9 @@
 use nalgebra::{Point2, SMatrix, SVector};
 use rayon::prelude::*;
 
-use crate::features::Keypoint;
-use crate::reconstruction::Observation;
+use crate::features::{Features, Keypoint};
+use crate::photo::Photo;
+use crate::reconstruction::{Image, Observation};
 
 /// Options of [`refine_tracks`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -162,7 +163,7 @@ pub fn align_patch(
 pub fn refine_tracks(
     images: &[GradientImage],
     keypoints: &mut [Vec<Point2<f64>>],
-    sift: &[Vec<Keypoint>],
+    sift: &[&[Keypoint]],
     tracks: &[Vec<Observation>],
     options: &RefineOptions,
 ) -> (RefineReport, Vec<Observation>) {
@@ -202,6 +203,35 @@ pub fn refine_tracks(
     }
     report.mean_shift_px = if report.moved > 0 { total / report.moved as f64 } else { 0.0 };
     (report, unaligned)
+}
+
+/// The pipeline's step: refines the tracks' keypoints in `images` (from the photos and their features) and takes
+/// the observations that do not align out of `tracks`, dropping tracks left with fewer than two; returns the
+/// observations moved and dropped. Photos whose grey buffer does not match their size leave everything as it is.
+pub fn refine_and_prune(
+    photos: &[Photo],
+    features: &[Features],
+    images: &mut [Image],
+    tracks: &mut Vec<Vec<Observation>>,
+    options: &RefineOptions,
+) -> [usize; 2] {
+    let grey: Option<Vec<GradientImage>> =
+        photos.iter().map(|p| GradientImage::new(&p.gray, p.width, p.height)).collect();
+    let Some(grey) = grey else { return [0, 0] };
+    let sift: Vec<&[Keypoint]> = features.iter().map(|f| f.keypoints.as_slice()).collect();
+    let mut keypoints: Vec<Vec<Point2<f64>>> = images.iter().map(|im| im.keypoints.clone()).collect();
+    let (report, unaligned) = refine_tracks(&grey, &mut keypoints, &sift, tracks, options);
+    for (im, k) in images.iter_mut().zip(keypoints) {
+        im.keypoints = k;
+    }
+    // An observation whose patch does not align with the reference's does not see the same point precisely
+    // enough to sit beside the aligned ones: it leaves the track.
+    let unaligned: std::collections::HashSet<Observation> = unaligned.into_iter().collect();
+    for t in tracks.iter_mut() {
+        t.retain(|o| !unaligned.contains(o));
+    }
+    tracks.retain(|t| t.len() >= 2);
+    [report.moved, report.kept]
 }
 
 #[cfg(test)]
@@ -284,7 +314,8 @@ mod tests {
             (pixels(100, 100, texture), pixels(100, 100, |x, y| texture(x - 2.0, y - 1.0)));
         let (src, shifted) = (image(&src_px, 100), image(&shifted_px, 100));
         let kp = |x: f32, y: f32| Keypoint { x, y, size: 4.0, angle: 0.0 };
-        let sift = vec![vec![kp(50.0, 50.0)], vec![kp(52.3, 50.8)]];
+        let (a, b) = ([kp(50.0, 50.0)], [kp(52.3, 50.8)]);
+        let sift: [&[Keypoint]; 2] = [&a, &b];
         let mut keypoints = vec![vec![Point2::new(50.0, 50.0)], vec![Point2::new(52.3, 50.8)]];
         let track = vec![Observation { image: 0, keypoint: 0 }, Observation { image: 1, keypoint: 0 }];
         let (report, unaligned) =
