@@ -198,7 +198,8 @@ fn geodesic_trains_segments_evaluates_and_names_bad_files() {
 const SMALL_SFM_ROTATION_DEG: f64 = 3.0;
 /// Camera-centre error after alignment as a share of the scene, at 640×480.
 const SMALL_SFM_CENTRE_SHARE: f64 = 0.01;
-/// `--refine` brings the rotation error below this share of the unrefined one (measured 0.120° against 0.445°).
+/// The default keypoint refinement brings the rotation error below this share of the one `--no-refine` gives
+/// (measured 0.071° against 0.615° at 640 × 480).
 const REFINED_ROTATION_SHARE: f64 = 0.5;
 
 #[test]
@@ -240,17 +241,24 @@ fn sfm_registers_a_heap_walk_and_explains_what_it_cannot_use() {
     for f in ["cameras.txt", "images.txt", "points3D.txt", "points3D.ply", "report.json"] {
         assert!(model.join(f).exists(), "{f} missing");
     }
-    // With each track's keypoints brought into sub-pixel agreement, the cameras come out closer to the truth.
-    let refined_model = tmp.path().join("refined");
-    let (im, rm, truth) = (s(&images), s(&refined_model), s(&heap.join("truth")));
-    let o = heapscan(&["--json", "sfm", "--images", &im, "--out", &rm, "--truth", &truth, "--refine"]);
+    // With the keypoints where SIFT put them, not in sub-pixel agreement along each track, the cameras come out
+    // farther from the truth.
+    assert!(v["summary"]["refined"][0].as_u64().is_some_and(|n| n > 100), "{}", v["summary"]);
+    let plain_model = tmp.path().join("plain");
+    let (im, pm, truth) = (s(&images), s(&plain_model), s(&heap.join("truth")));
+    let o = heapscan(&["--json", "sfm", "--images", &im, "--out", &pm, "--truth", &truth, "--no-refine"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let r: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
-    assert_eq!(r["summary"]["registered"], 8, "{r}");
-    assert!(r["summary"]["refined"][0].as_u64().is_some_and(|n| n > 100), "{}", r["summary"]);
+    let plain: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    assert_eq!(plain["summary"]["registered"], 8, "{plain}");
+    assert_eq!(plain["summary"]["refined"][0], 0, "{}", plain["summary"]);
     let rotation =
         |v: &serde_json::Value| v["comparison"]["rotation_error_mean_deg"].as_f64().expect("rotation");
-    assert!(rotation(&r) < REFINED_ROTATION_SHARE * rotation(&v), "{} vs {}", rotation(&r), rotation(&v));
+    assert!(
+        rotation(&v) < REFINED_ROTATION_SHARE * rotation(&plain),
+        "{} vs {}",
+        rotation(&v),
+        rotation(&plain)
+    );
 
     // Two photos of unrelated noise: a clear failure with advice, non-zero exit, no model written.
     let noise = tmp.path().join("noise");

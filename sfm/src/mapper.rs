@@ -35,6 +35,12 @@ pub struct MapperOptions {
     pub refine_distortion: bool,
     /// Refine the principal point in the final bundle adjustment (poorly constrained by few views).
     pub refine_principal_point: bool,
+    /// After the final adjustment, observations whose reprojection error exceeds this many times the median
+    /// error of all observations leave the model and the adjustment runs once more (default 3: with Gaussian
+    /// keypoint noise about 1 % of good observations lie beyond 2.6 medians; infinity turns it off).
+    pub final_outlier_factor: f64,
+    /// The smallest threshold of that last filter (px, default 0.25).
+    pub final_outlier_floor_px: f64,
     /// Bundle adjustment.
     pub bundle: BundleOptions,
 }
@@ -51,6 +57,8 @@ impl Default for MapperOptions {
             refine_focal_from: 3,
             refine_distortion: true,
             refine_principal_point: false,
+            final_outlier_factor: 3.0,
+            final_outlier_floor_px: 0.25,
             bundle: BundleOptions::default(),
         }
     }
@@ -75,6 +83,12 @@ impl MapperOptions {
             && t.min_angle_deg >= 0.0)
         {
             return Err(Error::option("triangulation", "error must be positive, angle non-negative"));
+        }
+        if !(self.final_outlier_factor > 0.0 && self.final_outlier_floor_px >= 0.0) {
+            return Err(Error::option(
+                "final_outlier_factor/final_outlier_floor_px",
+                "the factor must be positive, the floor non-negative",
+            ));
         }
         self.bundle.validate()
     }
@@ -106,6 +120,8 @@ pub struct MapperSummary {
     pub bundle_adjustments: usize,
     /// The final global bundle adjustment.
     pub final_bundle: Option<BundleSummary>,
+    /// Threshold of the last outlier filter (px) and the observations it removed.
+    pub final_outliers: (f64, usize),
 }
 
 /// Runs incremental mapping on `rec` (cameras and images with keypoints, nothing registered yet).
@@ -162,8 +178,21 @@ pub fn map(
     mapper.retriangulate();
     let final_bundle = mapper.global(true)?;
     mapper.rec.filter(options.triangulation.max_error_px, options.triangulation.min_angle_deg);
-    let final_bundle = if mapper.rec.points.is_empty() { final_bundle } else { mapper.global(true)? };
+    let mut final_bundle = if mapper.rec.points.is_empty() { final_bundle } else { mapper.global(true)? };
     summary.bundle_adjustments += 2;
+    // Observations far out in the tail of the errors (mismatches that the 4-pixel gate let through) pull the
+    // cameras more than all the others together once the keypoints agree to a few hundredths of a pixel.
+    if let Some(median) = mapper.rec.median_observation_error() {
+        let threshold = (options.final_outlier_factor * median)
+            .max(options.final_outlier_floor_px)
+            .min(options.triangulation.max_error_px);
+        let removed = mapper.rec.filter(threshold, options.triangulation.min_angle_deg);
+        summary.final_outliers = (threshold, removed);
+        if removed > 0 && !mapper.rec.points.is_empty() {
+            final_bundle = mapper.global(true)?;
+            summary.bundle_adjustments += 1;
+        }
+    }
     mapper.rec.update_errors();
     summary.final_bundle = Some(final_bundle);
     summary.unregistered =

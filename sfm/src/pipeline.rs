@@ -55,8 +55,9 @@ pub struct SfmOptions {
     /// orients the model).
     pub marker_size_m: Option<f64>,
     /// Sub-pixel agreement of each track's keypoints before mapping, observations that do not align leaving
-    /// their track ([`crate::refine`]; `None`, the default: off until it is measured on more sets — on 8 photos
-    /// over 180° it brings the rotation error from 0.31–0.60° to 0.04–0.10°).
+    /// their track ([`crate::refine`]; on by default: on 8 photos of a heap it brings the mean rotation error
+    /// from 0.10–0.60° to 0.01–0.05°, on the first 8 Middlebury temple views from 0.56° to 0.19°; `None`
+    /// maps the keypoints where SIFT put them).
     pub refine: Option<RefineOptions>,
 }
 
@@ -75,7 +76,7 @@ impl Default for SfmOptions {
             gps: GpsAlignOptions::default(),
             known_intrinsics: None,
             marker_size_m: None,
-            refine: None,
+            refine: Some(RefineOptions::default()),
         }
     }
 }
@@ -163,7 +164,7 @@ pub struct SfmSummary {
     pub affine: bool,
     /// The sequential matcher's loop-closure pairs were left out because GPS shows an open walk.
     pub loop_closure_skipped: bool,
-    /// Seconds per stage: features, matching, mapping.
+    /// Seconds per stage: features, matching, mapping (with the keypoint refinement before it).
     pub seconds: [f64; 3],
     /// Track observations moved by the sub-pixel refinement, and dropped from their tracks as unaligned.
     pub refined: [usize; 2],
@@ -425,6 +426,7 @@ fn reconstruct_once(
     let track_input: Vec<((usize, usize), Vec<crate::matching::Match>)> =
         verified.iter().map(|p| ((p.i, p.j), p.geometry.inliers.clone())).collect();
     let mut tracks = build_tracks(&keypoints, &track_input);
+    let t2 = Instant::now();
     let mut refined = [0, 0];
     // Without the refinement, for a second try when the refined tracks leave photos unregistered.
     let mut unrefined: Option<(Reconstruction, Vec<Vec<Observation>>)> = None;
@@ -433,7 +435,6 @@ fn reconstruct_once(
         refined = refine_and_prune(photos, &features, &mut rec.images, &mut tracks, refine);
     }
 
-    let t2 = Instant::now();
     let mut mapper_options = options.mapper.clone();
     if options.known_intrinsics.is_some() {
         mapper_options.refine_focal_from = usize::MAX;

@@ -190,6 +190,20 @@ impl Reconstruction {
         removed
     }
 
+    /// The median reprojection error of all observations (px); `None` without any.
+    pub fn median_observation_error(&self) -> Option<f64> {
+        let mut errors: Vec<f64> = self
+            .points
+            .values()
+            .flat_map(|p| p.track.iter().filter_map(|&o| self.observation_error(&p.point_in_world, o)))
+            .collect();
+        if errors.is_empty() {
+            return None;
+        }
+        let mid = errors.len() / 2;
+        Some(*errors.select_nth_unstable_by(mid, f64::total_cmp).1)
+    }
+
     /// Mean number of observations per point.
     pub fn mean_track_length(&self) -> f64 {
         if self.points.is_empty() {

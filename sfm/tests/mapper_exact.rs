@@ -114,3 +114,54 @@ fn a_wrong_focal_prior_is_refined_back() {
     assert!((rec.cameras[0].focal_px / f_true - 1.0).abs() < 1e-6, "{:?}", rec.cameras[0]);
     assert!(c.rotation_error_max_deg < EXACT_ROTATION_DEG, "{c:?}");
 }
+
+/// Keypoint noise (px) of the outlier-filter test: about what the refinement leaves on the fixtures.
+const FINE_NOISE_PX: f64 = 0.05;
+/// Share of observations misplaced by [`MISPLACED_PX`] (mismatches that pass the 4-pixel gate).
+const MISPLACED_SHARE: f64 = 0.05;
+/// How far the misplaced observations lie from their true position (px).
+const MISPLACED_PX: f64 = 1.5;
+/// With the last outlier filter the rotation error stays below this (degrees; measured 0.005°)…
+const FILTERED_ROTATION_DEG: f64 = 0.01;
+/// …and below this share of the error without it (measured 0.16).
+const FILTERED_ROTATION_SHARE: f64 = 0.3;
+
+#[test]
+fn the_last_filter_takes_out_misplaced_observations_that_the_gate_lets_through() {
+    use rand::{Rng, SeedableRng, rngs::StdRng};
+    use rand_distr::{Distribution, Normal};
+    let model = truth(8, 180.0);
+    let (rec, tracks, pairs) = problem(&model, 1.0);
+    let mut noisy = rec.clone();
+    let mut rng = StdRng::seed_from_u64(17);
+    let noise = Normal::new(0.0, FINE_NOISE_PX).unwrap();
+    let mut misplaced = 0;
+    for im in &mut noisy.images {
+        for k in &mut im.keypoints {
+            k.x += noise.sample(&mut rng);
+            k.y += noise.sample(&mut rng);
+            if rng.random::<f64>() < MISPLACED_SHARE {
+                let angle = rng.random::<f64>() * std::f64::consts::TAU;
+                k.x += MISPLACED_PX * angle.cos();
+                k.y += MISPLACED_PX * angle.sin();
+                misplaced += 1;
+            }
+        }
+    }
+    let run = |options: &MapperOptions| {
+        let mut rec = noisy.clone();
+        let summary = map(&mut rec, &tracks, &pairs, options, &|_, _| {}).unwrap();
+        (compare(&rec, &model).unwrap(), summary)
+    };
+    let options = MapperOptions { refine_distortion: false, ..MapperOptions::default() };
+    let (filtered, summary) = run(&options);
+    let (unfiltered, _) = run(&MapperOptions { final_outlier_factor: f64::INFINITY, ..options.clone() });
+    eprintln!("{misplaced} misplaced; {:?}\n{filtered:?}\n{unfiltered:?}", summary.final_outliers);
+    assert_eq!(filtered.matched, 8);
+    assert!(summary.final_outliers.1 >= misplaced / 2, "{:?} of {misplaced}", summary.final_outliers);
+    assert!(filtered.rotation_error_mean_deg < FILTERED_ROTATION_DEG, "{filtered:?}");
+    assert!(
+        filtered.rotation_error_mean_deg < FILTERED_ROTATION_SHARE * unfiltered.rotation_error_mean_deg,
+        "{filtered:?} vs {unfiltered:?}"
+    );
+}

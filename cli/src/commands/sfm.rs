@@ -106,10 +106,10 @@ pub struct SfmArgs {
     /// Hold the radial distortion at zero.
     #[arg(long)]
     no_distortion: bool,
-    /// Sub-pixel agreement of each track's keypoints by patch alignment before mapping; observations that do
-    /// not align leave their track (slower; more accurate on few photos).
+    /// Map the keypoints where SIFT put them, without first bringing each track's keypoints into sub-pixel
+    /// agreement by patch alignment (faster by a second or so, and 3–10 times less accurate on 8 photos).
     #[arg(long)]
-    refine: bool,
+    no_refine: bool,
     /// Refine the principal point too (needs many photos).
     #[arg(long)]
     refine_principal_point: bool,
@@ -193,8 +193,8 @@ pub fn run(args: &SfmArgs, json_out: bool) -> Result<()> {
         options.mapper.refine_focal_from = usize::MAX;
     }
     options.mapper.refine_distortion = !args.no_distortion;
-    if args.refine {
-        options.refine = Some(heapscan_sfm::refine::RefineOptions::default());
+    if args.no_refine {
+        options.refine = None;
     }
     options.mapper.refine_principal_point = args.refine_principal_point;
     options.marker_size_m = args.marker_size;
