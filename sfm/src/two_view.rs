@@ -1,7 +1,9 @@
 //! Geometric verification of an image pair: the essential matrix on calibrated (normalised) coordinates, the
 //! fundamental matrix and a homography on pixels, all by OpenCV's RANSAC; the pair's configuration follows
 //! from their inlier counts as in COLMAP (calibrated, uncalibrated when the focal prior is poor, planar or
-//! panoramic when a homography explains the matches), and the relative pose from the essential matrix.
+//! panoramic when a homography explains the matches), and the relative pose from the essential matrix. The
+//! fundamental matrix goes first: a pair where it explains fewer than half the inliers a pair needs is
+//! degenerate without the essential matrix's costlier search.
 
 use nalgebra::{Matrix3, Point2, Rotation3, UnitQuaternion, Vector3};
 use opencv::core::{Mat, Point2d, Vector};
@@ -136,6 +138,27 @@ pub fn verify(
     let n2 = points(matches.iter().map(|m| Point2::from(camera2.unproject(&keypoints2[m.b as usize]))));
     let focal = 0.5 * (camera1.focal_px + camera2.focal_px);
 
+    let mut f_mask = Mat::default();
+    let f_mat = opencv::calib3d::find_fundamental_mat(
+        &px1,
+        &px2,
+        opencv::calib3d::FM_RANSAC,
+        options.max_error_px,
+        options.confidence,
+        2000,
+        &mut f_mask,
+    )
+    .map_err(Error::opencv("findFundamentalMat"))?;
+    let f_in = mask_of(&f_mask, n)?;
+    let f_count = f_in.iter().filter(|&&b| b).count();
+
+    // The essential matrix has fewer degrees of freedom than the fundamental one: where the fundamental
+    // matrix explains fewer than half the inliers a pair needs, the essential matrix (whose five-point RANSAC
+    // runs its full iteration count on such pairs, most of the verification's time) cannot pass either.
+    if 2 * f_count < options.min_inliers || ((2 * f_count) as f64) < options.min_inlier_ratio * n as f64 {
+        return Ok(degenerate(0, f_count, 0));
+    }
+
     let mut e_mask = Mat::default();
     let e = opencv::calib3d::find_essential_mat(
         &n1,
@@ -150,20 +173,6 @@ pub fn verify(
     .map_err(Error::opencv("findEssentialMat"))?;
     let e_in = if e.rows() >= 3 { mask_of(&e_mask, n)? } else { vec![false; n] };
     let e_count = e_in.iter().filter(|&&b| b).count();
-
-    let mut f_mask = Mat::default();
-    let f_mat = opencv::calib3d::find_fundamental_mat(
-        &px1,
-        &px2,
-        opencv::calib3d::FM_RANSAC,
-        options.max_error_px,
-        options.confidence,
-        2000,
-        &mut f_mask,
-    )
-    .map_err(Error::opencv("findFundamentalMat"))?;
-    let f_in = mask_of(&f_mask, n)?;
-    let f_count = f_in.iter().filter(|&&b| b).count();
 
     let mut h_mask = Mat::default();
     let _h = opencv::calib3d::find_homography(
@@ -268,4 +277,54 @@ pub fn relative_pose(
         translation,
         in_front: mask_of(&mask, n)?,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::{Isometry3, Point3, Translation3};
+    use rand::{Rng, SeedableRng, rngs::StdRng};
+
+    use super::*;
+
+    /// Points in front of two cameras 20° apart, and their pixels in each.
+    fn scene(rng: &mut StdRng, count: usize) -> (Camera, Vec<Point2<f64>>, Vec<Point2<f64>>) {
+        let camera = Camera::centred(800, 600, 700.0);
+        let second = Isometry3::from_parts(
+            Translation3::new(-1.0, 0.0, 0.2),
+            UnitQuaternion::from_euler_angles(0.0, 20f64.to_radians(), 0.0),
+        );
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        while a.len() < count {
+            let p = Point3::new(
+                rng.random_range(-2.0..2.0),
+                rng.random_range(-1.5..1.5),
+                rng.random_range(4.0..7.0),
+            );
+            if let (Some(pa), Some(pb)) = (camera.project(&p), camera.project(&(second * p))) {
+                let inside = |q: &Point2<f64>| q.x >= 0.0 && q.y >= 0.0 && q.x < 800.0 && q.y < 600.0;
+                if inside(&pa) && inside(&pb) {
+                    a.push(pa);
+                    b.push(pb);
+                }
+            }
+        }
+        (camera, a, b)
+    }
+
+    #[test]
+    fn true_matches_verify_and_random_ones_stop_before_the_essential_matrix() {
+        let mut rng = StdRng::seed_from_u64(3);
+        let (camera, a, b) = scene(&mut rng, 300);
+        let matches: Vec<Match> = (0..300).map(|k| Match { a: k, b: k }).collect();
+        let options = TwoViewOptions::default();
+        let g = verify(&camera, &a, &camera, &b, &matches, &options).expect("verify");
+        assert_eq!(g.config, TwoViewConfig::Calibrated);
+        assert!(g.inliers.len() >= 295 && g.e_inliers >= 295, "{} inliers", g.inliers.len());
+        // Matches between unrelated keypoints: the fundamental matrix finds a few chance inliers, far fewer than
+        // a pair needs, and the essential matrix is not searched.
+        let shuffled: Vec<Match> = (0..300).map(|k| Match { a: k, b: rng.random_range(0..300) }).collect();
+        let g = verify(&camera, &a, &camera, &b, &shuffled, &options).expect("verify");
+        assert_eq!(g.config, TwoViewConfig::Degenerate);
+        assert!(g.inliers.is_empty() && g.e_inliers == 0 && g.f_inliers < 40, "{} F inliers", g.f_inliers);
+    }
 }
