@@ -1,8 +1,8 @@
 //! Incremental structure from motion for a handful of phone photos (the garbage-heap paper, §5).
 //!
 //! Photos → cameras from EXIF ([`photo`]) → SIFT features ([`features`], OpenCV) → matches in capture order or
-//! exhaustively ([`matching`]) → geometric verification ([`two_view`]) → tracks ([`tracks`]) → incremental
-//! mapping ([`mapper`]: initial pair, registration by PnP, triangulation, our own [`bundle_adjustment`]) →
+//! exhaustively ([`matching`]) → geometric verification ([`two_view`]) → tracks ([`tracks`]) → sub-pixel
+//! agreement of each track's keypoints ([`refine`]) → incremental mapping ([`mapper`]: initial pair, registration by PnP, triangulation, our own [`bundle_adjustment`]) →
 //! metric scale from GPS or a marker ([`scale`]) → COLMAP text model ([`reconstruction`]).
 //!
 //! Conventions: OpenCV camera frame (x right, y down, z forward), pixel centres at integer coordinates (the
@@ -30,6 +30,7 @@ pub mod pipeline;
 pub mod reconstruction;
 pub mod refine;
 pub mod registration;
+pub mod report;
 pub mod scale;
 pub mod synthetic;
 pub mod tracks;
