@@ -5,7 +5,7 @@
 # alignment. Sceaux castle (11 handheld JPEGs with EXIF, intrinsics only): registered count, reprojection
 # error, and the refined focal length against openMVG's K. Takes the data folder:
 #
-#   bash ci/real_sfm.sh DATA_DIR [SFM OPTIONS...]     (e.g. --refine; passed to every run)
+#   bash ci/real_sfm.sh DATA_DIR [SFM OPTIONS...]     (e.g. --no-refine; passed to every run)
 set -euo pipefail
 data="${1:?usage: ci/real_sfm.sh DATA_DIR [SFM OPTIONS...]}"
 shift
