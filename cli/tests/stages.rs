@@ -275,7 +275,7 @@ fn sfm_registers_a_heap_walk_and_explains_what_it_cannot_use() {
     let o = heapscan(&["sfm", "--images", &s(&noise), "--out", &s(&out)]);
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("no focal length") && err.contains("overlap"), "{err}");
+    assert!(err.contains("overlap"), "{err}");
     assert!(!out.join("images.txt").exists());
 
     // A folder that does not exist, and a folder with one photo.

@@ -128,14 +128,6 @@ pub fn read_photos(paths: &[PathBuf]) -> Result<(Vec<Photo>, Vec<String>)> {
                 {
                     warnings.push(format!("{}: same pixels as {}, skipped", p.path.display(), q.name));
                 } else {
-                    if p.metadata.focal_length_mm.is_none() && p.metadata.focal_length_35mm.is_none() {
-                        warnings.push(format!(
-                            "{}: no focal length in EXIF; starting from {}×{} px and refining",
-                            p.path.display(),
-                            crate::photo::FOCAL_PRIOR_FACTOR,
-                            p.width.max(p.height)
-                        ));
-                    }
                     photos.push(p);
                 }
             }
@@ -226,6 +218,14 @@ fn reconstruct_once(
             Some(k) => (0.5 * (k.fx + k.fy), FocalSource::Calibration),
             None => p.metadata.focal_px(p.width, p.height),
         };
+        if source == FocalSource::Prior {
+            warnings.push(format!(
+                "{}: no focal length in EXIF; starting from {}×{} px and refining",
+                p.name,
+                crate::photo::FOCAL_PRIOR_FACTOR,
+                p.width.max(p.height)
+            ));
+        }
         let key =
             format!("{:?}/{:?}/{}x{}/{:.3}", p.metadata.make, p.metadata.model, p.width, p.height, focal);
         let camera = match cameras.iter().position(|(k, _)| *k == key) {
@@ -526,8 +526,9 @@ mod tests {
         let all = warnings.join("\n");
         assert!(all.contains("b.png") && all.contains("same pixels as a.png"), "{all}");
         assert!(all.contains("d.jpg"), "{all}");
-        // Neither PNG has EXIF: the focal length prior is announced for each.
-        assert_eq!(warnings.iter().filter(|w| w.contains("no focal length")).count(), 2, "{all}");
+        // Neither PNG has EXIF, but whether a focal prior is needed is decided with the options (a calibration
+        // may be given): reading says nothing of it.
+        assert!(!all.contains("no focal length"), "{all}");
         assert!(read_photo_dir(&dir.path().join("missing")).unwrap_err().to_string().contains("missing"));
         // One photo is not a reconstruction.
         let err = reconstruct(&photos[..1], None, &SfmOptions::default(), &|_, _, _| {}).unwrap_err();

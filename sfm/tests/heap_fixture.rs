@@ -6,10 +6,9 @@ use heapscan_pointcloud::colmap::ColmapModel;
 use heapscan_sfm::evaluate::compare;
 use heapscan_sfm::{SfmOptions, read_photo_dir, reconstruct};
 
-/// Relative rotation error over all view pairs, mean (degrees). The goal is 0.1° (met over 24 photos at
-/// 1600×1200: 0.05°); on 8 photos it is 0.3–0.6° at 1600×1200 and 0.49–0.89° at these smaller renders, so the
-/// bound is what the pipeline holds today, not the goal.
-const ROTATION_MEAN_DEG: f64 = 1.2;
+/// Relative rotation error over all view pairs, mean (degrees): the goal. With keypoint refinement
+/// these 960 × 720 renders give 0.042° (8 over 180°) and 0.064° (45° apart); without it they gave 0.49–0.89°.
+const ROTATION_MEAN_DEG: f64 = 0.1;
 /// Camera-centre error after similarity alignment, as a share of the scene size (goal 0.5 %).
 const CENTRE_SHARE: f64 = 0.005;
 /// Mean reprojection error (px).
@@ -20,7 +19,7 @@ const REPROJECTION_PX: f64 = 0.5;
 /// constrained), which this bound records.
 const MARKER_SCALE_SHARE: f64 = 0.07;
 
-fn run(seed: u64, options: HeapOptions) {
+fn run(seed: u64, options: HeapOptions) -> Vec<heapscan_sfm::photo::Photo> {
     let dir = tempfile::tempdir().unwrap();
     write_heap(dir.path(), seed, &options, &|_| {}).unwrap();
     let (photos, warnings) = read_photo_dir(&dir.path().join("images")).unwrap();
@@ -40,11 +39,38 @@ fn run(seed: u64, options: HeapOptions) {
     // What GPS alone would have given (3 m of noise per axis): worse than the marker.
     let gps = result.scale.gps_scale.unwrap() / result.scale.scale / c.scale;
     assert!((1.0 / c.scale - 1.0).abs() < (gps - 1.0).abs(), "GPS-only scale factor {gps}");
+    // The photos carry their focal length in EXIF: no prior is announced.
+    assert!(!result.warnings.iter().any(|w| w.contains("no focal length")), "{:?}", result.warnings);
+    photos
 }
 
 #[test]
 fn eight_photos_over_half_a_circle_register_with_exact_cameras() {
-    run(1, HeapOptions { width: 960, height: 720, views: 8, arc_deg: 180.0, ..HeapOptions::default() });
+    let photos =
+        run(1, HeapOptions { width: 960, height: 720, views: 8, arc_deg: 180.0, ..HeapOptions::default() });
+    // Without a focal length in EXIF each photo starts from the prior, and says so — unless a calibration is
+    // given for its size.
+    let (focal, _) = photos[0].metadata.focal_px(960, 720);
+    let mut bare: Vec<_> = photos[..2].to_vec();
+    for p in &mut bare {
+        (p.metadata.focal_length_mm, p.metadata.focal_length_35mm) = (None, None);
+    }
+    let prior = reconstruct(&bare, None, &SfmOptions::default(), &|_, _, _| {}).unwrap();
+    let announced =
+        |r: &heapscan_sfm::SfmResult| r.warnings.iter().filter(|w| w.contains("no focal length")).count();
+    assert_eq!(announced(&prior), 2, "{:?}", prior.warnings);
+    let calibration = heapscan_pointcloud::CameraIntrinsics {
+        width: 960,
+        height: 720,
+        fx: focal,
+        fy: focal,
+        cx: 479.5,
+        cy: 359.5,
+        distortion: None,
+    };
+    let options = SfmOptions { known_intrinsics: Some(calibration), ..SfmOptions::default() };
+    let calibrated = reconstruct(&bare, None, &options, &|_, _, _| {}).unwrap();
+    assert_eq!(announced(&calibrated), 0, "{:?}", calibrated.warnings);
 }
 
 #[test]
