@@ -188,6 +188,9 @@ fn reconstruct_once(
     if masks.is_some_and(|m| m.len() != photos.len()) {
         return Err(Error::option("masks", "one entry per photo"));
     }
+    if let Some(refine) = &options.refine {
+        refine.validate()?;
+    }
     let mut warnings = Vec::new();
     let t0 = Instant::now();
     let done = std::sync::atomic::AtomicUsize::new(0);

@@ -14,6 +14,7 @@ use nalgebra::{Matrix2, Point2, Point3, SMatrix, SVector, Vector2};
 use rayon::prelude::*;
 use rustc_hash::FxHashMap;
 
+use crate::error::{Error, Result};
 use crate::features::{Features, Keypoint};
 use crate::photo::Photo;
 use crate::reconstruction::{Image, Observation};
@@ -53,6 +54,38 @@ impl Default for RefineOptions {
             affine_outlier_px: 1.5,
             weak_link: 10,
         }
+    }
+}
+
+impl RefineOptions {
+    /// Rejects nonsense.
+    ///
+    /// # Errors
+    /// [`Error::Option`] naming the option.
+    pub fn validate(&self) -> Result<()> {
+        if !(2..=64).contains(&self.half_width) || self.iterations == 0 {
+            return Err(Error::option(
+                "refine half_width/iterations",
+                "half width in 2..=64, iterations ≥ 1",
+            ));
+        }
+        if !(self.min_correlation > -1.0 && self.min_correlation <= 1.0) {
+            return Err(Error::option("refine min_correlation", "must be in (-1, 1]"));
+        }
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        if !(positive(self.max_shift_px)
+            && positive(self.affine_radius_px)
+            && positive(self.affine_outlier_px))
+        {
+            return Err(Error::option(
+                "refine max_shift_px/affine_radius_px/affine_outlier_px",
+                "must be positive and finite",
+            ));
+        }
+        if self.affine_neighbours < 5 {
+            return Err(Error::option("refine affine_neighbours", "an affine fit needs at least 5"));
+        }
+        Ok(())
     }
 }
 
@@ -572,5 +605,21 @@ mod tests {
         tracks.push(long.clone());
         let links = pair_links(&keypoints, &tracks);
         assert_eq!(reference_of(&long, &links), 2, "photo 1, third in the track");
+    }
+
+    #[test]
+    fn nonsense_options_are_refused_by_name() {
+        assert!(RefineOptions::default().validate().is_ok());
+        let bad = [
+            RefineOptions { iterations: 0, ..RefineOptions::default() },
+            RefineOptions { half_width: 1, ..RefineOptions::default() },
+            RefineOptions { max_shift_px: f64::NAN, ..RefineOptions::default() },
+            RefineOptions { min_correlation: 1.5, ..RefineOptions::default() },
+            RefineOptions { affine_neighbours: 3, ..RefineOptions::default() },
+        ];
+        for options in bad {
+            let err = options.validate().expect_err("refused").to_string();
+            assert!(err.contains("refine"), "{err}");
+        }
     }
 }
