@@ -1,8 +1,11 @@
 //! SIFT keypoints and descriptors (OpenCV), with the RootSIFT mapping and an optional detection mask.
 
+use nalgebra::Point2;
 use opencv::core::{self as cv, Mat, Vector};
 use opencv::prelude::*;
 
+pub use crate::affine_simulation::TiltDirections;
+use crate::affine_simulation::{simulated_views, warp};
 use crate::error::{Error, Result};
 
 /// Length of a SIFT descriptor.
@@ -21,10 +24,14 @@ pub struct FeatureOptions {
     pub edge_threshold: f64,
     /// Scale levels per octave (3 as in Lowe's paper).
     pub octave_layers: u32,
-    /// Affine simulation (ASIFT, OpenCV's `AffineFeature`): SIFT also runs on the image tilted by √2^k,
-    /// k = 1..=this, at several rotations each, so that ground seen obliquely from views 25–45° apart still
-    /// matches. 0 runs plain SIFT. `max_features` is shared among the simulated views.
+    /// Affine simulation (ASIFT): SIFT also runs on the image tilted by √2^k, k = 1..=this, so that ground
+    /// seen obliquely from views 25–45° apart still matches; its keypoints join the plain ones. 0 runs plain
+    /// SIFT only.
     pub affine_max_tilt: u32,
+    /// Which directions the simulated tilts compress (rows: one view per tilt, for photos taken around a heap).
+    pub affine_directions: TiltDirections,
+    /// Most keypoints kept per simulated view, strongest first.
+    pub affine_view_features: usize,
 }
 
 impl Default for FeatureOptions {
@@ -36,6 +43,8 @@ impl Default for FeatureOptions {
             edge_threshold: 10.0,
             octave_layers: 3,
             affine_max_tilt: 0,
+            affine_directions: TiltDirections::Rows,
+            affine_view_features: 2048,
         }
     }
 }
@@ -48,6 +57,9 @@ impl FeatureOptions {
     pub fn validate(&self) -> Result<()> {
         if self.max_features < 8 || self.max_features > 1 << 20 {
             return Err(Error::option("max_features", "must be in 8..=1048576"));
+        }
+        if self.affine_view_features < 8 || self.affine_view_features > 1 << 20 {
+            return Err(Error::option("affine_view_features", "must be in 8..=1048576"));
         }
         if !(self.contrast_threshold > 0.0 && self.contrast_threshold < 1.0) {
             return Err(Error::option("contrast_threshold", "must be in (0, 1)"));
@@ -98,13 +110,20 @@ impl Features {
         self.keypoints.is_empty()
     }
 
+    /// Appends another set's keypoints and descriptors after these (indices of these stay valid).
+    pub fn extend(&mut self, other: Features) {
+        self.keypoints.extend(other.keypoints);
+        self.descriptors.extend(other.descriptors);
+    }
+
     /// The descriptor of keypoint `i`.
     pub fn descriptor(&self, i: usize) -> &[f32] {
         &self.descriptors[i * DESCRIPTOR_LEN..(i + 1) * DESCRIPTOR_LEN]
     }
 }
 
-/// Detects SIFT features in a grey image; `mask` (same size, true = search here) limits where.
+/// Detects SIFT features in a grey image; `mask` (same size, true = search here) limits where. With
+/// `options.affine_max_tilt > 0` the keypoints of the simulated tilted views follow the plain ones.
 ///
 /// # Errors
 /// [`Error::Option`] for bad options or a mask of the wrong size; [`Error::OpenCv`] when OpenCV fails.
@@ -115,33 +134,85 @@ pub fn detect(
     mask: Option<&[bool]>,
     options: &FeatureOptions,
 ) -> Result<Features> {
+    let (image, mask_mat) = wrap(gray, width, height, mask, options)?;
+    let mut out = Features::default();
+    let sift = sift_view(&image, &mask_mat, options.max_features, options)?;
+    add(&mut out, &sift, mask, (width, height), options.root_sift, |p| p)?;
+    if options.affine_max_tilt > 0 {
+        out.extend(tilted(&image, &mask_mat, mask, (width, height), options)?);
+    }
+    Ok(out)
+}
+
+/// Detects SIFT features in the simulated tilted views of a grey image only (`options.affine_max_tilt`,
+/// `options.affine_directions`), in photo pixels: what [`detect`] adds to the plain keypoints.
+///
+/// # Errors
+/// As [`detect`].
+pub fn detect_tilted(
+    gray: &[u8],
+    width: u32,
+    height: u32,
+    mask: Option<&[bool]>,
+    options: &FeatureOptions,
+) -> Result<Features> {
+    let (image, mask_mat) = wrap(gray, width, height, mask, options)?;
+    tilted(&image, &mask_mat, mask, (width, height), options)
+}
+
+fn tilted(
+    image: &Mat,
+    mask_mat: &Mat,
+    mask: Option<&[bool]>,
+    size: (u32, u32),
+    options: &FeatureOptions,
+) -> Result<Features> {
+    let mut out = Features::default();
+    for view in simulated_views(options.affine_max_tilt, options.affine_directions) {
+        let warped = warp(image, mask_mat, &view)?;
+        let sift = sift_view(&warped.image, &warped.mask, options.affine_view_features, options)?;
+        add(&mut out, &sift, mask, size, options.root_sift, |p| warped.to_photo(p))?;
+    }
+    Ok(out)
+}
+
+/// Checks the options and sizes and wraps the image and mask (255 = search) as OpenCV matrices.
+fn wrap(
+    gray: &[u8],
+    width: u32,
+    height: u32,
+    mask: Option<&[bool]>,
+    options: &FeatureOptions,
+) -> Result<(Mat, Mat)> {
     options.validate()?;
     let n = width as usize * height as usize;
     if gray.len() != n {
         return Err(Error::option("image", format!("{} bytes for {width}x{height}", gray.len())));
     }
-    let image = Mat::new_rows_cols_with_data(height as i32, width as i32, gray)
-        .and_then(|m| m.try_clone())
-        .map_err(Error::opencv("wrap image"))?;
-    let mask_bytes: Vec<u8>;
-    let mask_mat = match mask {
-        Some(m) if m.len() != n => {
-            return Err(Error::option("mask", format!("{} pixels for a {width}x{height} image", m.len())));
-        }
-        Some(m) => {
-            mask_bytes = m.iter().map(|&b| if b { 255 } else { 0 }).collect();
-            Some(
-                Mat::new_rows_cols_with_data(height as i32, width as i32, &mask_bytes)
-                    .and_then(|m| m.try_clone())
-                    .map_err(Error::opencv("wrap mask"))?,
-            )
-        }
-        None => None,
+    if let Some(m) = mask.filter(|m| m.len() != n) {
+        return Err(Error::option("mask", format!("{} pixels for a {width}x{height} image", m.len())));
+    }
+    let mask_bytes: Vec<u8> = match mask {
+        Some(m) => m.iter().map(|&b| if b { 255 } else { 0 }).collect(),
+        None => vec![255; n],
     };
-    let views = simulated_views(options.affine_max_tilt);
-    let per_view = (options.max_features / views).max(8);
-    let sift = opencv::features2d::SIFT::create(
-        per_view as i32,
+    let as_mat = |bytes: &[u8], what: &'static str| {
+        Mat::new_rows_cols_with_data(height as i32, width as i32, bytes)
+            .and_then(|m| m.try_clone())
+            .map_err(Error::opencv(what))
+    };
+    Ok((as_mat(gray, "wrap image")?, as_mat(&mask_bytes, "wrap mask")?))
+}
+
+/// Keypoints and descriptors that OpenCV's SIFT finds in one (plain or simulated) view.
+struct ViewFeatures {
+    keypoints: Vector<cv::KeyPoint>,
+    descriptors: Mat,
+}
+
+fn sift_view(image: &Mat, mask: &Mat, max_features: usize, options: &FeatureOptions) -> Result<ViewFeatures> {
+    let mut sift = opencv::features2d::SIFT::create(
+        max_features as i32,
         options.octave_layers as i32,
         options.contrast_threshold,
         options.edge_threshold,
@@ -150,80 +221,52 @@ pub fn detect(
     .map_err(Error::opencv("SIFT::create"))?;
     let mut keypoints = Vector::<cv::KeyPoint>::new();
     let mut descriptors = Mat::default();
-    let no_mask = Mat::default();
-    let mask_ref: &Mat = match &mask_mat {
-        Some(m) => m,
-        None => &no_mask,
-    };
-    if options.affine_max_tilt == 0 {
-        let mut sift = sift;
-        sift.detect_and_compute(&image, mask_ref, &mut keypoints, &mut descriptors, false)
-            .map_err(Error::opencv("SIFT detect_and_compute"))?;
-    } else {
-        let backend: cv::Ptr<opencv::features2d::Feature2D> = sift.into();
-        let mut affine = opencv::features2d::AffineFeature::create(
-            &backend,
-            options.affine_max_tilt as i32,
-            0,
-            std::f32::consts::SQRT_2,
-            AFFINE_ROTATE_STEP_DEG,
-        )
-        .map_err(Error::opencv("AffineFeature::create"))?;
-        affine
-            .detect_and_compute(&image, mask_ref, &mut keypoints, &mut descriptors, false)
-            .map_err(Error::opencv("AffineFeature detect_and_compute"))?;
+    sift.detect_and_compute(image, mask, &mut keypoints, &mut descriptors, false)
+        .map_err(Error::opencv("SIFT detect_and_compute"))?;
+    Ok(ViewFeatures { keypoints, descriptors })
+}
+
+/// Appends one view's features to `out`, each keypoint mapped to photo pixels by `to_photo`; keypoints that
+/// land outside the photo's mask (a warped view's border) are left out.
+fn add(
+    out: &mut Features,
+    view: &ViewFeatures,
+    mask: Option<&[bool]>,
+    (width, height): (u32, u32),
+    root_sift: bool,
+    to_photo: impl Fn(Point2<f64>) -> Point2<f64>,
+) -> Result<()> {
+    if view.keypoints.is_empty() {
+        return Ok(());
     }
-    if keypoints.is_empty() {
-        return Ok(Features::default());
-    }
-    let raw: &[f32] = descriptors.data_typed().map_err(Error::opencv("SIFT descriptors"))?;
-    if raw.len() != keypoints.len() * DESCRIPTOR_LEN {
+    let raw: &[f32] = view.descriptors.data_typed().map_err(Error::opencv("SIFT descriptors"))?;
+    if raw.len() != view.keypoints.len() * DESCRIPTOR_LEN {
         return Err(Error::OpenCv {
             context: "SIFT descriptors",
             message: "unexpected descriptor size".into(),
         });
     }
-    // The affine simulation warps the mask with the image, so a keypoint can land just outside it: the mask
-    // is applied again here, on the keypoint's pixel.
-    let inside = |x: f32, y: f32| {
-        mask.is_none_or(|m| {
-            let (u, v) = (x.round(), y.round());
-            u >= 0.0
-                && v >= 0.0
-                && u < width as f32
-                && v < height as f32
-                && m[v as usize * width as usize + u as usize]
-        })
+    let inside = |x: f64, y: f64| {
+        let (u, v) = (x.round(), y.round());
+        u >= 0.0
+            && v >= 0.0
+            && u < f64::from(width)
+            && v < f64::from(height)
+            && mask.is_none_or(|m| m[v as usize * width as usize + u as usize])
     };
-    let mut out = Features {
-        keypoints: Vec::with_capacity(keypoints.len()),
-        descriptors: Vec::with_capacity(raw.len()),
-    };
-    for (kp, d) in keypoints.iter().zip(raw.chunks_exact(DESCRIPTOR_LEN)) {
-        let p = kp.pt();
+    out.keypoints.reserve(view.keypoints.len());
+    out.descriptors.reserve(raw.len());
+    for (kp, d) in view.keypoints.iter().zip(raw.chunks_exact(DESCRIPTOR_LEN)) {
+        let p = to_photo(Point2::new(f64::from(kp.pt().x), f64::from(kp.pt().y)));
         if !inside(p.x, p.y) {
             continue;
         }
-        out.keypoints.push(Keypoint { x: p.x, y: p.y, size: kp.size(), angle: kp.angle() });
+        out.keypoints.push(Keypoint { x: p.x as f32, y: p.y as f32, size: kp.size(), angle: kp.angle() });
         let start = out.descriptors.len();
         out.descriptors.extend_from_slice(d);
-        normalise(&mut out.descriptors[start..], options.root_sift);
+        normalise(&mut out.descriptors[start..], root_sift);
     }
-    Ok(out)
-}
-
-/// Rotation step of the affine simulation at tilt t, times t (degrees; ASIFT's 72°).
-const AFFINE_ROTATE_STEP_DEG: f32 = 72.0;
-
-/// Number of images the affine simulation looks at: the original, then ⌈180 t / 72⌉ rotations at each tilt
-/// t = √2^k.
-pub fn simulated_views(max_tilt: u32) -> usize {
-    1 + (1..=max_tilt)
-        .map(|k| {
-            let t = std::f64::consts::SQRT_2.powi(k as i32);
-            (180.0 * t / AFFINE_ROTATE_STEP_DEG as f64).ceil() as usize
-        })
-        .sum::<usize>()
+    Ok(())
 }
 
 /// Normalises a descriptor to unit length, through RootSIFT when asked.

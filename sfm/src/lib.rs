@@ -16,6 +16,7 @@
 //! assert_eq!((px.x, px.y), (799.5, 599.5));
 //! ```
 
+pub mod affine_simulation;
 pub mod bundle_adjustment;
 pub mod camera;
 pub mod dense;

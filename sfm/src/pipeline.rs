@@ -11,10 +11,12 @@ use rayon::prelude::*;
 
 use crate::camera::Camera;
 use crate::error::{Error, Result};
-use crate::features::{FeatureOptions, Features, detect};
+use crate::features::{FeatureOptions, Features, detect, detect_tilted};
 use crate::mapper::{MapperOptions, VerifiedPair, map};
 use crate::marker::measure_marker;
-use crate::matching::{MatchOptions, PairSelection, guided_match, match_features};
+use crate::matching::{
+    MatchOptions, NearestTables, PairSelection, guided_match, nearest_tables, select_matches,
+};
 use crate::photo::{FocalSource, Photo};
 use crate::reconstruction::{Image, Observation, Reconstruction};
 use crate::refine::{RefineOptions, refine_and_prune};
@@ -148,37 +150,6 @@ pub fn reconstruct(
     options: &SfmOptions,
     progress: &(dyn Fn(Stage, usize, usize) + Sync),
 ) -> Result<SfmResult> {
-    let first = reconstruct_once(photos, masks, options, progress);
-    let complete = first.as_ref().is_ok_and(|r| r.summary.registered == photos.len());
-    let tilt = options.affine_fallback_tilt;
-    if complete || tilt == 0 || options.features.affine_max_tilt > 0 || photos.len() < 2 {
-        return first;
-    }
-    // Plain SIFT left photos out: affine-simulated SIFT matches views far apart, at some cost in accuracy.
-    let mut affine = options.clone();
-    affine.features.affine_max_tilt = tilt;
-    let second = reconstruct_once(photos, masks, &affine, progress);
-    let registered = |r: &Result<SfmResult>| r.as_ref().map_or(0, |r| r.summary.registered);
-    let (plain, with_affine) = (registered(&first), registered(&second));
-    if with_affine > plain {
-        let mut r = second?;
-        r.warnings.push(format!(
-            "plain SIFT registered {plain}/{} photos; affine SIFT (tilt {tilt}) registered {with_affine}",
-            photos.len()
-        ));
-        r.summary.affine = true;
-        Ok(r)
-    } else {
-        first
-    }
-}
-
-fn reconstruct_once(
-    photos: &[Photo],
-    masks: Option<&[Option<Vec<bool>>]>,
-    options: &SfmOptions,
-    progress: &(dyn Fn(Stage, usize, usize) + Sync),
-) -> Result<SfmResult> {
     if photos.len() < 2 {
         return Err(Error::reconstruction(
             format!("{} readable photo(s)", photos.len()),
@@ -191,15 +162,63 @@ fn reconstruct_once(
     if let Some(refine) = &options.refine {
         refine.validate()?;
     }
-    let mut warnings = Vec::new();
     let t0 = Instant::now();
+    let mut features = detect_all(photos, masks, &options.features, detect, progress)?;
+    let t_features = t0.elapsed().as_secs_f64();
+    let mut cache = MatchCache::default();
+    let first = reconstruct_once(photos, &features, &mut cache, t_features, options, progress);
+    let complete = first.as_ref().is_ok_and(|r| r.summary.registered == photos.len());
+    let tilt = options.affine_fallback_tilt;
+    if complete || tilt == 0 || options.features.affine_max_tilt > 0 {
+        return first;
+    }
+    // Plain SIFT left photos out: the keypoints of affine-simulated views join the plain ones, so that views
+    // far apart match.
+    let mut affine = options.clone();
+    affine.features.affine_max_tilt = tilt;
+    let t0 = Instant::now();
+    let tilted = detect_all(photos, masks, &affine.features, detect_tilted, progress)?;
+    features.iter_mut().zip(tilted).for_each(|(f, t)| f.extend(t));
+    let second =
+        reconstruct_once(photos, &features, &mut cache, t0.elapsed().as_secs_f64(), &affine, progress);
+    let registered = |r: &Result<SfmResult>| r.as_ref().map_or(0, |r| r.summary.registered);
+    let (plain, with_affine) = (registered(&first), registered(&second));
+    if with_affine > plain {
+        let mut r = second?;
+        r.warnings.push(format!(
+            "plain SIFT registered {plain}/{} photos; with affine-simulated views (tilt up to {:.2}) {with_affine}",
+            photos.len(),
+            crate::affine_simulation::tilt_of(tilt)
+        ));
+        r.summary.affine = true;
+        // The plain run's time is part of the answer's.
+        if let Ok(f) = &first {
+            r.summary.seconds.iter_mut().zip(f.summary.seconds).for_each(|(s, p)| *s += p);
+        }
+        Ok(r)
+    } else {
+        first
+    }
+}
+
+/// A feature detector's signature: grey pixels, width, height, mask, options.
+type Detector = fn(&[u8], u32, u32, Option<&[bool]>, &FeatureOptions) -> Result<Features>;
+
+/// Features of every photo, in parallel, by `detector` (plain or tilted views).
+fn detect_all(
+    photos: &[Photo],
+    masks: Option<&[Option<Vec<bool>>]>,
+    options: &FeatureOptions,
+    detector: Detector,
+    progress: &(dyn Fn(Stage, usize, usize) + Sync),
+) -> Result<Vec<Features>> {
     let done = std::sync::atomic::AtomicUsize::new(0);
-    let features: Vec<Features> = photos
+    photos
         .par_iter()
         .enumerate()
         .map(|(i, p)| {
             let mask = masks.and_then(|m| m[i].as_deref());
-            let f = detect(&p.gray, p.width, p.height, mask, &options.features);
+            let f = detector(&p.gray, p.width, p.height, mask, options);
             progress(
                 Stage::Features,
                 done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1,
@@ -207,15 +226,29 @@ fn reconstruct_once(
             );
             f
         })
-        .collect::<Result<_>>()?;
-    let t_features = t0.elapsed().as_secs_f64();
+        .collect()
+}
+
+/// The nearest-neighbour tables of each matched pair, which a second run on the same keypoints with more
+/// appended extends.
+type MatchCache = rustc_hash::FxHashMap<(usize, usize), NearestTables>;
+
+fn reconstruct_once(
+    photos: &[Photo],
+    features: &[Features],
+    cache: &mut MatchCache,
+    t_features: f64,
+    options: &SfmOptions,
+    progress: &(dyn Fn(Stage, usize, usize) + Sync),
+) -> Result<SfmResult> {
+    let mut warnings = Vec::new();
 
     // Cameras: one per phone model, image size and EXIF focal length.
     let mut cameras: Vec<(String, Camera)> = Vec::new();
     let mut reports = Vec::new();
     let mut images = Vec::new();
     let origin = photos.iter().find_map(|p| p.metadata.gps);
-    for (p, f) in photos.iter().zip(&features) {
+    for (p, f) in photos.iter().zip(features) {
         let known = options.known_intrinsics.as_ref().filter(|k| (k.width, k.height) == (p.width, p.height));
         let (focal, source) = match known {
             Some(k) => (0.5 * (k.fx + k.fy), FocalSource::Calibration),
@@ -289,10 +322,12 @@ fn reconstruct_once(
         selection => selection.pairs(photos.len()),
     };
     let done = std::sync::atomic::AtomicUsize::new(0);
-    let verified: Vec<(usize, usize, usize, crate::two_view::TwoViewGeometry)> = pair_list
+    let known: &MatchCache = cache;
+    let verified: Vec<(usize, usize, usize, crate::two_view::TwoViewGeometry, NearestTables)> = pair_list
         .par_iter()
         .map(|&(i, j)| {
-            let m = match_features(&features[i], &features[j], &options.matching)?;
+            let tables = nearest_tables(&features[i], &features[j], known.get(&(i, j)));
+            let m = select_matches(&tables, &options.matching)?;
             let (a, b) = (&rec.images[i], &rec.images[j]);
             let (ca, cb) = (&rec.cameras[a.camera], &rec.cameras[b.camera]);
             let mut g = verify(ca, &a.keypoints, cb, &b.keypoints, &m, &options.two_view)?;
@@ -310,10 +345,18 @@ fn reconstruct_once(
                 done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1,
                 pair_list.len(),
             );
-            Ok((i, j, m.len(), g))
+            Ok((i, j, m.len(), g, tables))
         })
         .collect::<Result<_>>()?;
     let t_matching = t1.elapsed().as_secs_f64();
+    cache.clear();
+    let verified: Vec<_> = verified
+        .into_iter()
+        .map(|(i, j, m, g, tables)| {
+            cache.insert((i, j), tables);
+            (i, j, m, g)
+        })
+        .collect();
     let pairs: Vec<PairReport> = verified
         .iter()
         .map(|(i, j, m, g)| PairReport {
@@ -339,7 +382,7 @@ fn reconstruct_once(
     let mut unrefined: Option<(Reconstruction, Vec<Vec<Observation>>)> = None;
     if let Some(refine) = &options.refine {
         unrefined = Some((rec.clone(), tracks.clone()));
-        refined = refine_and_prune(photos, &features, &mut rec.images, &mut tracks, refine);
+        refined = refine_and_prune(photos, features, &mut rec.images, &mut tracks, refine);
     }
 
     let mut mapper_options = options.mapper.clone();

@@ -19,7 +19,7 @@ const REPROJECTION_PX: f64 = 0.5;
 /// constrained), which this bound records.
 const MARKER_SCALE_SHARE: f64 = 0.07;
 
-fn run(seed: u64, options: HeapOptions) -> Vec<heapscan_sfm::photo::Photo> {
+fn run(seed: u64, options: HeapOptions) -> (Vec<heapscan_sfm::photo::Photo>, heapscan_sfm::SfmResult) {
     let dir = tempfile::tempdir().unwrap();
     write_heap(dir.path(), seed, &options, &|_| {}).unwrap();
     let (photos, warnings) = read_photo_dir(&dir.path().join("images")).unwrap();
@@ -41,12 +41,12 @@ fn run(seed: u64, options: HeapOptions) -> Vec<heapscan_sfm::photo::Photo> {
     assert!((1.0 / c.scale - 1.0).abs() < (gps - 1.0).abs(), "GPS-only scale factor {gps}");
     // The photos carry their focal length in EXIF: no prior is announced.
     assert!(!result.warnings.iter().any(|w| w.contains("no focal length")), "{:?}", result.warnings);
-    photos
+    (photos, result)
 }
 
 #[test]
 fn eight_photos_over_half_a_circle_register_with_exact_cameras() {
-    let photos =
+    let (photos, _) =
         run(1, HeapOptions { width: 960, height: 720, views: 8, arc_deg: 180.0, ..HeapOptions::default() });
     // Without a focal length in EXIF each photo starts from the prior, and says so — unless a calibration is
     // given for its size.
@@ -76,5 +76,8 @@ fn eight_photos_over_half_a_circle_register_with_exact_cameras() {
 #[test]
 fn eight_photos_45_degrees_apart_register_through_affine_features() {
     // COLMAP's defaults find no initial pair here; plain SIFT matches no pair either.
-    run(2, HeapOptions { width: 960, height: 720, views: 8, arc_deg: 360.0, ..HeapOptions::default() });
+    let (_, result) =
+        run(2, HeapOptions { width: 960, height: 720, views: 8, arc_deg: 360.0, ..HeapOptions::default() });
+    // The keypoints of the simulated views did it.
+    assert!(result.summary.affine, "{:?}", result.summary);
 }

@@ -10,6 +10,7 @@ use heapscan_pointcloud::colmap::ColmapModel;
 use heapscan_pointcloud::io::write_atomic;
 use heapscan_sfm::bundle_adjustment::Loss;
 use heapscan_sfm::evaluate::compare;
+use heapscan_sfm::features::TiltDirections;
 use heapscan_sfm::matching::PairSelection;
 use heapscan_sfm::pipeline::Stage;
 use heapscan_sfm::{SfmOptions, read_photo_dir, reconstruct, write_model};
@@ -25,6 +26,15 @@ pub enum Matcher {
     Sequential,
     /// Every pair: O(n²).
     Exhaustive,
+}
+
+/// Which directions the affine simulation compresses.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum TiltArg {
+    /// Along the image rows only, one view per tilt: upright photos taken walking around the heap.
+    Rows,
+    /// ASIFT's rotations (⌈180 t / 72⌉ views per tilt t): photos turned in any direction.
+    All,
 }
 
 /// Robust loss of bundle adjustment.
@@ -68,13 +78,20 @@ pub struct SfmArgs {
     /// SIFT contrast threshold.
     #[arg(long, default_value_t = 0.02)]
     contrast_threshold: f64,
-    /// Affine simulation (ASIFT): SIFT on the photo tilted by √2^k, k up to this, at several rotations; 0 for
-    /// plain SIFT (about 6× faster and more accurate, but views more than ~30° apart stop matching).
+    /// Affine simulation (ASIFT): SIFT also on the photo tilted by √2^k, k up to this; 0 for plain SIFT only
+    /// (faster, but views more than ~30° apart stop matching).
     #[arg(long, default_value_t = 0)]
     affine_tilt: u32,
-    /// With plain SIFT: when photos stay unregistered, run again with affine simulation of this tilt (0: never).
+    /// With plain SIFT: when photos stay unregistered, add the keypoints of affine-simulated views up to this
+    /// tilt and map again (0: never).
     #[arg(long, default_value_t = 2)]
     affine_fallback: u32,
+    /// Directions the affine simulation compresses.
+    #[arg(long, value_enum, default_value = "rows")]
+    affine_directions: TiltArg,
+    /// Most SIFT keypoints per affine-simulated view.
+    #[arg(long, default_value_t = 2048)]
+    affine_view_features: usize,
     /// Match verified pairs again along their epipolar lines, in a band of this many pixels (off by default).
     #[arg(long)]
     guided: Option<f64>,
@@ -181,6 +198,11 @@ pub fn run(args: &SfmArgs, json_out: bool) -> Result<()> {
     options.features.contrast_threshold = args.contrast_threshold;
     options.features.root_sift = !args.no_root_sift;
     options.features.affine_max_tilt = args.affine_tilt;
+    options.features.affine_directions = match args.affine_directions {
+        TiltArg::Rows => TiltDirections::Rows,
+        TiltArg::All => TiltDirections::All,
+    };
+    options.features.affine_view_features = args.affine_view_features;
     options.matching.ratio = args.ratio;
     let s = args.loss_scale;
     options.mapper.bundle.loss = match args.loss {
