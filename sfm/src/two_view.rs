@@ -108,16 +108,6 @@ fn identity() -> Result<Mat> {
         .map_err(Error::opencv("identity"))
 }
 
-/// Squared Sampson distance of a correspondence to the epipolar geometry `x₂ᵀ E x₁ = 0` (OpenCV's RANSAC error
-/// for the essential matrix).
-fn sampson_error_sq(e: &Matrix3<f64>, p1: Point2d, p2: Point2d) -> f64 {
-    let (x1, x2) = (Vector3::new(p1.x, p1.y, 1.0), Vector3::new(p2.x, p2.y, 1.0));
-    let (ex1, etx2) = (e * x1, e.transpose() * x2);
-    let c = x2.dot(&ex1);
-    let d = ex1.x * ex1.x + ex1.y * ex1.y + etx2.x * etx2.x + etx2.y * etx2.y;
-    if d > 0.0 { c * c / d } else { f64::INFINITY }
-}
-
 /// Verifies the putative matches of images 1 and 2 (keypoints in pixels).
 ///
 /// # Errors
@@ -169,16 +159,10 @@ pub fn verify(
         return Ok(degenerate(0, f_count, 0));
     }
 
-    // The essential matrix from the fundamental matrix's inliers, nearly all of which are its own: its
-    // five-point RANSAC then stops after a few samples instead of running up to its full count on pairs with
-    // many outliers; its inliers are counted over all matches by the Sampson error, as OpenCV's RANSAC does.
-    let pick = |v: &Vector<Point2d>| -> Vector<Point2d> {
-        v.iter().zip(&f_in).filter(|(_, inlier)| **inlier).map(|(p, _)| p).collect()
-    };
     let mut e_mask = Mat::default();
     let e = opencv::calib3d::find_essential_mat(
-        &pick(&n1),
-        &pick(&n2),
+        &n1,
+        &n2,
         &identity()?,
         opencv::calib3d::RANSAC,
         options.confidence,
@@ -187,15 +171,7 @@ pub fn verify(
         &mut e_mask,
     )
     .map_err(Error::opencv("findEssentialMat"))?;
-    let threshold = options.max_error_px / focal;
-    let e_in = match matrix3(&e)? {
-        Some(e) => n1
-            .iter()
-            .zip(n2.iter())
-            .map(|(a, b)| sampson_error_sq(&e, a, b) <= threshold * threshold)
-            .collect(),
-        None => vec![false; n],
-    };
+    let e_in = if e.rows() >= 3 { mask_of(&e_mask, n)? } else { vec![false; n] };
     let e_count = e_in.iter().filter(|&&b| b).count();
 
     let mut h_mask = Mat::default();
@@ -353,7 +329,7 @@ mod tests {
     }
 
     #[test]
-    fn essential_inliers_are_counted_over_all_matches_among_outliers() {
+    fn wrong_matches_among_true_ones_stay_out_of_the_inliers() {
         let mut rng = StdRng::seed_from_u64(5);
         let (camera, a, b) = scene(&mut rng, 300);
         // 200 true matches and 100 wrong ones (a keypoint matched to another's partner).
