@@ -9,6 +9,8 @@
 set -euo pipefail
 data="${1:?usage: ci/real_sfm.sh DATA_DIR [SFM OPTIONS...]}"
 shift
+# Absolute, so that the links made below point at the photos from anywhere.
+data="$(cd "$data" && pwd)"
 extra=("$@")
 root="$(cd "$(dirname "$0")/.." && pwd)"
 source "$root/ci/heapscan-bin.sh"
