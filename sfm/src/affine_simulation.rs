@@ -42,10 +42,11 @@ pub fn tilt_of(k: u32) -> f64 {
     if k.is_multiple_of(2) { whole } else { whole * std::f64::consts::SQRT_2 }
 }
 
-/// The tilted views of tilts √2^k, k = 1..=`max_tilt` (the untilted photo is not among them).
-pub fn simulated_views(max_tilt: u32, directions: TiltDirections) -> Vec<SimulatedView> {
+/// The tilted views of tilts √2^k, k from `min_tilt` (at least 1, at most `max_tilt`) to `max_tilt`; the
+/// untilted photo is not among them.
+pub fn simulated_views(min_tilt: u32, max_tilt: u32, directions: TiltDirections) -> Vec<SimulatedView> {
     let mut views = Vec::new();
-    for k in 1..=max_tilt {
+    for k in min_tilt.clamp(1, max_tilt.max(1))..=max_tilt {
         let tilt = tilt_of(k);
         let rotations = match directions {
             TiltDirections::Rows => 1,
@@ -164,17 +165,24 @@ mod tests {
 
     #[test]
     fn rows_simulate_one_view_per_tilt_and_all_follow_asift() {
-        let rows = simulated_views(2, TiltDirections::Rows);
+        let rows = simulated_views(1, 2, TiltDirections::Rows);
         assert_eq!(rows.len(), 2);
         assert!(
             (rows[0].tilt - std::f64::consts::SQRT_2).abs() < 1e-12 && (rows[1].tilt - 2.0).abs() < 1e-12
         );
         assert!(rows.iter().all(|v| v.rotation_deg == 0.0));
         // ASIFT: ⌈180·√2/72⌉ = 4 rotations at √2, ⌈180·2/72⌉ = 5 at 2, 36° apart at tilt 2.
-        let all = simulated_views(2, TiltDirections::All);
+        let all = simulated_views(1, 2, TiltDirections::All);
         assert_eq!(all.len(), 9);
         assert!((all[5].rotation_deg - 36.0).abs() < 1e-9, "{:?}", all[5]);
-        assert!(simulated_views(0, TiltDirections::All).is_empty());
+        assert!(simulated_views(1, 0, TiltDirections::All).is_empty());
+        // From tilt 2 on: one view, compressed by 2.
+        assert_eq!(
+            simulated_views(2, 2, TiltDirections::Rows),
+            vec![SimulatedView { tilt: 2.0, rotation_deg: 0.0 }]
+        );
+        // A smallest tilt past the largest gives the largest alone.
+        assert_eq!(simulated_views(2, 1, TiltDirections::Rows).len(), 1);
     }
 
     /// A grey image whose value encodes the photo position, to check where view pixels come from.

@@ -24,10 +24,15 @@ pub struct FeatureOptions {
     pub edge_threshold: f64,
     /// Scale levels per octave (3 as in Lowe's paper).
     pub octave_layers: u32,
-    /// Affine simulation (ASIFT): SIFT also runs on the image tilted by √2^k, k = 1..=this, so that ground
-    /// seen obliquely from views 25–45° apart still matches; its keypoints join the plain ones. 0 runs plain
-    /// SIFT only.
+    /// Affine simulation (ASIFT): SIFT also runs on the image tilted by √2^k, k = `affine_min_tilt..=this`,
+    /// so that ground seen obliquely from views 25–45° apart still matches; its keypoints join the plain ones.
+    /// 0 runs plain SIFT only.
     pub affine_max_tilt: u32,
+    /// Smallest k of the simulated tilts √2^k (2: tilt 2 only, with `affine_max_tilt` 2; past
+    /// `affine_max_tilt`, that tilt alone). Tilt √2 views add
+    /// keypoints close to the plain ones: on the fixtures that need the simulation, tilts √2 and 2 with 2,048
+    /// keypoints each gave 0.03–0.05° of rotation error, tilt 2 alone with 4,096 0.007–0.016°, and faster.
+    pub affine_min_tilt: u32,
     /// Which directions the simulated tilts compress (rows: one view per tilt, for photos taken around a heap).
     pub affine_directions: TiltDirections,
     /// Most keypoints kept per simulated view, strongest first.
@@ -43,8 +48,9 @@ impl Default for FeatureOptions {
             edge_threshold: 10.0,
             octave_layers: 3,
             affine_max_tilt: 0,
+            affine_min_tilt: 2,
             affine_directions: TiltDirections::Rows,
-            affine_view_features: 2048,
+            affine_view_features: 4096,
         }
     }
 }
@@ -72,6 +78,9 @@ impl FeatureOptions {
         }
         if self.affine_max_tilt > 5 {
             return Err(Error::option("affine_max_tilt", "must be in 0..=5"));
+        }
+        if !(1..=5).contains(&self.affine_min_tilt) {
+            return Err(Error::option("affine_min_tilt", "must be in 1..=5"));
         }
         Ok(())
     }
@@ -168,7 +177,7 @@ fn tilted(
     options: &FeatureOptions,
 ) -> Result<Features> {
     let mut out = Features::default();
-    for view in simulated_views(options.affine_max_tilt, options.affine_directions) {
+    for view in simulated_views(options.affine_min_tilt, options.affine_max_tilt, options.affine_directions) {
         let warped = warp(image, mask_mat, &view)?;
         let sift = sift_view(&warped.image, &warped.mask, options.affine_view_features, options)?;
         add(&mut out, &sift, mask, size, options.root_sift, |p| warped.to_photo(p))?;
@@ -320,6 +329,28 @@ mod tests {
             let n: f32 = f.descriptor(i).iter().map(|x| x * x).sum();
             assert!((n - 1.0).abs() < 1e-4);
         }
+    }
+
+    #[test]
+    fn keypoints_of_the_tilted_view_land_on_the_blobs_in_photo_pixels() {
+        let (w, h) = (220, 200);
+        let options = FeatureOptions { affine_max_tilt: 2, ..FeatureOptions::default() };
+        let tilted = detect_tilted(&blobs(w, h), w, h, None, &options).unwrap();
+        assert!(tilted.len() >= 4, "{} keypoints", tilted.len());
+        for (cx, cy) in [(40.0, 50.0), (120.0, 70.0), (90.0, 130.0), (170.0, 150.0)] {
+            let best = tilted
+                .keypoints
+                .iter()
+                .map(|k| ((k.x - cx).powi(2) + (k.y - cy).powi(2)).sqrt())
+                .fold(f32::INFINITY, f32::min);
+            // Compressed by 2 along x, a blob centre maps back to within a view pixel (2 photo pixels).
+            assert!(best < 2.0, "blob at ({cx}, {cy}): nearest tilted keypoint {best} px away");
+        }
+        // `detect` returns the plain keypoints first, then these.
+        let both = detect(&blobs(w, h), w, h, None, &options).unwrap();
+        let plain = detect(&blobs(w, h), w, h, None, &FeatureOptions::default()).unwrap();
+        assert_eq!(both.len(), plain.len() + tilted.len());
+        assert_eq!(both.keypoints[..plain.len()], plain.keypoints[..]);
     }
 
     #[test]

@@ -89,8 +89,11 @@ pub struct SfmArgs {
     /// Directions the affine simulation compresses.
     #[arg(long, value_enum, default_value = "rows")]
     affine_directions: TiltArg,
+    /// Smallest k of the affine simulation's tilts √2^k (2: tilt 2 only, with `--affine-fallback 2`).
+    #[arg(long, default_value_t = 2)]
+    affine_min_tilt: u32,
     /// Most SIFT keypoints per affine-simulated view.
-    #[arg(long, default_value_t = 2048)]
+    #[arg(long, default_value_t = 4096)]
     affine_view_features: usize,
     /// Match verified pairs again along their epipolar lines, in a band of this many pixels (off by default).
     #[arg(long)]
@@ -203,6 +206,7 @@ pub fn run(args: &SfmArgs, json_out: bool) -> Result<()> {
         TiltArg::All => TiltDirections::All,
     };
     options.features.affine_view_features = args.affine_view_features;
+    options.features.affine_min_tilt = args.affine_min_tilt;
     options.matching.ratio = args.ratio;
     let s = args.loss_scale;
     options.mapper.bundle.loss = match args.loss {
