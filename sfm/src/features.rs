@@ -297,17 +297,36 @@ fn normalise(d: &mut [f32], root_sift: bool) {
 mod tests {
     use super::*;
 
+    /// Centres and sizes (px) of the blobs of [`blobs`].
+    const BLOBS: [(f32, f32, f32); 4] =
+        [(40.0, 50.0, 6.0), (120.0, 70.0, 9.0), (90.0, 130.0, 5.0), (170.0, 150.0, 7.0)];
+
     /// A grey image of smooth blobs that SIFT finds.
     fn blobs(width: u32, height: u32) -> Vec<u8> {
-        let centres = [(40.0, 50.0, 6.0), (120.0, 70.0, 9.0), (90.0, 130.0, 5.0), (170.0, 150.0, 7.0)];
         (0..width * height)
             .map(|k| {
                 let (x, y) = ((k % width) as f64, (k / width) as f64);
-                let v: f64 = centres
+                let v: f64 = BLOBS
                     .iter()
-                    .map(|(cx, cy, s)| (-((x - cx).powi(2) + (y - cy).powi(2)) / (2.0 * s * s)).exp())
+                    .map(|&(cx, cy, s)| {
+                        let (cx, cy, s) = (f64::from(cx), f64::from(cy), f64::from(s));
+                        (-((x - cx).powi(2) + (y - cy).powi(2)) / (2.0 * s * s)).exp()
+                    })
                     .sum();
                 (40.0 + 200.0 * v.min(1.0)) as u8
+            })
+            .collect()
+    }
+
+    /// Distance (px) from each blob centre to its nearest keypoint.
+    fn blob_distances(f: &Features) -> Vec<f32> {
+        BLOBS
+            .iter()
+            .map(|&(cx, cy, _)| {
+                f.keypoints
+                    .iter()
+                    .map(|k| ((k.x - cx).powi(2) + (k.y - cy).powi(2)).sqrt())
+                    .fold(f32::INFINITY, f32::min)
             })
             .collect()
     }
@@ -317,14 +336,8 @@ mod tests {
         let (w, h) = (220, 200);
         let f = detect(&blobs(w, h), w, h, None, &FeatureOptions::default()).unwrap();
         assert!(f.len() >= 4, "{} keypoints", f.len());
-        for (cx, cy) in [(40.0, 50.0), (120.0, 70.0), (90.0, 130.0), (170.0, 150.0)] {
-            let best = f
-                .keypoints
-                .iter()
-                .map(|k| ((k.x - cx).powi(2) + (k.y - cy).powi(2)).sqrt())
-                .fold(f32::INFINITY, f32::min);
-            assert!(best < 1.5, "blob at ({cx}, {cy}): nearest keypoint {best} px away");
-        }
+        let d = blob_distances(&f);
+        assert!(d.iter().all(|&d| d < 1.5), "nearest keypoints to the blobs: {d:?} px");
         for i in 0..f.len() {
             let n: f32 = f.descriptor(i).iter().map(|x| x * x).sum();
             assert!((n - 1.0).abs() < 1e-4);
@@ -337,15 +350,9 @@ mod tests {
         let options = FeatureOptions { affine_max_tilt: 2, ..FeatureOptions::default() };
         let tilted = detect_tilted(&blobs(w, h), w, h, None, &options).unwrap();
         assert!(tilted.len() >= 4, "{} keypoints", tilted.len());
-        for (cx, cy) in [(40.0, 50.0), (120.0, 70.0), (90.0, 130.0), (170.0, 150.0)] {
-            let best = tilted
-                .keypoints
-                .iter()
-                .map(|k| ((k.x - cx).powi(2) + (k.y - cy).powi(2)).sqrt())
-                .fold(f32::INFINITY, f32::min);
-            // Compressed by 2 along x, a blob centre maps back to within a view pixel (2 photo pixels).
-            assert!(best < 2.0, "blob at ({cx}, {cy}): nearest tilted keypoint {best} px away");
-        }
+        // Compressed by 2 along x, a blob centre maps back to within a view pixel (2 photo pixels).
+        let d = blob_distances(&tilted);
+        assert!(d.iter().all(|&d| d < 2.0), "nearest tilted keypoints to the blobs: {d:?} px");
         // `detect` returns the plain keypoints first, then these.
         let both = detect(&blobs(w, h), w, h, None, &options).unwrap();
         let plain = detect(&blobs(w, h), w, h, None, &FeatureOptions::default()).unwrap();

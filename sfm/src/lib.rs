@@ -1,6 +1,7 @@
 //! Incremental structure from motion for a handful of phone photos (the garbage-heap paper, §5).
 //!
-//! Photos → cameras from EXIF ([`photo`]) → SIFT features ([`features`], OpenCV) → matches in capture order or
+//! Photos → cameras from EXIF ([`photo`]) → SIFT features ([`features`], OpenCV; affine-simulated views for
+//! photos far apart, [`affine_simulation`]) → matches in capture order or
 //! exhaustively ([`matching`]) → geometric verification ([`two_view`]) → tracks ([`tracks`]) → sub-pixel
 //! agreement of each track's keypoints ([`refine`]) → incremental mapping ([`mapper`]: initial pair, registration by PnP, triangulation, our own [`bundle_adjustment`]) →
 //! metric scale from GPS or a marker ([`scale`]) → COLMAP text model ([`reconstruction`]).
