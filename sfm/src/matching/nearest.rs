@@ -154,7 +154,7 @@ impl NearestDots {
 }
 
 /// The nearest two neighbours of every keypoint of each of two images among the other's: what matches are
-/// selected from ([`select_matches`]), kept so that keypoints appended to either image later (the affine
+/// selected from ([`super::select_matches`]), kept so that keypoints appended to either image later (the affine
 /// views) cost only their own distances.
 #[derive(Debug, Clone, Default)]
 pub struct NearestTables {
