@@ -78,8 +78,8 @@ pub struct SfmArgs {
     /// SIFT contrast threshold.
     #[arg(long, default_value_t = 0.02)]
     contrast_threshold: f64,
-    /// Affine simulation (ASIFT): SIFT also on the photo tilted by √2^k, k up to this; 0 for plain SIFT only
-    /// (faster, but views more than ~30° apart stop matching).
+    /// Affine simulation (ASIFT): SIFT also on the photo tilted by √2^k, k from `--affine-min-tilt` up to this;
+    /// 0 for plain SIFT only (faster, but views more than ~30° apart stop matching).
     #[arg(long, default_value_t = 0)]
     affine_tilt: u32,
     /// With plain SIFT: when photos stay unregistered, add the keypoints of affine-simulated views up to this

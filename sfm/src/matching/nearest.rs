@@ -99,12 +99,9 @@ fn top_two(dots: &[f32]) -> TopTwo {
             best.dot2 = best.dot2.max(x);
         }
     };
-    for l in 0..LANES {
-        if id[l] != u32::MAX {
-            push(m1[l], m2[l], id[l]);
-        } else if m2[l] > f32::NEG_INFINITY {
-            push(m2[l], f32::NEG_INFINITY, u32::MAX);
-        }
+    // A lane that never saw a value above −∞ holds nothing (its second is −∞ too).
+    for l in (0..LANES).filter(|&l| id[l] != u32::MAX) {
+        push(m1[l], m2[l], id[l]);
     }
     let offset = dots.len() - tail.len();
     for (k, &x) in tail.iter().enumerate() {
