@@ -203,6 +203,54 @@ fn extract_turns_detections_into_clouds_and_a_recording() {
 }
 
 #[test]
+fn extract_runs_a_folder_of_frames_in_order_and_stops_at_a_broken_one() {
+    let tmp = tempfile::tempdir().unwrap();
+    let frames = tmp.path().join("frames");
+    let args =
+        ["fixtures", "rgbd", "--out", &s(&frames), "--width", "160", "--height", "120", "--count", "3"];
+    assert!(heapscan(&args).status.success());
+    let out = tmp.path().join("clouds");
+    let model = s(&goldens().join("mmdet_cascade.pth"));
+    let run = || {
+        heapscan(&[
+            "--json",
+            "extract",
+            "--model",
+            &model,
+            "--frames",
+            &s(&frames),
+            "--out",
+            &s(&out),
+            "--score-threshold",
+            "0.3",
+        ])
+    };
+    let o = run();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["frames"], 3);
+    // The writer keeps the frames' order, and each frame's clouds land in its own folder.
+    let names: Vec<&str> =
+        v["per_frame"].as_array().unwrap().iter().map(|f| f["frame"].as_str().unwrap()).collect();
+    assert_eq!(names, ["scene_0001", "scene_0002", "scene_0003"]);
+    for f in v["per_frame"].as_array().unwrap() {
+        let dir = out.join(f["frame"].as_str().unwrap());
+        let written = std::fs::read_dir(&dir).map_or(0, |d| d.count());
+        assert_eq!(f["files"].as_u64().unwrap() as usize, written, "{dir:?}");
+    }
+    assert!(v["per_frame"].as_array().unwrap().iter().any(|f| f["files"].as_u64().unwrap() > 0), "{v}");
+    let report = std::fs::read(out.join("report.json")).unwrap();
+    // A truncated depth frame in the middle: a clear error naming it, and the last report left as it was.
+    let depth = frames.join("scene_0002/depth.png");
+    let bytes = std::fs::read(&depth).unwrap();
+    std::fs::write(&depth, &bytes[..bytes.len() / 2]).unwrap();
+    let o = run();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("scene_0002") && err.contains("depth.png"), "{err}");
+    assert_eq!(std::fs::read(out.join("report.json")).unwrap(), report);
+}
+
+#[test]
 fn detect_takes_image_ids_from_the_coco_file_by_path() {
     let tmp = tempfile::tempdir().unwrap();
     // Two scenes whose frames share a file name; a COCO file with the model's three categories.

@@ -1,4 +1,5 @@
-//! Times each stage of a detector on one image: `cargo run --release --example profile -- MODEL IMAGE [MIN MAX]`.
+//! Times each stage of a detector on one image:
+//! `cargo run --release --example profile -- MODEL IMAGE [MIN MAX [PROPOSALS]]`.
 #![allow(clippy::expect_used, clippy::unwrap_used)]
 
 use candle_core::{Device, Tensor};
@@ -11,13 +12,16 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     let min = args.get(3).map_or(800, |s| s.parse().unwrap());
     let max = args.get(4).map_or(1333, |s| s.parse().unwrap());
+    let proposals = args.get(5).map_or(1000, |s| s.parse().unwrap());
     let options = DetectorOptions {
         transform: InputTransform { min_size: min, max_size: max, ..Default::default() },
+        rpn_post_nms_top_n: proposals,
         ..Default::default()
     };
     let d = Detector::load(args[1].as_ref(), options).unwrap();
     let img = ColorImage::read(args[2].as_ref()).unwrap();
     let mut best = [f64::INFINITY; 8];
+    let mut detections = 0;
     for _ in 0..5 {
         let t = Instant::now();
         let (w, h) = (img.width() as usize, img.height() as usize);
@@ -50,7 +54,8 @@ fn main() {
         for (b, v) in best.iter_mut().zip(now) {
             *b = b.min(v);
         }
-        assert!(!dets.is_empty() && pooled.dims()[0] == rois.len());
+        assert_eq!(pooled.dims()[0], rois.len());
+        detections = dets.len();
     }
     let names = [
         "input",
@@ -63,5 +68,5 @@ fn main() {
         "whole detect",
     ];
     let line: Vec<String> = names.iter().zip(best).map(|(n, v)| format!("{n} {v:.0}")).collect();
-    println!("best of 5 (ms): {}", line.join(" | "));
+    println!("best of 5 (ms): {} ({detections} detections)", line.join(" | "));
 }

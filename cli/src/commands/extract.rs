@@ -3,11 +3,14 @@
 //! data, and write PLY/PCD files and an MCAP recording of ROS 2 messages; frames per second reported.
 
 use std::path::PathBuf;
+use std::sync::mpsc::sync_channel;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use heapscan_pointcloud::extract::{Backprojector, ExtractOptions, InstanceMask, extract_depth_frame};
+use heapscan_pointcloud::extract::{
+    Backprojector, ExtractOptions, FrameExtraction, InstanceMask, extract_depth_frame,
+};
 use heapscan_pointcloud::ros2::{McapRecorder, RecorderOptions};
 use heapscan_pointcloud::{CameraIntrinsics, CloudFormat, ColorImage, DepthImage, DepthPngOptions};
 use heapscan_segnet::resize::InputTransform;
@@ -64,11 +67,40 @@ pub struct ExtractArgs {
     class_colours: bool,
 }
 
+/// Frames decoded ahead of the detector, and extracted frames waiting for the writer.
+const PIPELINE_DEPTH: usize = 2;
+
 struct Frame {
     name: String,
     color: PathBuf,
     depth: PathBuf,
     intrinsics: PathBuf,
+}
+
+/// One frame read and checked: intrinsics, colour and depth.
+struct LoadedFrame {
+    name: String,
+    intrinsics_path: PathBuf,
+    k: CameraIntrinsics,
+    color: ColorImage,
+    depth: DepthImage,
+}
+
+impl LoadedFrame {
+    fn read(f: &Frame, depth_options: &DepthPngOptions) -> Result<Self> {
+        let k = CameraIntrinsics::read(&f.intrinsics)?;
+        let color = ColorImage::read(&f.color)?;
+        k.check_image_size(color.width(), color.height(), &f.color.display().to_string())?;
+        let depth = DepthImage::read_png_for(&f.depth, depth_options, &k)?;
+        Ok(LoadedFrame { name: f.name.clone(), intrinsics_path: f.intrinsics.clone(), k, color, depth })
+    }
+}
+
+/// A frame's clouds on their way to the writer.
+struct ExtractedFrame {
+    name: String,
+    detections: usize,
+    extraction: FrameExtraction,
 }
 
 fn frames_of(args: &ExtractArgs) -> Result<Vec<Frame>> {
@@ -205,7 +237,7 @@ pub fn extract_frames(args: &ExtractArgs) -> Result<Value> {
         bail!("--class-names gives {} names, the model has {} classes", names.len(), detector.classes());
     }
     std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
-    let mut recorder = match &args.mcap {
+    let recorder = match &args.mcap {
         Some(p) => Some(McapRecorder::create(p, RecorderOptions::default())?),
         None => None,
     };
@@ -216,51 +248,88 @@ pub fn extract_frames(args: &ExtractArgs) -> Result<Value> {
     };
     let depth_options = DepthPngOptions { depth_scale: args.depth_scale, ..DepthPngOptions::default() };
     let pb = bar(frames.len() as u64, "extract");
-    let mut reports = Vec::new();
-    let (mut detect_s, mut cloud_s) = (0.0, 0.0);
-    let mut backprojector: Option<Backprojector> = None;
     let started = Instant::now();
-    for f in &frames {
-        let k = CameraIntrinsics::read(&f.intrinsics)?;
-        if backprojector.as_ref().is_none_or(|b| b.intrinsics() != &k) {
-            backprojector =
-                Some(Backprojector::new(&k).with_context(|| format!("{}", f.intrinsics.display()))?);
-        }
-        let b = backprojector.as_ref().context("back-projector")?;
-        let color = ColorImage::read(&f.color)?;
-        k.check_image_size(color.width(), color.height(), &f.color.display().to_string())?;
-        let depth = DepthImage::read_png_for(&f.depth, &depth_options, &k)?;
-        let t = Instant::now();
-        let dets = detector.detect(&color).with_context(|| format!("{}", f.color.display()))?;
-        detect_s += t.elapsed().as_secs_f64();
-        let t = Instant::now();
-        let masks = instance_masks(
-            &dets,
-            &names,
-            args.score_threshold,
-            detector.options().mask_threshold,
-            color.width(),
-            color.height(),
-        );
-        let extraction = extract_depth_frame(&depth, b, Some(&color), &masks, &extract_options)?;
-        cloud_s += t.elapsed().as_secs_f64();
-        for w in &extraction.warnings {
-            pb.suspend(|| eprintln!("warning: {}: {w}", f.name));
-        }
-        let dir = if frames.len() > 1 { args.out.join(&f.name) } else { args.out.clone() };
-        let files = write_clouds(&dir, &extraction, CloudFormat::PlyBinary, "ply")?;
-        if let Some(r) = &mut recorder {
-            r.add_frame(&extraction)?;
-        }
-        let instances: Vec<Value> = extraction
-            .instances
-            .iter()
-            .map(|i| serde_json::to_value(i.report()).unwrap_or(Value::Null))
-            .collect();
-        reports
-            .push(json!({"frame": f.name, "detections": dets.len(), "instances": instances, "files": files}));
-        pb.inc(1);
-    }
+    // Three stages overlap: frame i + 1 is decoded and frame i − 1 written while frame i is detected, so the
+    // frame rate is the detector's where decoding and writing used to add to it.
+    let (reports, recorder, detect_s, cloud_s) = std::thread::scope(|scope| -> Result<_> {
+        let (load_tx, load_rx) = sync_channel::<Result<LoadedFrame>>(PIPELINE_DEPTH);
+        let (write_tx, write_rx) = sync_channel::<ExtractedFrame>(PIPELINE_DEPTH);
+        let frames = &frames;
+        scope.spawn(move || {
+            for f in frames {
+                let loaded = LoadedFrame::read(f, &depth_options);
+                let failed = loaded.is_err();
+                if load_tx.send(loaded).is_err() || failed {
+                    break;
+                }
+            }
+        });
+        let writer_pb = pb.clone();
+        let multi = frames.len() > 1;
+        let out = &args.out;
+        let writer = scope.spawn(move || -> Result<(Vec<Value>, Option<McapRecorder>)> {
+            let mut recorder = recorder;
+            let mut reports = Vec::new();
+            for e in write_rx {
+                let dir = if multi { out.join(&e.name) } else { out.clone() };
+                let files = write_clouds(&dir, &e.extraction, CloudFormat::PlyBinary, "ply")?;
+                if let Some(r) = &mut recorder {
+                    r.add_frame(&e.extraction)?;
+                }
+                let instances: Vec<Value> = e
+                    .extraction
+                    .instances
+                    .iter()
+                    .map(|i| serde_json::to_value(i.report()).unwrap_or(Value::Null))
+                    .collect();
+                reports.push(
+                    json!({"frame": e.name, "detections": e.detections, "instances": instances, "files": files}),
+                );
+                writer_pb.inc(1);
+            }
+            Ok((reports, recorder))
+        });
+        let (mut detect_s, mut cloud_s) = (0.0, 0.0);
+        let mut backprojector: Option<Backprojector> = None;
+        let detected = (|| -> Result<()> {
+            for loaded in load_rx {
+                let LoadedFrame { name, intrinsics_path, k, color, depth } = loaded?;
+                if backprojector.as_ref().is_none_or(|b| b.intrinsics() != &k) {
+                    backprojector = Some(
+                        Backprojector::new(&k).with_context(|| format!("{}", intrinsics_path.display()))?,
+                    );
+                }
+                let b = backprojector.as_ref().context("back-projector")?;
+                let t = Instant::now();
+                let dets = detector.detect(&color).with_context(|| format!("{name}: colour frame"))?;
+                detect_s += t.elapsed().as_secs_f64();
+                let t = Instant::now();
+                let masks = instance_masks(
+                    &dets,
+                    &names,
+                    args.score_threshold,
+                    detector.options().mask_threshold,
+                    color.width(),
+                    color.height(),
+                );
+                let extraction = extract_depth_frame(&depth, b, Some(&color), &masks, &extract_options)?;
+                cloud_s += t.elapsed().as_secs_f64();
+                for w in &extraction.warnings {
+                    pb.suspend(|| eprintln!("warning: {name}: {w}"));
+                }
+                if write_tx.send(ExtractedFrame { name, detections: dets.len(), extraction }).is_err() {
+                    // The writer stopped on an error, which its join reports.
+                    break;
+                }
+            }
+            Ok(())
+        })();
+        drop(write_tx);
+        let written = writer.join().map_err(|_| anyhow::anyhow!("the writer thread panicked"))?;
+        detected?;
+        let (reports, recorder) = written?;
+        Ok((reports, recorder, detect_s, cloud_s))
+    })?;
     pb.finish_and_clear();
     let wall = started.elapsed().as_secs_f64();
     if let Some(r) = recorder {

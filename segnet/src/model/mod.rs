@@ -11,6 +11,12 @@ use crate::Result;
 use crate::checkpoint::Weights;
 use candle_core::{D, Tensor};
 
+/// Fewest input and output channels at which a 3×3 convolution runs by Winograd's F(2×2, 3×3): below them the
+/// transforms cost more than the 2.25× fewer products save (one 640 × 480 frame's P2, 120 × 160, on a 2-core
+/// AVX-512 Xeon: 64 → 64 channels 8.5 ms by im2col against 15.9 ms by Winograd, 128 → 128 25.1 against 26.2 ms;
+/// 256 → 256 at 60 × 80 24.9 against 24.8 ms, and 100 mask RoIs of 14 × 14 118 against 85 ms).
+const WINOGRAD_MIN_CHANNELS: usize = 256;
+
 /// A 2-D convolution on channel-last maps, with an optional bias (a frozen BatchNorm folded in, when built with
 /// one). The weight is kept as `[O, kh, kw, C]`.
 #[derive(Debug, Clone)]
@@ -19,7 +25,8 @@ pub struct Conv {
     bias: Tensor,
     stride: usize,
     padding: usize,
-    /// The Winograd-transformed filter `[16, C, O]` of a 3×3, stride-1, padding-1 convolution.
+    /// The Winograd-transformed filter `[16, C, O]` of a 3×3, stride-1, padding-1 convolution of at least
+    /// [`WINOGRAD_MIN_CHANNELS`] channels in and out.
     winograd: Option<Tensor>,
 }
 
@@ -59,7 +66,8 @@ impl Conv {
     /// From a PyTorch-layout weight `[O, C, kh, kw]`.
     fn new(weight: Tensor, bias: Tensor, stride: usize, padding: usize) -> Result<Self> {
         let (o, c, kh, kw) = weight.dims4()?;
-        let winograd = if (kh, kw, stride, padding) == (3, 3, 1, 1) {
+        let wide = c >= WINOGRAD_MIN_CHANNELS && o >= WINOGRAD_MIN_CHANNELS;
+        let winograd = if wide && (kh, kw, stride, padding) == (3, 3, 1, 1) {
             let u = winograd::transform_filter(&weight.flatten_all()?.to_vec1::<f32>()?, o, c);
             Some(Tensor::from_vec(u, (16, c, o), weight.device())?)
         } else {
