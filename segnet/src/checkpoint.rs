@@ -358,6 +358,9 @@ pub struct DetectorMetadata {
     pub min_size: usize,
     /// Longest side allowed in training.
     pub max_size: usize,
+    /// The RPN's anchor side on each level P2–P6 when not mmdetection's 32–512 (absent in older files).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub anchor_sizes: Option<Vec<f32>>,
 }
 
 /// The metadata of a heapscan-trained detector (`None` for other files).

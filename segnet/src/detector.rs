@@ -153,7 +153,28 @@ impl Detector {
     /// # Errors
     /// Unreadable files, unknown layouts, and missing, unexpected or mis-shaped weights, naming the file.
     pub fn load(path: &Path, options: DetectorOptions) -> Result<Self> {
-        Self::from_weights(&Weights::read(path)?, options)
+        let mut detector = Self::from_weights(&Weights::read(path)?, options)?;
+        if let Some(sizes) = crate::checkpoint::detector_metadata(path).and_then(|m| m.anchor_sizes) {
+            detector.set_anchor_sizes(sizes).map_err(|reason| Error::Checkpoint {
+                path: path.to_path_buf(),
+                reason: format!("anchor sizes in its metadata: {reason}"),
+            })?;
+        }
+        Ok(detector)
+    }
+
+    /// Replaces the RPN's anchor side on each level (finest first), for a model trained with other anchors than
+    /// its layout's; heapscan-trained models carry theirs in their metadata, which [`Detector::load`] applies.
+    ///
+    /// # Errors
+    /// Not one positive, finite side per FPN level.
+    pub fn set_anchor_sizes(&mut self, sizes: Vec<f32>) -> std::result::Result<(), String> {
+        let levels = self.conventions.anchors.sizes.len();
+        if sizes.len() != levels || sizes.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
+            return Err(format!("{levels} positive sides expected, got {sizes:?}"));
+        }
+        self.conventions.anchors.sizes = sizes;
+        Ok(())
     }
 
     /// Builds the detector from a weight store; the architecture (depth, widths, stages, classes) is read off it.

@@ -147,3 +147,39 @@ fn mmdetection_class_names_come_from_the_checkpoint_meta() {
     assert_eq!(heapscan_segnet::checkpoint::class_names(&goldens().join("torchvision_maskrcnn.pth")), None);
     assert_eq!(heapscan_segnet::checkpoint::class_names(&goldens().join("image.png")), None);
 }
+
+#[test]
+fn anchor_sizes_in_a_models_metadata_are_applied_and_checked() {
+    let tensors: HashMap<String, Tensor> =
+        candle_core::pickle::read_all_with_key(goldens().join("mmdet_cascade.pth"), Some("state_dict"))
+            .unwrap()
+            .into_iter()
+            .collect();
+    let dir = tempfile::tempdir().unwrap();
+    let write = |name: &str, sizes: serde_json::Value| {
+        let meta = serde_json::json!({"class_names": ["egg", "rice", "fish"], "min_size": 192, "max_size": 1000,
+                                      "anchor_sizes": sizes});
+        let meta = HashMap::from([(heapscan_segnet::checkpoint::DETECTOR_KEY.to_string(), meta.to_string())]);
+        let path = dir.path().join(name);
+        let bytes = safetensors::serialize(tensors.iter().map(|(n, t)| (n.as_str(), t)), Some(meta)).unwrap();
+        std::fs::write(&path, bytes).unwrap();
+        path
+    };
+    let plain = save(dir.path(), "plain.safetensors", &tensors);
+    let default = Detector::load(&plain, options()).unwrap();
+    assert_eq!(default.conventions().anchors.sizes, [32.0, 64.0, 128.0, 256.0, 512.0]);
+    let small =
+        Detector::load(&write("small.safetensors", serde_json::json!([16, 32, 64, 128, 256])), options())
+            .unwrap();
+    assert_eq!(small.conventions().anchors.sizes, [16.0, 32.0, 64.0, 128.0, 256.0]);
+    // Other anchors decode the same RPN outputs into other proposals, hence other detections.
+    assert_ne!(summary(&small), summary(&default));
+    for (name, sizes) in [
+        ("two.safetensors", serde_json::json!([16, 32])),
+        ("neg.safetensors", serde_json::json!([-1, 2, 4, 8, 16])),
+    ] {
+        let path = write(name, sizes);
+        let e = Detector::load(&path, options()).unwrap_err().to_string();
+        assert!(e.contains(name) && e.contains("anchor"), "{e}");
+    }
+}

@@ -82,6 +82,8 @@ fn tiny() -> ModelConfig {
         mask_convs: 1,
         mask_channels: 16,
         stages: 3,
+        // Not mmdetection's 32: the exported model must carry its anchors for the detector to decode its RPN.
+        anchor_size: 16.0,
     }
 }
 
@@ -129,6 +131,7 @@ fn a_small_cascade_learns_a_scene_and_the_exported_model_finds_it() {
         ..Default::default()
     };
     let detector = Detector::load(&path, options).unwrap();
+    assert_eq!(detector.conventions().anchors.sizes, [16.0, 32.0, 64.0, 128.0, 256.0]);
     let detections = detector.detect(&image).unwrap();
     for (k, (mask, class)) in masks.iter().zip(&classes).enumerate() {
         let b = mask.bounding_box().unwrap();

@@ -30,7 +30,7 @@ pub struct TrainArgs {
     resume: bool,
     /// Fine-tune: start from this model's weights (a model of this family, e.g. one `detect train` wrote; its
     /// architecture is read off it); class heads start afresh when the data set has other classes.
-    #[arg(long, conflicts_with_all = ["widths", "fpn_channels"])]
+    #[arg(long, conflicts_with_all = ["widths", "fpn_channels", "anchor_size"])]
     init: Option<PathBuf>,
     /// Training steps, one image each.
     #[arg(long, default_value_t = 3000)]
@@ -68,6 +68,10 @@ pub struct TrainArgs {
     /// FPN channels.
     #[arg(long, default_value_t = 64)]
     fpn_channels: usize,
+    /// Side of the RPN's square anchors on P2 in pixels, doubled on each coarser level (32: mmdetection's 32–512);
+    /// smaller anchors give small items positive anchors to learn from.
+    #[arg(long, default_value_t = 32.0)]
+    anchor_size: f32,
     /// When stderr is not a terminal (no progress bar), print the losses every this many steps.
     #[arg(long, default_value_t = 50)]
     log_every: usize,
@@ -97,6 +101,7 @@ pub fn run(args: &TrainArgs, json_out: bool) -> Result<()> {
         let config = ModelConfig {
             widths: [a, b, c, d],
             fpn_channels: args.fpn_channels,
+            anchor_size: args.anchor_size,
             ..ModelConfig::compact(data.class_names.len())
         };
         let mut options = TrainOptions {

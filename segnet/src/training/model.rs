@@ -43,6 +43,15 @@ pub struct ModelConfig {
     pub mask_channels: usize,
     /// Box stages (3: the cascade).
     pub stages: usize,
+    /// Side of the RPN's square anchor on P2, pixels; it doubles level by level (32: mmdetection's `scales=[8]`
+    /// at strides 4–64, anchors 32–512).
+    #[serde(default = "mmdetection_anchor_size")]
+    pub anchor_size: f32,
+}
+
+/// mmdetection's P2 anchor side, `scales=[8]` × stride 4.
+fn mmdetection_anchor_size() -> f32 {
+    32.0
 }
 
 impl ModelConfig {
@@ -58,7 +67,13 @@ impl ModelConfig {
             mask_convs: 2,
             mask_channels: 32,
             stages: 3,
+            anchor_size: mmdetection_anchor_size(),
         }
+    }
+
+    /// The anchor side of each level P2–P6.
+    pub fn anchor_sizes(&self) -> Vec<f32> {
+        (0..5).map(|l| self.anchor_size * (1u32 << l) as f32).collect()
     }
 
     /// Rejects architectures the detector cannot run.
@@ -78,6 +93,9 @@ impl ModelConfig {
         }
         if self.stages == 0 || self.stages > 3 {
             return bad("stages", "1 (Mask R-CNN) to 3 (the cascade)");
+        }
+        if !(self.anchor_size >= 1.0 && self.anchor_size <= 256.0) {
+            return bad("anchor_size", "the P2 anchor side must lie in [1, 256] pixels");
         }
         Ok(())
     }
@@ -122,6 +140,7 @@ impl ModelConfig {
                 dim0("fpn.output.0.weight")?
             },
             stages: w.count_children("box"),
+            anchor_size: mmdetection_anchor_size(),
         };
         config.validate()?;
         Ok(config)
@@ -197,7 +216,8 @@ impl TrainableDetector {
             init.tensor(&format!("{p}.upsample.bias"), &[cin], 1, Fill::Zero)?;
             init.conv(&format!("{p}.logits"), config.classes, 1, cin, Fill::Normal(0.01))?;
         }
-        let conventions = Conventions::for_layout(Layout::Mmdetection, config.stages);
+        let mut conventions = Conventions::for_layout(Layout::Mmdetection, config.stages);
+        conventions.anchors.sizes = config.anchor_sizes();
         Ok(TrainableDetector { config, vars: init.vars, conventions })
     }
 

@@ -146,7 +146,14 @@ impl Trainer {
         options: TrainOptions,
     ) -> Result<(Self, Vec<String>)> {
         let weights = crate::Weights::read(init)?;
-        let config = ModelConfig { classes: class_names.len(), ..ModelConfig::from_weights(&weights)? };
+        // The anchors the model was trained with, when it says.
+        let anchor_size = crate::checkpoint::detector_metadata(init)
+            .and_then(|m| m.anchor_sizes)
+            .and_then(|s| s.first().copied());
+        let mut config = ModelConfig { classes: class_names.len(), ..ModelConfig::from_weights(&weights)? };
+        if let Some(a) = anchor_size {
+            config.anchor_size = a;
+        }
         let mut trainer = Trainer::new(config, class_names, options)?;
         let fresh = trainer.model.init_from(&weights)?;
         Ok((trainer, fresh))
@@ -318,7 +325,12 @@ impl Trainer {
     /// # Errors
     /// The file cannot be written.
     pub fn export(&self, path: &Path, min_size: usize, max_size: usize) -> Result<()> {
-        let meta = DetectorMetadata { class_names: self.class_names.clone(), min_size, max_size };
+        let meta = DetectorMetadata {
+            class_names: self.class_names.clone(),
+            min_size,
+            max_size,
+            anchor_sizes: Some(self.model.config().anchor_sizes()),
+        };
         let value = serde_json::to_value(&meta)
             .map_err(|e| Error::Checkpoint { path: path.to_path_buf(), reason: e.to_string() })?;
         write_safetensors(path, &self.model.export()?, DETECTOR_KEY, &value)
