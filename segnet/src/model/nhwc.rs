@@ -15,6 +15,15 @@ use rayon::prelude::*;
 /// Most floats in one im2col band (16 MB: larger bands measured no faster on a 2-core Xeon, smaller ones slower).
 const BAND_FLOATS: usize = 4 << 20;
 
+/// Most floats of patches in one tile of [`conv_tiled`] (256 KB, half a core's L2 cache).
+const TILE_FLOATS: usize = 64 << 10;
+
+/// Largest weight (`kh·kw·C × O` floats, 256 KB) of a convolution run in cache-sized tiles rather than whole
+/// bands: the compact model's layers (64 → 64 channels: 36,864), not the released models' 256-channel ones. On one
+/// 640 × 480 frame of the compact model (2-core Xeon, best of 5, three runs): trunk + FPN 46–49 ms by bands,
+/// 35–45 by tiles; RPN heads 13–17 against 11–14.
+const TILED_WEIGHT_FLOATS: usize = 64 << 10;
+
 /// The contiguous f32 data of a storage.
 pub(crate) fn slice<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> candle_core::Result<&'a [f32]> {
     let CpuStorage::F32(v) = s else {
@@ -161,38 +170,63 @@ impl Geometry {
 
 /// The patches of output pixels `p0..p0 + col.len() / patch` into `col` (`[len, kh·kw·C]`, zero outside the image).
 pub(crate) fn im2col(x: &[f32], g: &Geometry, p0: usize, col: &mut [f32]) {
+    col.par_chunks_mut(g.patch()).enumerate().for_each(|(i, patch)| patch_of(x, g, p0 + i, patch));
+}
+
+/// The patch (`kh·kw·C` values, zero outside the image) of output pixel `q`.
+fn patch_of(x: &[f32], g: &Geometry, q: usize, patch: &mut [f32]) {
     let Geometry { h, w, c, kh, kw, stride, pad, oh, ow, .. } = *g;
-    let k = g.patch();
-    col.par_chunks_mut(k).enumerate().for_each(|(i, patch)| {
-        let q = p0 + i;
-        let (b, oy, ox) = (q / (oh * ow), (q / ow) % oh, q % ow);
-        let image = &x[b * h * w * c..(b + 1) * h * w * c];
-        for ky in 0..kh {
-            let dst = &mut patch[ky * kw * c..(ky + 1) * kw * c];
-            let iy = (oy * stride + ky) as isize - pad as isize;
-            if iy < 0 || iy >= h as isize {
-                dst.fill(0.0);
-                continue;
-            }
-            let row = &image[iy as usize * w * c..(iy as usize + 1) * w * c];
-            let ix0 = (ox * stride) as isize - pad as isize;
-            if ix0 >= 0 && ix0 as usize + kw <= w {
-                // The whole run of kw pixels lies inside the row: one copy.
-                let a = ix0 as usize * c;
-                dst.copy_from_slice(&row[a..a + kw * c]);
-                continue;
-            }
-            for kx in 0..kw {
-                let ix = ix0 + kx as isize;
-                let d = &mut dst[kx * c..(kx + 1) * c];
-                if ix < 0 || ix >= w as isize {
-                    d.fill(0.0);
-                } else {
-                    d.copy_from_slice(&row[ix as usize * c..(ix as usize + 1) * c]);
-                }
+    let (b, oy, ox) = (q / (oh * ow), (q / ow) % oh, q % ow);
+    let image = &x[b * h * w * c..(b + 1) * h * w * c];
+    for ky in 0..kh {
+        let dst = &mut patch[ky * kw * c..(ky + 1) * kw * c];
+        let iy = (oy * stride + ky) as isize - pad as isize;
+        if iy < 0 || iy >= h as isize {
+            dst.fill(0.0);
+            continue;
+        }
+        let row = &image[iy as usize * w * c..(iy as usize + 1) * w * c];
+        let ix0 = (ox * stride) as isize - pad as isize;
+        if ix0 >= 0 && ix0 as usize + kw <= w {
+            // The whole run of kw pixels lies inside the row: one copy.
+            let a = ix0 as usize * c;
+            dst.copy_from_slice(&row[a..a + kw * c]);
+            continue;
+        }
+        for kx in 0..kw {
+            let ix = ix0 + kx as isize;
+            let d = &mut dst[kx * c..(kx + 1) * c];
+            if ix < 0 || ix >= w as isize {
+                d.fill(0.0);
+            } else {
+                d.copy_from_slice(&row[ix as usize * c..(ix as usize + 1) * c]);
             }
         }
-    });
+    }
+}
+
+/// The convolution in tiles of output pixels whose patches fit the core's cache, one tile per task, each
+/// patched and multiplied on its own thread: for narrow layers, whose whole-band patches are written to memory
+/// and read back for a product too small to hide that.
+fn conv_tiled(x: &[f32], wt: MatRef<'_, f32>, o: usize, g: &Geometry, out: &mut [f32]) {
+    let k = g.patch();
+    let tile = (TILE_FLOATS / k.max(1)).max(16);
+    out.par_chunks_mut(tile * o).enumerate().for_each_init(
+        || vec![0.0f32; tile * k],
+        |col, (t, out)| {
+            let len = out.len() / o;
+            let col = &mut col[..len * k];
+            for (i, patch) in col.chunks_exact_mut(k).enumerate() {
+                patch_of(x, g, t * tile + i, patch);
+            }
+            gemm(
+                MatMut::from_row_major_slice_mut(out, len, o),
+                MatRef::from_row_major_slice(col, len, k),
+                wt,
+                Par::Seq,
+            );
+        },
+    );
 }
 
 fn conv(x: &[f32], weight: &[f32], o: usize, g: &Geometry, out: &mut [f32]) {
@@ -206,6 +240,10 @@ fn conv(x: &[f32], weight: &[f32], o: usize, g: &Geometry, out: &mut [f32]) {
             wt,
             Par::rayon(0),
         );
+        return;
+    }
+    if k * o <= TILED_WEIGHT_FLOATS {
+        conv_tiled(x, wt, o, g, out);
         return;
     }
     let band = g.band();
@@ -497,6 +535,10 @@ mod tests {
             (2, 5, 8, 8, 4, 1, 2, 0),
             (1, 6, 5, 7, 3, 1, 1, 0),
             (2, 3, 6, 6, 2, 3, 2, 1),
+            // Tiles of 455 pixels that straddle the three images.
+            (3, 16, 20, 20, 8, 3, 1, 1),
+            // A weight past TILED_WEIGHT_FLOATS: whole bands.
+            (1, 64, 12, 10, 128, 3, 1, 1),
         ] {
             let x = Tensor::randn(0f32, 1.0, (n, c, h, w), &dev).unwrap();
             let wt = Tensor::randn(0f32, 1.0, (o, c, k, k), &dev).unwrap();
