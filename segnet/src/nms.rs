@@ -32,35 +32,48 @@ pub fn batched_nms(boxes: &[BoxXyxy], scores: &[f32], groups: &[usize], iou_thre
 
 /// The given indices sorted by decreasing score, ties by increasing index.
 pub fn by_decreasing_score(scores: &[f32], indices: impl Iterator<Item = usize>) -> Vec<usize> {
+    top_by_score(scores, indices, usize::MAX)
+}
+
+/// The first `k` of [`by_decreasing_score`]'s order, found without sorting the rest.
+pub fn top_by_score(scores: &[f32], indices: impl Iterator<Item = usize>, k: usize) -> Vec<usize> {
+    let cmp = |a: &usize, b: &usize| scores[*b].total_cmp(&scores[*a]).then(a.cmp(b));
     let mut order: Vec<usize> = indices.collect();
-    order.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]).then(a.cmp(&b)));
+    if k < order.len() {
+        // The order is total (ties by index), so the k first are the same set as a full sort's.
+        order.select_nth_unstable_by(k, cmp);
+        order.truncate(k);
+    }
+    order.sort_unstable_by(cmp);
     order
 }
 
 fn suppress(boxes: &[BoxXyxy], order: &[usize], iou_threshold: f32) -> Vec<usize> {
-    let areas: Vec<f32> =
-        order.iter().map(|&i| (boxes[i][2] - boxes[i][0]) * (boxes[i][3] - boxes[i][1])).collect();
+    // Coordinates in visiting order, one array each, so that the inner loop runs over contiguous values without
+    // branches (the compiler vectorises it); a suppressed box is still compared but never kept.
+    let coordinate = |k: usize| -> Vec<f32> { order.iter().map(|&i| boxes[i][k]).collect() };
+    let (x1, y1, x2, y2) = (coordinate(0), coordinate(1), coordinate(2), coordinate(3));
+    let areas: Vec<f32> = (0..order.len()).map(|a| (x2[a] - x1[a]) * (y2[a] - y1[a])).collect();
     let mut suppressed = vec![false; order.len()];
     let mut keep = Vec::new();
     for a in 0..order.len() {
         if suppressed[a] {
             continue;
         }
-        let i = order[a];
-        keep.push(i);
-        let bi = &boxes[i];
-        for b in a + 1..order.len() {
-            if suppressed[b] {
-                continue;
-            }
-            let bj = &boxes[order[b]];
-            let w = (bi[2].min(bj[2]) - bi[0].max(bj[0])).max(0.0);
-            let h = (bi[3].min(bj[3]) - bi[1].max(bj[1])).max(0.0);
+        keep.push(order[a]);
+        let (ax1, ay1, ax2, ay2, area) = (x1[a], y1[a], x2[a], y2[a], areas[a]);
+        let rest = a + 1..order.len();
+        for ((((s, &bx1), &by1), (&bx2, &by2)), &barea) in suppressed[rest.clone()]
+            .iter_mut()
+            .zip(&x1[rest.clone()])
+            .zip(&y1[rest.clone()])
+            .zip(x2[rest.clone()].iter().zip(&y2[rest.clone()]))
+            .zip(&areas[rest])
+        {
+            let w = (ax2.min(bx2) - ax1.max(bx1)).max(0.0);
+            let h = (ay2.min(by2) - ay1.max(by1)).max(0.0);
             let inter = w * h;
-            let ovr = inter / (areas[a] + areas[b] - inter);
-            if ovr > iou_threshold {
-                suppressed[b] = true;
-            }
+            *s |= inter / (area + barea - inter) > iou_threshold;
         }
     }
     keep
@@ -88,6 +101,49 @@ mod tests {
         let squares = [[0.0, 0.0, 2.0, 2.0], [1.0, 0.0, 3.0, 2.0]];
         assert_eq!(nms(&squares, &[1.0, 0.5], 1.0 / 3.0), vec![0, 1]);
         assert_eq!(nms(&squares, &[1.0, 0.5], 0.33), vec![0]);
+    }
+
+    #[test]
+    fn top_k_is_the_head_of_the_full_order_ties_included() {
+        // Scores with many ties: the first k by score and then by index, whatever k.
+        let scores: Vec<f32> = (0..200).map(|i| ((i * 37) % 11) as f32 * 0.1).collect();
+        let full = by_decreasing_score(&scores, 0..scores.len());
+        let mut sorted: Vec<usize> = (0..scores.len()).collect();
+        sorted.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]).then(a.cmp(&b)));
+        assert_eq!(full, sorted);
+        for k in [0, 1, 7, 18, 19, 100, 199, 200, 500] {
+            assert_eq!(top_by_score(&scores, 0..scores.len(), k), sorted[..k.min(200)], "k = {k}");
+        }
+    }
+
+    #[test]
+    fn suppression_equals_the_pairwise_definition_on_random_boxes() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+        let boxes: Vec<BoxXyxy> = (0..300)
+            .map(|_| {
+                let (x, y) = (rng.random_range(0.0..100.0f32), rng.random_range(0.0..100.0f32));
+                [x, y, x + rng.random_range(1.0..30.0f32), y + rng.random_range(1.0..30.0f32)]
+            })
+            .collect();
+        let scores: Vec<f32> = (0..300).map(|_| rng.random_range(0.0..1.0f32)).collect();
+        let keep = nms(&boxes, &scores, 0.4);
+        // Greedy NMS by its definition: a box is kept when no kept box of higher score overlaps it by more than
+        // the threshold.
+        let area = |b: &BoxXyxy| (b[2] - b[0]) * (b[3] - b[1]);
+        let iou = |a: &BoxXyxy, b: &BoxXyxy| {
+            let inter =
+                (a[2].min(b[2]) - a[0].max(b[0])).max(0.0) * (a[3].min(b[3]) - a[1].max(b[1])).max(0.0);
+            inter / (area(a) + area(b) - inter)
+        };
+        let mut want: Vec<usize> = Vec::new();
+        for i in by_decreasing_score(&scores, 0..300) {
+            if want.iter().all(|&k| iou(&boxes[k], &boxes[i]) <= 0.4) {
+                want.push(i);
+            }
+        }
+        assert_eq!(keep, want);
+        assert!(keep.len() > 50 && keep.len() < 290, "{}", keep.len());
     }
 
     #[test]

@@ -4,7 +4,7 @@
 use crate::boxes::{self, BoxXyxy};
 use crate::conventions::Conventions;
 use crate::model::heads::RpnLevelOutput;
-use crate::nms::{batched_nms, by_decreasing_score};
+use crate::nms::{batched_nms, top_by_score};
 
 /// How many RPN proposals survive, and the NMS between them.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -33,9 +33,7 @@ pub fn select_proposals(
     let mut levels = Vec::new();
     for (level, out) in rpn.iter().enumerate() {
         let anchors = conventions.anchors.grid(level, out.height, out.width, padded.0, padded.1);
-        let mut order = by_decreasing_score(&out.objectness, 0..out.objectness.len());
-        order.truncate(limits.pre_nms_top_n);
-        for i in order {
+        for i in top_by_score(&out.objectness, 0..out.objectness.len(), limits.pre_nms_top_n) {
             let b = conventions.rpn_coder.decode(&anchors[i], &out.deltas[i]);
             let b = boxes::clip(&b, rw, rh);
             if !conventions.rpn_min_size.keeps(b[2] - b[0], b[3] - b[1]) {

@@ -62,15 +62,16 @@ pub struct TrainArgs {
     /// Steps between checkpoints.
     #[arg(long, default_value_t = 100)]
     checkpoint_every: usize,
-    /// Channels of the trunk's stem/stages, comma-separated (four values).
-    #[arg(long, value_delimiter = ',', default_values_t = [16, 32, 64, 128])]
+    /// Channels of the trunk's stem/stages, comma-separated (four values; the defaults are the food preset's,
+    /// `16,32,64,128` the lighter compact cascade's).
+    #[arg(long, value_delimiter = ',', default_values_t = [32, 64, 96, 128])]
     widths: Vec<usize>,
     /// FPN channels.
     #[arg(long, default_value_t = 64)]
     fpn_channels: usize,
     /// Side of the RPN's square anchors on P2 in pixels, doubled on each coarser level (32: mmdetection's 32–512);
-    /// smaller anchors give small items positive anchors to learn from.
-    #[arg(long, default_value_t = 32.0)]
+    /// smaller anchors give small items positive anchors to learn from (the food preset: 16).
+    #[arg(long, default_value_t = 16.0)]
     anchor_size: f32,
     /// When stderr is not a terminal (no progress bar), print the losses every this many steps.
     #[arg(long, default_value_t = 50)]
@@ -102,7 +103,7 @@ pub fn run(args: &TrainArgs, json_out: bool) -> Result<()> {
             widths: [a, b, c, d],
             fpn_channels: args.fpn_channels,
             anchor_size: args.anchor_size,
-            ..ModelConfig::compact(data.class_names.len())
+            ..ModelConfig::food(data.class_names.len())
         };
         let mut options = TrainOptions {
             iterations: args.iterations,

@@ -190,7 +190,7 @@ fn patch_of(x: &[f32], g: &Geometry, q: usize, patch: &mut [f32]) {
         if ix0 >= 0 && ix0 as usize + kw <= w {
             // The whole run of kw pixels lies inside the row: one copy.
             let a = ix0 as usize * c;
-            dst.copy_from_slice(&row[a..a + kw * c]);
+            copy_run(dst, &row[a..a + kw * c]);
             continue;
         }
         for kx in 0..kw {
@@ -199,9 +199,31 @@ fn patch_of(x: &[f32], g: &Geometry, q: usize, patch: &mut [f32]) {
             if ix < 0 || ix >= w as isize {
                 d.fill(0.0);
             } else {
-                d.copy_from_slice(&row[ix as usize * c..(ix as usize + 1) * c]);
+                copy_run(d, &row[ix as usize * c..(ix as usize + 1) * c]);
             }
         }
+    }
+}
+
+/// `dst.copy_from_slice(src)` for the short runs of a patch row (the stem's 7 × 3 floats, 3 × 16 in the first
+/// stage): eight floats at a time by fixed-size moves that the compiler inlines, where `copy_from_slice` calls
+/// `memcpy` once per run; long runs go to `memcpy`.
+#[inline]
+fn copy_run(dst: &mut [f32], src: &[f32]) {
+    const LANES: usize = 8;
+    if dst.len() >= 16 * LANES || dst.len() != src.len() {
+        dst.copy_from_slice(src);
+        return;
+    }
+    let mut d = dst.chunks_exact_mut(LANES);
+    let mut s = src.chunks_exact(LANES);
+    for (d, s) in (&mut d).zip(&mut s) {
+        if let (Ok(d), Ok(s)) = (<&mut [f32; LANES]>::try_from(d), <&[f32; LANES]>::try_from(s)) {
+            *d = *s;
+        }
+    }
+    for (d, s) in d.into_remainder().iter_mut().zip(s.remainder()) {
+        *d = *s;
     }
 }
 

@@ -71,6 +71,13 @@ impl ModelConfig {
         }
     }
 
+    /// The food detector: the compact cascade with a trunk of 32–128 channels and anchors of 16–256 pixels, for
+    /// many small items in a 640 × 480 frame (on the `rgbd` fixtures: small items' proposal recall at IoU 0.5
+    /// from 0.81 to 0.90 and mask AP from 0.55 to 0.60 halfway through training — BENCHMARKS.md).
+    pub fn food(classes: usize) -> Self {
+        ModelConfig { widths: [32, 64, 96, 128], anchor_size: 16.0, ..Self::compact(classes) }
+    }
+
     /// The anchor side of each level P2–P6.
     pub fn anchor_sizes(&self) -> Vec<f32> {
         (0..5).map(|l| self.anchor_size * (1u32 << l) as f32).collect()
