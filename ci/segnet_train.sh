@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Detector training benchmark: 100 `rgbd` fixture scenes (640x480, 2-30 items of 4 classes) train the compact
-# Cascade Mask R-CNN on this machine's CPU; 50 held-out scenes give COCO mask and box AP (pycocotools' numbers,
-# computed in Rust) and `heapscan extract` runs the whole frame pipeline over them with its frame rate. By hand:
+# Cascade Mask R-CNN (the food preset: detect train's defaults) on this machine's CPU; 50 held-out scenes give COCO
+# mask and box AP (pycocotools' numbers, computed in Rust) and `heapscan extract` runs the whole frame pipeline over
+# them with its frame rate. By hand:
 #
 #   bash ci/segnet_train.sh [WORK_DIR] [ITERATIONS]
 #

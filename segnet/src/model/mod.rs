@@ -3,6 +3,7 @@
 pub mod fpn;
 pub mod gemm_ops;
 pub mod heads;
+pub(crate) mod im2col;
 pub mod nhwc;
 pub mod resnet;
 pub mod winograd;

@@ -2,7 +2,8 @@
 //! fast kernels as inference. Each takes the op's inputs, its output and the gradient of the output, and returns
 //! the gradients of the inputs, computed on plain slices (no graph: second derivatives are never needed).
 
-use crate::model::nhwc::{Geometry, gemm, im2col};
+use crate::model::im2col::{Geometry, im2col};
+use crate::model::nhwc::gemm;
 use candle_core::{Result, Tensor};
 use faer::{Accum, MatMut, MatRef, Par};
 
