@@ -15,7 +15,8 @@ use candle_core::{D, Tensor};
 /// Fewest input and output channels at which a 3×3 convolution runs by Winograd's F(2×2, 3×3): below them the
 /// transforms cost more than the 2.25× fewer products save (one 640 × 480 frame's P2, 120 × 160, on a 2-core
 /// AVX-512 Xeon: 64 → 64 channels 8.5 ms by im2col against 15.9 ms by Winograd, 128 → 128 25.1 against 26.2 ms;
-/// 256 → 256 at 60 × 80 24.9 against 24.8 ms, and 100 mask RoIs of 14 × 14 118 against 85 ms).
+/// 256 → 256 channels on 100 mask RoIs of 14 × 14 118 against 85 ms). `cargo bench -p heapscan-segnet --bench
+/// conv` times the 64- and 256-channel cases.
 const WINOGRAD_MIN_CHANNELS: usize = 256;
 
 /// A 2-D convolution on channel-last maps, with an optional bias (a frozen BatchNorm folded in, when built with
