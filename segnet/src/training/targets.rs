@@ -112,13 +112,19 @@ pub fn sample_balanced<R: Rng>(
 }
 
 /// The `size × size` mask target of a proposal: RoIAlign of the ground-truth mask (0/1) over the proposal's box,
-/// as torchvision's `project_masks_on_boxes` (scale 1, adaptive sampling, not aligned).
+/// as mmdetection's `BitmapMasks.crop_and_resize` (scale 1, adaptive sampling, aligned: cell `i` holds the mask
+/// around `x1 + (i + ½)·w/size` with pixel `u` covering `[u, u + 1)`).
+///
+/// The alignment is the one the exported model's mask paste (mmdetection's, [`crate::paste::PasteMode`]) inverts.
+/// torchvision's `project_masks_on_boxes` samples without it, half a pixel right of and below the box; targets
+/// made that way come back shifted by half a pixel up and left, which costs small items most (on the `rgbd`
+/// fixtures, mask AP 0.660 against 0.681 with the paste shifted back — BENCHMARKS.md).
 pub fn mask_target(gt: &Mask, roi: &BoxXyxy, size: usize) -> Vec<f32> {
     let (w, h) = (gt.width() as usize, gt.height() as usize);
     let data: Vec<f32> =
         (0..w * h).map(|i| f32::from(u8::from(gt.get((i % w) as u32, (i / w) as u32)))).collect();
     let o =
-        RoiAlignOptions { output_size: (size, size), spatial_scale: 1.0, sampling_ratio: 0, aligned: false };
+        RoiAlignOptions { output_size: (size, size), spatial_scale: 1.0, sampling_ratio: 0, aligned: true };
     roi_align(FeatureMap { data: &data, channels: 1, height: h, width: w }, &[*roi], &o)
 }
 
@@ -183,4 +189,46 @@ mod tests {
         let mean: f32 = t.iter().sum::<f32>() / t.len() as f32;
         assert!((mean - 0.5).abs() < 0.05, "{mean}");
     }
+
+    /// Mean (column, row) of the pixels of a mask, pixel `u` counted at its centre `u + ½`.
+    fn centroid(m: &Mask) -> (f64, f64) {
+        let (mut su, mut sv, mut n) = (0.0, 0.0, 0.0);
+        for v in 0..m.height() {
+            for u in 0..m.width() {
+                if m.get(u, v) {
+                    (su, sv, n) = (su + f64::from(u) + 0.5, sv + f64::from(v) + 0.5, n + 1.0);
+                }
+            }
+        }
+        (su / n, sv / n)
+    }
+
+    #[test]
+    fn a_mask_target_pasted_back_over_its_box_is_the_mask() {
+        // A 9 × 6 item at (12, 7): its box in COCO's convention is [12, 7, 21, 13]. The target over that box,
+        // pasted back the way the exported detector pastes its predictions, must give the same pixels, centred
+        // where the item is (a half-pixel shift moves the centroid by 0.5 and changes the edge pixels).
+        let mut gt = Mask::new(40, 30);
+        for v in 7..13 {
+            for u in 12..21 {
+                gt.set(u, v, true);
+            }
+        }
+        let bbox = [12.0, 7.0, 21.0, 13.0];
+        let t = mask_target(&gt, &bbox, 28);
+        let pasted = crate::paste::paste_mask(&t, 28, &bbox, 40, 30, crate::paste::PasteMode::Mmdetection)
+            .binarise(0.5, 40, 30);
+        let (a, b) = (centroid(&gt), centroid(&pasted));
+        assert!((a.0 - b.0).abs() < CENTROID_TOLERANCE_PX && (a.1 - b.1).abs() < CENTROID_TOLERANCE_PX, "{a:?} {b:?}");
+        assert_eq!(pasted, gt);
+        // The target itself is symmetric about the box's centre, as the item is.
+        for r in 0..28 {
+            for c in 0..28 {
+                assert!((t[r * 28 + c] - t[(27 - r) * 28 + (27 - c)]).abs() < 1e-5, "cell {r} {c}");
+            }
+        }
+    }
+
+    /// How far the round trip may move a mask's centroid (pixels).
+    const CENTROID_TOLERANCE_PX: f64 = 0.05;
 }
