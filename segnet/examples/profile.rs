@@ -20,7 +20,7 @@ fn main() {
     };
     let d = Detector::load(args[1].as_ref(), options).unwrap();
     let img = ColorImage::read(args[2].as_ref()).unwrap();
-    let mut best = [f64::INFINITY; 8];
+    let mut best = [f64::INFINITY; 9];
     let mut detections = 0;
     for _ in 0..5 {
         let t = Instant::now();
@@ -39,6 +39,7 @@ fn main() {
         let t3 = t.elapsed().as_secs_f64() * 1e3;
         let maps = FeatureMaps::from_nchw(&p[..4]).unwrap();
         let rois: Vec<_> = props.iter().map(|p| p.0).collect();
+        let t3m = t.elapsed().as_secs_f64() * 1e3;
         let pooled = maps.pool(&rois, &d.conventions().box_pool, d.conventions(), false).unwrap();
         let t4 = t.elapsed().as_secs_f64() * 1e3;
         for s in 0..d.stages() {
@@ -50,7 +51,7 @@ fn main() {
         let t6 = t.elapsed().as_secs_f64() * 1e3;
         let dets = d.detect(&img).unwrap();
         let t7 = t.elapsed().as_secs_f64() * 1e3;
-        let now = [t0, t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t7 - t6];
+        let now = [t0, t1 - t0, t2 - t1, t3 - t2, t3m - t3, t4 - t3m, t5 - t4, t6 - t5, t7 - t6];
         for (b, v) in best.iter_mut().zip(now) {
             *b = b.min(v);
         }
@@ -62,6 +63,7 @@ fn main() {
         "backbone+fpn",
         "rpn heads",
         "proposals",
+        "feature maps",
         "one box pool",
         "box stages",
         "100 masks",

@@ -155,9 +155,9 @@ impl Detector {
     pub fn load(path: &Path, options: DetectorOptions) -> Result<Self> {
         let mut detector = Self::from_weights(&Weights::read(path)?, options)?;
         if let Some(sizes) = crate::checkpoint::detector_metadata(path).and_then(|m| m.anchor_sizes) {
-            detector.set_anchor_sizes(sizes).map_err(|reason| Error::Checkpoint {
+            detector.set_anchor_sizes(sizes).map_err(|e| Error::Checkpoint {
                 path: path.to_path_buf(),
-                reason: format!("anchor sizes in its metadata: {reason}"),
+                reason: format!("anchor sizes in its metadata: {e}"),
             })?;
         }
         Ok(detector)
@@ -167,11 +167,14 @@ impl Detector {
     /// its layout's; heapscan-trained models carry theirs in their metadata, which [`Detector::load`] applies.
     ///
     /// # Errors
-    /// Not one positive, finite side per FPN level.
-    pub fn set_anchor_sizes(&mut self, sizes: Vec<f32>) -> std::result::Result<(), String> {
+    /// [`Error::InvalidOption`]: not one positive, finite side per FPN level.
+    pub fn set_anchor_sizes(&mut self, sizes: Vec<f32>) -> Result<()> {
         let levels = self.conventions.anchors.sizes.len();
         if sizes.len() != levels || sizes.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
-            return Err(format!("{levels} positive sides expected, got {sizes:?}"));
+            return Err(Error::InvalidOption {
+                option: "anchor_sizes",
+                reason: format!("{levels} positive sides expected, got {sizes:?}"),
+            });
         }
         self.conventions.anchors.sizes = sizes;
         Ok(())

@@ -219,7 +219,10 @@ mod tests {
         let pasted = crate::paste::paste_mask(&t, 28, &bbox, 40, 30, crate::paste::PasteMode::Mmdetection)
             .binarise(0.5, 40, 30);
         let (a, b) = (centroid(&gt), centroid(&pasted));
-        assert!((a.0 - b.0).abs() < CENTROID_TOLERANCE_PX && (a.1 - b.1).abs() < CENTROID_TOLERANCE_PX, "{a:?} {b:?}");
+        assert!(
+            (a.0 - b.0).abs() < CENTROID_TOLERANCE_PX && (a.1 - b.1).abs() < CENTROID_TOLERANCE_PX,
+            "{a:?} {b:?}"
+        );
         assert_eq!(pasted, gt);
         // The target itself is symmetric about the box's centre, as the item is.
         for r in 0..28 {
