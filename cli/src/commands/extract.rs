@@ -20,10 +20,10 @@ use serde_json::{Value, json};
 use crate::commands::cloud::write_clouds;
 use crate::progress::bar;
 
-/// Arguments of `heapscan extract`.
-
 /// RPN proposals `extract` keeps by default (Ren et al. 2015 tested Faster R-CNN with 300).
 const EXTRACT_PROPOSALS: usize = 300;
+
+/// Arguments of `heapscan extract`.
 #[derive(Args)]
 pub struct ExtractArgs {
     /// Detector checkpoint (as `heapscan detect --model`).
