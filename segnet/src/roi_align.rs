@@ -106,7 +106,8 @@ fn roi_align_one(f: FeatureMap<'_>, roi: &BoxXyxy, o: &RoiAlignOptions, dst: &mu
 /// The bilinear weight of a sample is the product of a row weight and a column weight, and whether a sample
 /// counts at all is decided per axis too, so each bin is summed as `Σ_rows Σ_columns w_row · w_col · f`: the
 /// rows and columns a bin's samples touch are listed once with their summed weights (a bin of 3 × 3 samples
-/// touches about 4 × 4 pixels instead of 36 × 4). The values are those of [`roi_align`] up to rounding.
+/// touches about 4 × 4 pixels instead of 9 samples × 4 taps). The values are those of [`roi_align`] up to
+/// rounding.
 pub fn roi_align_hwc(
     features: FeatureMap<'_>,
     rois: &[BoxXyxy],
@@ -191,8 +192,9 @@ fn sample_at(start: f32, bin_size: f32, grid: usize, bin: usize, i: usize) -> f3
     start + bin as f32 * bin_size + (i as f32 + 0.5) * bin_size / grid as f32
 }
 
-/// One sample's two neighbours along an axis of `size` pixels and their weights, as [`tap`] clamps them; `None`
-/// when the sample lies more than a pixel outside (it then contributes nothing).
+/// One sample's two neighbours along an axis of `size` pixels and their weights, clamped at the edges as
+/// torchvision's kernel clamps them; `None` when the sample lies more than a pixel outside (it then contributes
+/// nothing). A sample's four taps ([`tap`]) are the products of its two axes'.
 fn axis_tap(t: f32, size: usize) -> Option<[(usize, f32); 2]> {
     if t < -1.0 || t > size as f32 {
         return None;
@@ -225,35 +227,17 @@ fn axis_weights(start: f32, bin_size: f32, grid: usize, bins: usize, size: usize
 }
 
 fn tap(y: f32, x: f32, height: usize, width: usize) -> Tap {
-    if y < -1.0 || y > height as f32 || x < -1.0 || x > width as f32 {
-        return Tap::default();
-    }
-    let mut y = y.max(0.0);
-    let mut x = x.max(0.0);
-    let mut y_low = y as usize;
-    let mut x_low = x as usize;
-    let y_high;
-    let x_high;
-    if y_low >= height - 1 {
-        y_low = height - 1;
-        y_high = y_low;
-        y = y_low as f32;
-    } else {
-        y_high = y_low + 1;
-    }
-    if x_low >= width - 1 {
-        x_low = width - 1;
-        x_high = x_low;
-        x = x_low as f32;
-    } else {
-        x_high = x_low + 1;
-    }
-    let ly = y - y_low as f32;
-    let lx = x - x_low as f32;
-    let (hy, hx) = (1.0 - ly, 1.0 - lx);
-    Tap {
-        pos: [y_low * width + x_low, y_low * width + x_high, y_high * width + x_low, y_high * width + x_high],
-        w: [hy * hx, hy * lx, ly * hx, ly * lx],
+    match (axis_tap(y, height), axis_tap(x, width)) {
+        (Some([(y_low, hy), (y_high, ly)]), Some([(x_low, hx), (x_high, lx)])) => Tap {
+            pos: [
+                y_low * width + x_low,
+                y_low * width + x_high,
+                y_high * width + x_low,
+                y_high * width + x_high,
+            ],
+            w: [hy * hx, hy * lx, ly * hx, ly * lx],
+        },
+        _ => Tap::default(),
     }
 }
 
