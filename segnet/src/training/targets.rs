@@ -174,15 +174,21 @@ mod tests {
         assert_eq!((pos.len(), neg.len()), (10, 54));
     }
 
-    #[test]
-    fn mask_target_of_a_half_covered_box() {
-        // The left half of a 20 × 20 box is object: the 28 × 28 target is 1 on the left, 0 on the right.
-        let mut m = Mask::new(40, 40);
-        for v in 10..30 {
-            for u in 10..20 {
+    /// A `width × height` mask with the pixels of columns `us` and rows `vs` set.
+    fn rectangle(width: u32, height: u32, us: std::ops::Range<u32>, vs: std::ops::Range<u32>) -> Mask {
+        let mut m = Mask::new(width, height);
+        for v in vs {
+            for u in us.clone() {
                 m.set(u, v, true);
             }
         }
+        m
+    }
+
+    #[test]
+    fn mask_target_of_a_half_covered_box() {
+        // The left half of a 20 × 20 box is object: the 28 × 28 target is 1 on the left, 0 on the right.
+        let m = rectangle(40, 40, 10..20, 10..30);
         let t = mask_target(&m, &[10.0, 10.0, 30.0, 30.0], 28);
         assert_eq!(t.len(), 28 * 28);
         assert!(t[14 * 28 + 3] > 0.99 && t[14 * 28 + 24] < 0.01, "{} {}", t[14 * 28 + 3], t[14 * 28 + 24]);
@@ -190,39 +196,16 @@ mod tests {
         assert!((mean - 0.5).abs() < 0.05, "{mean}");
     }
 
-    /// Mean (column, row) of the pixels of a mask, pixel `u` counted at its centre `u + ½`.
-    fn centroid(m: &Mask) -> (f64, f64) {
-        let (mut su, mut sv, mut n) = (0.0, 0.0, 0.0);
-        for v in 0..m.height() {
-            for u in 0..m.width() {
-                if m.get(u, v) {
-                    (su, sv, n) = (su + f64::from(u) + 0.5, sv + f64::from(v) + 0.5, n + 1.0);
-                }
-            }
-        }
-        (su / n, sv / n)
-    }
-
     #[test]
     fn a_mask_target_pasted_back_over_its_box_is_the_mask() {
         // A 9 × 6 item at (12, 7): its box in COCO's convention is [12, 7, 21, 13]. The target over that box,
-        // pasted back the way the exported detector pastes its predictions, must give the same pixels, centred
-        // where the item is (a half-pixel shift moves the centroid by 0.5 and changes the edge pixels).
-        let mut gt = Mask::new(40, 30);
-        for v in 7..13 {
-            for u in 12..21 {
-                gt.set(u, v, true);
-            }
-        }
+        // pasted back the way the exported detector pastes its predictions, must give the same pixels (a
+        // half-pixel shift changes the edge pixels).
+        let gt = rectangle(40, 30, 12..21, 7..13);
         let bbox = [12.0, 7.0, 21.0, 13.0];
         let t = mask_target(&gt, &bbox, 28);
         let pasted = crate::paste::paste_mask(&t, 28, &bbox, 40, 30, crate::paste::PasteMode::Mmdetection)
             .binarise(0.5, 40, 30);
-        let (a, b) = (centroid(&gt), centroid(&pasted));
-        assert!(
-            (a.0 - b.0).abs() < CENTROID_TOLERANCE_PX && (a.1 - b.1).abs() < CENTROID_TOLERANCE_PX,
-            "{a:?} {b:?}"
-        );
         assert_eq!(pasted, gt);
         // The target itself is symmetric about the box's centre, as the item is.
         for r in 0..28 {
@@ -231,7 +214,4 @@ mod tests {
             }
         }
     }
-
-    /// How far the round trip may move a mask's centroid (pixels).
-    const CENTROID_TOLERANCE_PX: f64 = 0.05;
 }
