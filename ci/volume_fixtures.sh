@@ -40,10 +40,12 @@ for mode in ("marker", "gps"):
             print(f"{s}: no result")
             continue
         t, v = r["truth"]["volume_m3"], r["volume_m3"]
-        lo, hi = r["uncertainty"]["interval_m3"]
+        i = r["uncertainty"]["interval_m3"]
+        lo, hi = (i["low"], i["high"]) if isinstance(i, dict) else i
         covers = lo <= t <= hi
-        rows.append((abs(v / t - 1) * 100, covers, r["seconds"][3]))
-        print(f"{s} {t:.3f} {v:.3f} {100 * (v / t - 1):+.2f} [{lo:.3f}, {hi:.3f}] {'yes' if covers else 'no'} {r['seconds'][3]:.1f}")
+        secs = r["seconds"]["total"] if isinstance(r["seconds"], dict) else r["seconds"][3]
+        rows.append((abs(v / t - 1) * 100, covers, secs))
+        print(f"{s} {t:.3f} {v:.3f} {100 * (v / t - 1):+.2f} [{lo:.3f}, {hi:.3f}] {'yes' if covers else 'no'} {secs:.1f}")
     if rows:
         print(f"median |error| {statistics.median(r[0] for r in rows):.2f} %, interval covers {sum(r[1] for r in rows)}/{len(rows)}, "
               f"median {statistics.median(r[2] for r in rows):.1f} s")

@@ -36,7 +36,7 @@ fn photos_become_a_volume_and_a_batch_keeps_going_past_a_bad_heap() {
     assert!((v / true_volume - 1.0).abs() < VOLUME_REL, "{v} vs {true_volume}");
     assert_eq!(r["scale_source"], "marker");
     assert_eq!(r["photos"]["registered"], 8);
-    let [lo, hi] = [0, 1].map(|k| r["uncertainty"]["interval_m3"][k].as_f64().unwrap());
+    let [lo, hi] = ["low", "high"].map(|k| r["uncertainty"]["interval_m3"][k].as_f64().unwrap());
     assert!(lo < v && v < hi, "{lo} {v} {hi}");
     assert!(r["completion"]["hidden_heap_cells"].as_u64().unwrap() > 0, "the far side was completed");
     // 180° of photos: the report says where to add photos.

@@ -36,6 +36,7 @@ pub mod poisson;
 pub mod render;
 pub mod repair;
 pub mod self_intersection;
+pub mod surface;
 pub mod topology;
 
 pub use ball_pivoting::{BallPivotingOptions, BallPivotingResult, ball_pivoting};
@@ -48,6 +49,7 @@ pub use poisson::{Boundary, PoissonOptions, PoissonResult, poisson};
 pub use render::{RenderOptions, Rendering, render};
 pub use repair::{RepairOptions, RepairReport, remove_unused_vertices, repair};
 pub use self_intersection::{SelfIntersections, self_intersections};
+pub use surface::{SurfaceMethod, reconstruct_surface};
 pub use topology::{Topology, topology};
 
 use std::path::PathBuf;

@@ -39,6 +39,7 @@ pub mod depth;
 pub mod draw;
 pub mod error;
 pub mod extract;
+pub mod frames;
 pub mod geo;
 pub mod io;
 pub mod mask;

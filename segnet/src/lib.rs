@@ -29,6 +29,7 @@
 pub mod anchors;
 pub mod boxes;
 pub mod checkpoint;
+pub mod coco_results;
 pub mod conventions;
 pub mod detector;
 mod error;

@@ -40,4 +40,7 @@ pub mod triangulation;
 pub mod two_view;
 
 pub use error::{Error, Result};
-pub use pipeline::{SfmOptions, SfmResult, read_photo_dir, reconstruct, write_model};
+pub use pipeline::{
+    HOLD_TABLE_FOCAL_BELOW, ScaleSource, SfmOptions, SfmResult, WeakCapture, read_photo_dir, reconstruct,
+    write_model,
+};

@@ -20,7 +20,9 @@ use crate::matching::{
 use crate::photo::{FocalSource, Photo};
 use crate::reconstruction::{Image, Observation, Reconstruction};
 use crate::refine::{RefineOptions, refine_and_prune};
-pub use crate::report::{PairReport, PhotoReport, ScaleReport, SfmResult, SfmSummary};
+pub use crate::report::{
+    PairReport, PhotoReport, ScaleReport, ScaleSource, SfmResult, SfmSummary, WeakCapture,
+};
 use crate::scale::{GpsAlignOptions, align_robust};
 use crate::tracks::build_tracks;
 use crate::two_view::{TwoViewConfig, TwoViewOptions, verify};
@@ -62,7 +64,15 @@ pub struct SfmOptions {
     /// from 0.10–0.60° to 0.01–0.05°, on the first 8 Middlebury temple views from 0.56° to 0.19°; `None`
     /// maps the keypoints where SIFT put them).
     pub refine: Option<RefineOptions>,
+    /// The focal-length policy: with fewer photos than this, when every photo's focal length comes from the
+    /// phone sensor table, bundle adjustment holds it (it would trade focal length against depth; 0: always
+    /// refine, the default; the volume pipeline uses [`HOLD_TABLE_FOCAL_BELOW`]).
+    pub hold_table_focal_below: usize,
 }
+
+/// Photos below which the volume pipeline holds a sensor-table focal length: measured on 5 `heap` fixture seeds
+/// of 8 photos, holding it lowered the scale error from 2.9 % to 1.9 % mean (8.1 % to 4.9 % worst).
+pub const HOLD_TABLE_FOCAL_BELOW: usize = 12;
 
 impl Default for SfmOptions {
     fn default() -> Self {
@@ -80,6 +90,7 @@ impl Default for SfmOptions {
             known_intrinsics: None,
             marker_size_m: None,
             refine: Some(RefineOptions::default()),
+            hold_table_focal_below: 0,
         }
     }
 }
@@ -162,6 +173,16 @@ pub fn reconstruct(
     if let Some(refine) = &options.refine {
         refine.validate()?;
     }
+    let held;
+    let options = if holds_focal(photos, options) {
+        held = SfmOptions {
+            mapper: MapperOptions { refine_focal_from: usize::MAX, ..options.mapper.clone() },
+            ..options.clone()
+        };
+        &held
+    } else {
+        options
+    };
     let t0 = Instant::now();
     let mut features = detect_all(photos, masks, &options.features, detect, progress)?;
     let t_features = t0.elapsed().as_secs_f64();
@@ -199,6 +220,13 @@ pub fn reconstruct(
     } else {
         first
     }
+}
+
+/// Whether the focal-length policy holds the focal length for these photos: few of them, each focal length
+/// from the sensor table.
+pub fn holds_focal(photos: &[Photo], options: &SfmOptions) -> bool {
+    photos.len() < options.hold_table_focal_below
+        && photos.iter().all(|p| p.metadata.focal_px(p.width, p.height).1 == FocalSource::SensorTable)
 }
 
 /// A feature detector's signature: grey pixels, width, height, mask, options.
@@ -432,8 +460,8 @@ fn reconstruct_once(
             Some(m) => {
                 // Scale about the frame's origin: GPS keeps orienting and placing the model, the marker sizes it.
                 rec.transform(m.scale, &nalgebra::Isometry3::identity());
-                scale.gps_scale = (scale.source == "gps").then_some(scale.scale);
-                scale.source = "marker".into();
+                scale.gps_scale = (scale.source == ScaleSource::Gps).then_some(scale.scale);
+                scale.source = ScaleSource::Marker;
                 scale.scale *= m.scale;
                 scale.scale_rel_std = m.scale_rel_std;
                 scale.marker = Some(m);
@@ -498,7 +526,7 @@ fn align_to_gps(
     warnings: &mut Vec<String>,
 ) -> ScaleReport {
     let none = |origin| ScaleReport {
-        source: "none".into(),
+        source: ScaleSource::None,
         scale: 1.0,
         scale_rel_std: f64::NAN,
         inliers: 0,
@@ -513,7 +541,7 @@ fn align_to_gps(
         Ok(a) => {
             rec.transform(a.similarity.scale, &a.similarity.isometry);
             ScaleReport {
-                source: "gps".into(),
+                source: ScaleSource::Gps,
                 scale: a.similarity.scale,
                 scale_rel_std: a.scale_rel_std,
                 inliers: a.inliers.iter().filter(|&&b| b).count(),

@@ -41,11 +41,45 @@ pub struct PairReport {
     pub config: TwoViewConfig,
 }
 
+/// What set the model's metric scale.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ScaleSource {
+    /// A printed square marker of known side.
+    Marker,
+    /// The photos' GPS positions.
+    Gps,
+    /// Nothing: the model is in arbitrary units.
+    None,
+}
+
+impl ScaleSource {
+    /// `marker`, `gps` or `none`, as reports write it.
+    pub fn name(self) -> &'static str {
+        match self {
+            ScaleSource::Marker => "marker",
+            ScaleSource::Gps => "gps",
+            ScaleSource::None => "none",
+        }
+    }
+
+    /// Whether lengths are in metres.
+    pub fn is_metric(self) -> bool {
+        self != ScaleSource::None
+    }
+}
+
+impl std::fmt::Display for ScaleSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// Where the metric scale came from.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct ScaleReport {
-    /// `marker`, `gps`, or `none` (arbitrary units).
-    pub source: String,
+    /// Marker, GPS, or none (arbitrary units).
+    pub source: ScaleSource,
     /// Factor applied to the reconstruction.
     pub scale: f64,
     /// Relative standard deviation of the scale.
@@ -87,6 +121,39 @@ pub struct SfmSummary {
     pub refined: [usize; 2],
 }
 
+/// Fewer than half the photos (or fewer than three) registered: the capture cannot be measured, and a person
+/// should retake it.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+pub struct WeakCapture {
+    /// Photos registered.
+    pub registered: usize,
+    /// Photos given.
+    pub images: usize,
+    /// Names of the photos that did not register.
+    pub unregistered: Vec<String>,
+}
+
+impl WeakCapture {
+    /// What to do about it.
+    pub fn advice(&self) -> &'static str {
+        "take photos closer together (at most about 25° apart around the heap), each overlapping the previous one \
+         by more than half"
+    }
+}
+
+impl std::fmt::Display for WeakCapture {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "only {} of {} photos registered (unregistered: {}); the capture is too weak: {}",
+            self.registered,
+            self.images,
+            self.unregistered.join(", "),
+            self.advice()
+        )
+    }
+}
+
 /// The result of [`crate::pipeline::reconstruct`].
 #[derive(Debug, Clone)]
 pub struct SfmResult {
@@ -104,4 +171,19 @@ pub struct SfmResult {
     pub summary: SfmSummary,
     /// Things a user should know (dropped photos, weak pairs).
     pub warnings: Vec<String>,
+}
+
+impl SfmResult {
+    /// The capture check: `Some` when fewer than half the photos, or fewer than three, registered.
+    pub fn weak_capture(&self) -> Option<WeakCapture> {
+        let s = &self.summary;
+        if s.registered >= 3.min(s.images) && 2 * s.registered >= s.images {
+            return None;
+        }
+        Some(WeakCapture {
+            registered: s.registered,
+            images: s.images,
+            unregistered: self.photos.iter().filter(|p| !p.registered).map(|p| p.name.clone()).collect(),
+        })
+    }
 }

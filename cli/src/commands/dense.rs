@@ -5,15 +5,16 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Args;
+use heapscan_pointcloud::CloudFormat;
 use heapscan_pointcloud::colmap::ColmapModel;
 use heapscan_pointcloud::io::write_atomic;
-use heapscan_pointcloud::{CloudFormat, PointCloud};
-use heapscan_sfm::dense::{DenseInput, DenseOptions, DenseResult, densify};
+use heapscan_sfm::dense::{DenseInput, DenseOptions, densify};
 use serde_json::json;
 
 use crate::progress::bar;
 
-/// Dense stereo settings, shared by `dense` and `volume`.
+/// Dense stereo settings, shared by `dense` and `volume`; the window radius sets the bilateral spread too
+/// ([`heapscan_sfm::dense::patch_match::PatchMatchOptions::set_window_radius`]).
 #[derive(Args, Clone)]
 pub struct DenseSettings {
     /// Longer side (px) of the images stereo works on; photos are downscaled to it.
@@ -48,8 +49,7 @@ impl DenseSettings {
             ..DenseOptions::default()
         };
         o.patch_match.iterations = self.dense_iterations;
-        o.patch_match.window_radius = self.window_radius;
-        o.patch_match.sigma_spatial = self.window_radius as f32;
+        o.patch_match.set_window_radius(self.window_radius);
         o.patch_match.seed = self.dense_seed;
         o.fusion.min_views = self.min_views;
         o.fusion.max_cost = self.max_cost;
@@ -76,19 +76,6 @@ pub struct DenseArgs {
     settings: DenseSettings,
 }
 
-/// Dense reconstruction with a progress bar over the views.
-pub fn densify_with_progress(input: &DenseInput, options: &DenseOptions) -> Result<DenseResult> {
-    let pb = bar(input.views.len() as u64, "depth maps");
-    let result = densify(input, options, &|done, _| pb.set_position(done as u64));
-    pb.finish_and_clear();
-    Ok(result?)
-}
-
-/// Writes `cloud` atomically in the binary form of its extension's format.
-pub fn write_cloud(cloud: &PointCloud, path: &std::path::Path) -> Result<()> {
-    cloud.write(path, CloudFormat::binary_for(path)?).with_context(|| format!("writing {}", path.display()))
-}
-
 /// Runs `heapscan dense`.
 pub fn run(args: &DenseArgs, json_out: bool) -> Result<()> {
     let options = args.settings.options();
@@ -97,8 +84,15 @@ pub fn run(args: &DenseArgs, json_out: bool) -> Result<()> {
     let input = DenseInput::from_colmap(&model, &args.images, options.max_image_size).with_context(|| {
         format!("reading the photos of {} from {}", args.model.display(), args.images.display())
     })?;
-    let result = densify_with_progress(&input, &options)?;
-    write_cloud(&result.cloud, &args.out)?;
+    let pb = bar(input.views.len() as u64, "depth maps");
+    let result = densify(&input, &options, &|done, _| pb.set_position(done as u64));
+    pb.finish_and_clear();
+    let result = result?;
+    let out = &args.out;
+    result
+        .cloud
+        .write(out, CloudFormat::binary_for(out)?)
+        .with_context(|| format!("writing {}", out.display()))?;
     for w in &result.warnings {
         eprintln!("warning: {w}");
     }

@@ -6,10 +6,11 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
-use heapscan_pointcloud::coco::{CocoAnnotation, CocoDataset, Segmentation};
+use heapscan_pointcloud::ColorImage;
+use heapscan_pointcloud::coco::CocoDataset;
 use heapscan_pointcloud::coco_eval::{IouType, evaluate, read_results};
 use heapscan_pointcloud::io::write_atomic;
-use heapscan_pointcloud::{ColorImage, Mask};
+use heapscan_segnet::coco_results::coco_results;
 use heapscan_segnet::overlay::overlay;
 use heapscan_segnet::resize::InputTransform;
 use heapscan_segnet::{Detection, Detector, DetectorOptions};
@@ -153,44 +154,6 @@ fn median(mut v: Vec<f64>) -> f64 {
     }
 }
 
-/// COCO result entries of one image's detections (category ids 1-based in model order unless a COCO file maps
-/// them).
-pub(crate) fn results(
-    image_id: u64,
-    dets: &[Detection],
-    w: u32,
-    h: u32,
-    threshold: f32,
-    categories: &[u64],
-) -> Vec<CocoAnnotation> {
-    dets.iter()
-        .map(|d| {
-            let mask = d.mask.as_ref().map(|m| m.binarise(threshold, w, h)).unwrap_or_else(|| {
-                let mut m = Mask::new(w, h);
-                let [x0, y0, x1, y1] = d.bbox.map(|v| v.round().max(0.0) as u32);
-                for v in y0..y1.min(h) {
-                    for u in x0..x1.min(w) {
-                        m.set(u, v, true);
-                    }
-                }
-                m
-            });
-            let category_id = categories.get(d.class_index).copied().unwrap_or(d.class_index as u64 + 1);
-            let [x0, y0, x1, y1] = d.bbox;
-            CocoAnnotation {
-                id: 0,
-                image_id,
-                category_id,
-                segmentation: Segmentation::from_mask(&mask),
-                area: mask.count() as f64,
-                bbox: [f64::from(x0), f64::from(y0), f64::from(x1 - x0), f64::from(y1 - y0)],
-                iscrowd: 0,
-                score: Some(f64::from(d.score)),
-            }
-        })
-        .collect()
-}
-
 /// Runs `heapscan detect`.
 pub fn run(args: &DetectArgs, json_out: bool) -> Result<()> {
     match &args.command {
@@ -331,7 +294,7 @@ fn detect(args: &RunArgs, json_out: bool) -> Result<()> {
         let ms = median(runs);
         times.push(ms);
         let entries =
-            results(image_id, &dets, image.width(), image.height(), args.mask_threshold, &categories);
+            coco_results(image_id, &dets, image.width(), image.height(), args.mask_threshold, &categories);
         if !args.no_overlay {
             let shown: Vec<Detection> =
                 dets.iter().filter(|d| d.score >= args.overlay_score).cloned().collect();

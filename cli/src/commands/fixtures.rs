@@ -1,17 +1,18 @@
 //! `heapscan fixtures <kind>`: synthetic scenes with exact ground truth.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
-use heapscan_fixtures::bin::{BinOptions, write_bin};
-use heapscan_fixtures::heap::{HeapOptions, write_heap};
+use heapscan_fixtures::bin::BinOptions;
+use heapscan_fixtures::heap::HeapOptions;
 use heapscan_fixtures::items::ItemClass;
-use heapscan_fixtures::rgbd::write_rgbd;
-use heapscan_fixtures::shapes::{ShapesOptions, write_shapes};
-use serde_json::{Value, json};
+use heapscan_fixtures::shapes::ShapesOptions;
+use heapscan_pipelines::fixtures::{
+    BinSummary, HeapFixtureSummary, ShapesSummary, write_bins, write_heap_set, write_shape_set,
+};
 
-use crate::progress::bar;
+use crate::progress::Bars;
 
 /// Arguments of `heapscan fixtures`.
 #[derive(Args)]
@@ -145,238 +146,63 @@ enum Kind {
     Shapes(ShapesArgs),
 }
 
-/// Writes bin scenes and returns a summary.
-pub fn bin(args: &BinArgs, color: bool) -> Result<Value> {
-    let out = &args.common.out;
-    let pb = bar(args.count, if color { "rgbd" } else { "bin" });
-    let progress = |i: u64| pb.set_position(i);
-    if color {
-        write_rgbd(out, args.common.seed, args.count, &args.options(), &progress)
-    } else {
-        write_bin(out, args.common.seed, args.count, &args.options(), &progress)
+/// Prints a bin or rgbd set's summary.
+pub fn print_bins(b: &BinSummary) {
+    outln!("{} scene(s) in {}, {} items, {} visible", b.scenes, b.out.display(), b.items, b.visible_items);
+}
+
+/// Prints a heap set's summary.
+pub fn print_heap(h: &HeapFixtureSummary) {
+    outln!(
+        "heap: {} photos in {}/images, true volume {:.4} m3, marker {}",
+        h.photos,
+        h.out.display(),
+        h.volume_m3,
+        if h.marker { "yes" } else { "no" }
+    );
+}
+
+/// Prints the shapes' analytic and meshed volumes.
+pub fn print_shapes(sh: &ShapesSummary) {
+    outln!("{:<10} {:>14} {:>14} {:>10}", "shape", "volume m3", "mesh m3", "error %");
+    for x in &sh.shapes {
+        let e = 100.0 * (x.mesh_volume_m3 / x.volume_m3 - 1.0);
+        outln!("{:<10} {:>14.6} {:>14.6} {:>10.4}", x.name, x.volume_m3, x.mesh_volume_m3, e);
     }
-    .with_context(|| format!("writing {} scenes to {}", if color { "rgbd" } else { "bin" }, out.display()))?;
-    pb.finish_and_clear();
-    let mut items = 0;
-    let mut visible = 0;
-    for index in 1..=args.count {
-        let v = read_json(&out.join(format!("scene_{index:04}/scene.json")))?;
-        let inst = v["instances"].as_array().map(Vec::as_slice).unwrap_or_default();
-        items += inst.len();
-        visible += inst.iter().filter(|i| i["visible_pixels"].as_u64().unwrap_or(0) > 0).count();
-    }
-    Ok(json!({
-        "kind": if color { "rgbd" } else { "bin" },
-        "out": out,
-        "scenes": args.count,
-        "items": items,
-        "visible_items": visible,
-    }))
 }
 
-/// Writes a heap photo set and returns a summary.
-pub fn heap(args: &HeapArgs) -> Result<Value> {
-    let out = &args.common.out;
-    let pb = bar(args.views as u64, "heap photos");
-    write_heap(out, args.common.seed, &args.options(), &|i| pb.set_position(i))
-        .with_context(|| format!("writing the heap photo set to {}", out.display()))?;
-    pb.finish_and_clear();
-    let truth = read_json(&out.join("truth/scene.json"))?;
-    Ok(json!({
-        "kind": "heap",
-        "out": out,
-        "photos": args.views,
-        "volume_m3": truth["volume_m3"],
-        "marker": truth["marker"].is_object(),
-    }))
-}
-
-/// Writes the shapes and returns a summary.
-pub fn shapes(args: &ShapesArgs) -> Result<Value> {
-    let out = &args.common.out;
-    let options = ShapesOptions { points: args.points, noise_rel: args.noise, ..ShapesOptions::default() };
-    write_shapes(out, args.common.seed, &options)
-        .with_context(|| format!("writing shapes to {}", out.display()))?;
-    let truth = read_json(&out.join("shapes.json"))?;
-    Ok(json!({ "kind": "shapes", "out": out, "shapes": truth["shapes"] }))
-}
-
-fn read_json(path: &Path) -> Result<Value> {
-    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-    serde_json::from_slice(&bytes).with_context(|| format!("parsing {}", path.display()))
-}
-
-/// Prints a summary as a short table (or JSON).
-pub fn print_summary(summary: &Value, json: bool) {
+fn print(json: bool, value: &impl serde::Serialize, table: impl FnOnce()) -> Result<()> {
     if json {
-        outln!("{}", serde_json::to_string_pretty(summary).unwrap_or_default());
-        return;
+        outln!("{}", serde_json::to_string_pretty(value)?);
+    } else {
+        table();
     }
-    match summary["kind"].as_str() {
-        Some("shapes") => {
-            outln!("{:<10} {:>14} {:>14} {:>10}", "shape", "volume m3", "mesh m3", "error %");
-            for s in summary["shapes"].as_array().map(Vec::as_slice).unwrap_or_default() {
-                let (v, m) =
-                    (s["volume_m3"].as_f64().unwrap_or(0.0), s["mesh_volume_m3"].as_f64().unwrap_or(0.0));
-                outln!(
-                    "{:<10} {:>14.6} {:>14.6} {:>10.4}",
-                    s["name"].as_str().unwrap_or("?"),
-                    v,
-                    m,
-                    100.0 * (m / v - 1.0)
-                );
-            }
-        }
-        Some("heap") => outln!(
-            "heap: {} photos in {}/images, true volume {:.4} m3, marker {}",
-            summary["photos"],
-            summary["out"].as_str().unwrap_or(""),
-            summary["volume_m3"].as_f64().unwrap_or(0.0),
-            if summary["marker"].as_bool() == Some(true) { "yes" } else { "no" }
-        ),
-        Some("cloud") => super::cloud::print_report(summary),
-        Some("cloud_ops") => outln!(
-            "{} points: spanning-tree normals (k = 30) {:.2} deg from the true normals on average; Poisson disk 1:6 kept {}",
-            summary["points"],
-            summary["normal_error_mean_deg"].as_f64().unwrap_or(f64::NAN),
-            summary["poisson_disk_kept"]
-        ),
-        Some("measure") => {
-            outln!(
-                "{:<10} {:>10} {:>14} {:>14} {:>10}",
-                "mesh",
-                "watertight",
-                "volume m3",
-                "analytic m3",
-                "error %"
-            );
-            for m in summary["meshes"].as_array().map(Vec::as_slice).unwrap_or_default() {
-                outln!(
-                    "{:<10} {:>10} {:>14.6} {:>14.6} {:>10.4}",
-                    m["name"].as_str().unwrap_or("?"),
-                    m["watertight"].as_bool().unwrap_or(false),
-                    m["volume_m3"].as_f64().unwrap_or(f64::NAN),
-                    m["analytic_m3"].as_f64().unwrap_or(f64::NAN),
-                    m["error_percent"].as_f64().unwrap_or(f64::NAN)
-                );
-            }
-        }
-        Some("volume") => {
-            let f = |k: &str| summary[k].as_f64().unwrap_or(f64::NAN);
-            outln!(
-                "true volume {:.3} m3, estimated {:.3} m3 ({:+.1} %; 95 % interval {:.3}-{:.3}, {}), scale from {}, \
-                 {:.0} % of the heap's volume completed on the unseen side; {:.1} s; sheet {}",
-                f("true_m3"),
-                f("volume_m3"),
-                f("error_percent"),
-                summary["interval_m3"][0].as_f64().unwrap_or(f64::NAN),
-                summary["interval_m3"][1].as_f64().unwrap_or(f64::NAN),
-                if summary["covers"].as_bool() == Some(true) {
-                    "covers the truth"
-                } else {
-                    "misses the truth"
-                },
-                summary["scale_source"].as_str().unwrap_or("?"),
-                f("completed_percent"),
-                f("seconds"),
-                summary["sheet"].as_str().unwrap_or("?")
-            );
-        }
-        Some("sfm") => {
-            let f = |k: &str| summary[k].as_f64().unwrap_or(f64::NAN);
-            outln!(
-                "{}/{} photos registered, {} points, reprojection {:.3} px; against the true cameras: rotation {:.3}° \
-                 mean, centre {:.3} % of the scene; scale from {} ({:+.1} % off; GPS alone {:+.1} %); model in {}",
-                summary["registered"],
-                summary["images"],
-                summary["points"],
-                f("mean_reprojection_error_px"),
-                f("rotation_error_mean_deg"),
-                f("centre_error_percent"),
-                summary["scale_source"].as_str().unwrap_or("?"),
-                f("scale_error_percent"),
-                f("gps_scale_error_percent"),
-                summary["model"].as_str().unwrap_or("?")
-            );
-        }
-        Some("geodesic") => {
-            outln!(
-                "{}: trained on {} images in {:.1} s (epoch {} kept), {} held-out scenes; overlay {}",
-                summary["class"].as_str().unwrap_or("?"),
-                summary["train_images"],
-                summary["train_seconds"].as_f64().unwrap_or(f64::NAN),
-                summary["best_epoch"],
-                summary["test_images"],
-                summary["overlay"].as_str().unwrap_or("?")
-            );
-            outln!(
-                "{:<16} {:>10} {:>12} {:>10} {:>12}",
-                "method",
-                "mean IoU",
-                "matched IoU",
-                "instances",
-                "ms/instance"
-            );
-            for m in summary["methods"].as_array().map(Vec::as_slice).unwrap_or_default() {
-                outln!(
-                    "{:<16} {:>10.3} {:>12.3} {:>10} {:>12.2}",
-                    m["method"].as_str().unwrap_or("?"),
-                    m["mean_iou"].as_f64().unwrap_or(f64::NAN),
-                    m["matched_iou"].as_f64().unwrap_or(f64::NAN),
-                    m["instances"].as_u64().unwrap_or(0),
-                    m["ms_per_instance"].as_f64().unwrap_or(f64::NAN)
-                );
-            }
-        }
-        Some("mesh") => {
-            outln!(
-                "{:<10} {:<8} {:>8} {:>8} {:>10} {:>9} {:>12} {:>12} {:>9}",
-                "shape",
-                "method",
-                "faces",
-                "seconds",
-                "watertight",
-                "boundary",
-                "volume m3",
-                "analytic m3",
-                "error %"
-            );
-            for m in summary["meshes"].as_array().map(Vec::as_slice).unwrap_or_default() {
-                let volume = m["volume_m3"].as_f64().map_or("open".to_string(), |v| format!("{v:.6}"));
-                let error = m["error_percent"].as_f64().map_or("-".to_string(), |v| format!("{v:.3}"));
-                outln!(
-                    "{:<10} {:<8} {:>8} {:>8.2} {:>10} {:>9} {:>12} {:>12.6} {:>9}",
-                    m["name"].as_str().unwrap_or("?"),
-                    m["method"].as_str().unwrap_or("?"),
-                    m["faces"].as_u64().unwrap_or(0),
-                    m["seconds"].as_f64().unwrap_or(f64::NAN),
-                    m["watertight"].as_bool().unwrap_or(false),
-                    m["boundary_edges"].as_u64().unwrap_or(0),
-                    volume,
-                    m["analytic_m3"].as_f64().unwrap_or(f64::NAN),
-                    error
-                );
-            }
-        }
-        Some(kind) => outln!(
-            "{kind}: {} scenes in {}, {} items, {} visible",
-            summary["scenes"],
-            summary["out"].as_str().unwrap_or(""),
-            summary["items"],
-            summary["visible_items"]
-        ),
-        None => outln!("{summary}"),
-    }
+    Ok(())
 }
 
 /// Runs `heapscan fixtures`.
 pub fn run(args: &FixturesArgs, json: bool) -> Result<()> {
-    let summary = match &args.kind {
-        Kind::Bin(a) => bin(a, false)?,
-        Kind::Rgbd(a) => bin(a, true)?,
-        Kind::Heap(a) => heap(a)?,
-        Kind::Shapes(a) => shapes(a)?,
-    };
-    print_summary(&summary, json);
-    Ok(())
+    let bars = Bars::default();
+    match &args.kind {
+        Kind::Bin(a) | Kind::Rgbd(a) => {
+            let color = matches!(args.kind, Kind::Rgbd(_));
+            let (out, seed) = (&a.common.out, a.common.seed);
+            let s = write_bins(out, seed, a.count, &a.options(), color, &bars)
+                .with_context(|| format!("writing scenes to {}", out.display()))?;
+            print(json, &s, || print_bins(&s))
+        }
+        Kind::Heap(a) => {
+            let out = &a.common.out;
+            let s = write_heap_set(out, a.common.seed, &a.options(), &bars)
+                .with_context(|| format!("writing the heap photo set to {}", out.display()))?;
+            print(json, &s, || print_heap(&s))
+        }
+        Kind::Shapes(a) => {
+            let out = &a.common.out;
+            let options = ShapesOptions { points: a.points, noise_rel: a.noise, ..ShapesOptions::default() };
+            let s = write_shape_set(out, a.common.seed, &options)
+                .with_context(|| format!("writing shapes to {}", out.display()))?;
+            print(json, &s, || print_shapes(&s))
+        }
+    }
 }

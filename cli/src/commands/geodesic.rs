@@ -251,69 +251,12 @@ pub struct EvalArgs {
     inference: InferenceArgs,
 }
 
-/// Scene folders under the given paths: a folder with depth.png is one; otherwise its subfolders that have one.
-fn scene_dirs(paths: &[PathBuf]) -> Result<Vec<PathBuf>> {
-    let mut out = Vec::new();
-    for p in paths {
-        if p.join("depth.png").is_file() {
-            out.push(p.clone());
-            continue;
-        }
-        let mut subs: Vec<PathBuf> = std::fs::read_dir(p)
-            .with_context(|| {
-                format!("{}: not a scene folder (no depth.png) nor a folder of them", p.display())
-            })?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|s| s.join("depth.png").is_file())
-            .collect();
-        if subs.is_empty() {
-            bail!("{}: no depth.png in it or in its subfolders", p.display());
-        }
-        subs.sort();
-        out.extend(subs);
-    }
-    Ok(out)
-}
-
 fn read_intrinsics(path: &Path) -> Result<CameraIntrinsics> {
     CameraIntrinsics::read(path).with_context(|| format!("reading intrinsics {}", path.display()))
 }
 
-/// Loads one annotated scene; its workspace from roi.png, else from a fixture's scene.json.
-fn load_scene(dir: &Path) -> Result<AnnotatedDepth> {
-    let depth = DepthImage::read_png(&dir.join("depth.png"), &DepthPngOptions::default())?;
-    let labels = LabelImage::read_png(&dir.join("labels.png"))?;
-    let k = dir.join("intrinsics.json");
-    let intrinsics = if k.is_file() { Some(read_intrinsics(&k)?) } else { None };
-    let name =
-        dir.file_name().map_or_else(|| dir.display().to_string(), |n| n.to_string_lossy().into_owned());
-    let scene =
-        AnnotatedDepth::new(name, depth, labels, intrinsics).with_context(|| format!("{}", dir.display()))?;
-    let roi = workspace(dir, intrinsics.as_ref(), scene.depth.width(), scene.depth.height())?;
-    Ok(match roi {
-        Some(r) => scene.with_roi(r).with_context(|| format!("{}", dir.display()))?,
-        None => scene,
-    })
-}
-
-fn workspace(dir: &Path, intrinsics: Option<&CameraIntrinsics>, w: u32, h: u32) -> Result<Option<Mask>> {
-    let roi = dir.join("roi.png");
-    if roi.is_file() {
-        return Ok(Some(Mask::read_png(&roi)?));
-    }
-    let (Some(k), Ok(bytes)) = (intrinsics, std::fs::read(dir.join("scene.json"))) else { return Ok(None) };
-    match heapscan_fixtures::bin::opening_mask_from_scene_json(&bytes, *k) {
-        Some(pixels) => Ok(Some(Mask::from_bools(w, h, &pixels)?)),
-        None => Ok(None),
-    }
-}
-
-pub(crate) fn load_scenes(paths: &[PathBuf], limit: Option<usize>) -> Result<Vec<AnnotatedDepth>> {
-    let mut dirs = scene_dirs(paths)?;
-    if let Some(n) = limit {
-        dirs.truncate(n);
-    }
-    dirs.iter().map(|d| load_scene(d)).collect()
+fn load_scenes(paths: &[PathBuf], limit: Option<usize>) -> Result<Vec<AnnotatedDepth>> {
+    Ok(heapscan_pipelines::scenes::load_annotated_scenes(paths, limit)?)
 }
 
 /// Runs `heapscan geodesic`.
@@ -383,7 +326,12 @@ fn run_segment(a: &SegmentArgs, json_out: bool) -> Result<()> {
     let roi = match &a.roi {
         Some(p) => Some(Mask::read_png(p)?),
         None => match a.depth.parent() {
-            Some(dir) => workspace(dir, intrinsics.as_ref(), depth.width(), depth.height())?,
+            Some(dir) => heapscan_pipelines::scenes::workspace(
+                dir,
+                intrinsics.as_ref(),
+                depth.width(),
+                depth.height(),
+            )?,
             None => None,
         },
     };

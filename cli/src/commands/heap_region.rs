@@ -1,16 +1,15 @@
 //! `heapscan heap-region`: find the garbage heap in photos (edge density, sliding-window MLP, box-regression CNN),
 //! train the learned finders on `heap` data sets, and evaluate by box IoU against the true heap extent.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use heapscan_pointcloud::ColorImage;
 use heapscan_segnet::heap_region::cnn::{BoxCnn, CnnOptions};
 use heapscan_segnet::heap_region::detector::{DetectorFinderOptions, HeapDetector};
-use heapscan_segnet::heap_region::edges::{EdgeDensityOptions, find as find_edges};
 use heapscan_segnet::heap_region::mlp::{MlpOptions, PatchMlp};
-use heapscan_segnet::heap_region::{HeapPhoto, HeapRegion, box_iou, read_heap_set};
+use heapscan_segnet::heap_region::{Finder, FinderKind, HeapPhoto, box_iou, read_heap_set};
 use serde_json::json;
 
 use crate::commands::detect::list_images;
@@ -18,7 +17,7 @@ use crate::progress::bar;
 
 /// The finders.
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum, Debug)]
-pub enum MethodArg {
+pub enum FinderArg {
     /// Canny edge density in 100 × 100 windows (no training).
     Edges,
     /// Sliding-window MLP on 32 × 32 patches (needs `--model`).
@@ -55,7 +54,7 @@ pub struct FindArgs {
     images: PathBuf,
     /// Which finder.
     #[arg(long, value_enum, default_value = "cnn")]
-    method: MethodArg,
+    method: FinderArg,
     /// The trained model of `mlp` or `cnn`.
     #[arg(long)]
     model: Option<PathBuf>,
@@ -75,7 +74,7 @@ pub struct TrainArgs {
     sets: Vec<PathBuf>,
     /// What to train.
     #[arg(long, value_enum)]
-    method: MethodArg,
+    method: FinderArg,
     /// Epochs (default: 8 for the MLP, 150 for the CNN); for the detector, training steps (default 1500).
     #[arg(long)]
     epochs: Option<usize>,
@@ -95,42 +94,20 @@ pub struct EvalArgs {
     sets: Vec<PathBuf>,
     /// Which finder.
     #[arg(long, value_enum)]
-    method: MethodArg,
+    method: FinderArg,
     /// The trained model of `mlp` or `cnn`.
     #[arg(long)]
     model: Option<PathBuf>,
 }
 
-/// A loaded heap finder.
-pub(crate) enum Finder {
-    Edges(EdgeDensityOptions),
-    Mlp(PatchMlp),
-    Cnn(BoxCnn),
-    Detector(Box<HeapDetector>),
-}
-
-impl Finder {
-    /// Loads the finder of `method` (with its trained `model` where it has one).
-    pub(crate) fn new(method: MethodArg, model: Option<&Path>) -> Result<Self> {
-        Ok(match (method, model) {
-            (MethodArg::Edges, _) => Finder::Edges(EdgeDensityOptions::default()),
-            (MethodArg::Mlp, Some(m)) => Finder::Mlp(PatchMlp::load(m)?),
-            (MethodArg::Cnn, Some(m)) => Finder::Cnn(BoxCnn::load(m)?),
-            (MethodArg::Detector, Some(m)) => Finder::Detector(Box::new(HeapDetector::load(m)?)),
-            (_, None) => {
-                bail!("--method {method:?} needs --model (train one with `heapscan heap-region train`)")
-            }
-        })
-    }
-
-    /// The heap in `image`, if found.
-    pub(crate) fn find(&self, image: &ColorImage) -> Result<Option<HeapRegion>> {
-        Ok(match self {
-            Finder::Edges(o) => find_edges(image, o)?,
-            Finder::Mlp(m) => m.find(image)?,
-            Finder::Cnn(m) => m.find(image)?,
-            Finder::Detector(m) => m.find(image)?,
-        })
+impl From<FinderArg> for FinderKind {
+    fn from(f: FinderArg) -> Self {
+        match f {
+            FinderArg::Edges => FinderKind::Edges,
+            FinderArg::Mlp => FinderKind::Mlp,
+            FinderArg::Cnn => FinderKind::Cnn,
+            FinderArg::Detector => FinderKind::Detector,
+        }
     }
 }
 
@@ -152,7 +129,7 @@ pub fn run(args: &HeapRegionArgs, json_out: bool) -> Result<()> {
 }
 
 fn find(args: &FindArgs, json_out: bool) -> Result<()> {
-    let finder = Finder::new(args.method, args.model.as_deref())?;
+    let finder = Finder::load(args.method.into(), args.model.as_deref())?;
     let paths = list_images(&args.images)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
     let pb = bar(paths.len() as u64, "heap region");
@@ -174,7 +151,8 @@ fn find(args: &FindArgs, json_out: bool) -> Result<()> {
         pb.inc(1);
     }
     pb.finish_and_clear();
-    let report = json!({"method": format!("{:?}", args.method).to_lowercase(), "margin": args.margin, "photos": boxes});
+    let report =
+        json!({"method": FinderKind::from(args.method).name(), "margin": args.margin, "photos": boxes});
     heapscan_pointcloud::io::write_atomic(&args.out.join("boxes.json"), |w| {
         serde_json::to_writer_pretty(w, &report).map_err(std::io::Error::other)
     })?;
@@ -193,8 +171,8 @@ fn train(args: &TrainArgs, json_out: bool) -> Result<()> {
     let epochs;
     let report_loss;
     match args.method {
-        MethodArg::Edges => bail!("the edge-density finder has nothing to train"),
-        MethodArg::Mlp => {
+        FinderArg::Edges => bail!("the edge-density finder has nothing to train"),
+        FinderArg::Mlp => {
             let o = MlpOptions { epochs: args.epochs.unwrap_or(8), seed: args.seed, ..Default::default() };
             epochs = o.epochs;
             let pb = bar(o.epochs as u64, "train mlp");
@@ -208,7 +186,7 @@ fn train(args: &TrainArgs, json_out: bool) -> Result<()> {
             m.save(&args.out)?;
             report_loss = last.get();
         }
-        MethodArg::Cnn => {
+        FinderArg::Cnn => {
             let o = CnnOptions { epochs: args.epochs.unwrap_or(150), seed: args.seed, ..Default::default() };
             epochs = o.epochs;
             let pb = bar(o.epochs as u64, "train cnn");
@@ -222,7 +200,7 @@ fn train(args: &TrainArgs, json_out: bool) -> Result<()> {
             m.save(&args.out)?;
             report_loss = last.get();
         }
-        MethodArg::Detector => {
+        FinderArg::Detector => {
             let o = DetectorFinderOptions {
                 iterations: args.epochs.unwrap_or(1500),
                 seed: args.seed,
@@ -253,7 +231,7 @@ fn train(args: &TrainArgs, json_out: bool) -> Result<()> {
 }
 
 fn eval(args: &EvalArgs, json_out: bool) -> Result<()> {
-    let finder = Finder::new(args.method, args.model.as_deref())?;
+    let finder = Finder::load(args.method.into(), args.model.as_deref())?;
     let photos = read_sets(&args.sets)?;
     let pb = bar(photos.len() as u64, "eval");
     let mut ious = Vec::new();
@@ -277,7 +255,7 @@ fn eval(args: &EvalArgs, json_out: bool) -> Result<()> {
     sorted.sort_by(f64::total_cmp);
     let median = sorted[sorted.len() / 2];
     let report = json!({
-        "method": format!("{:?}", args.method).to_lowercase(), "photos": ious.len(), "mean_iou": mean, "median_iou": median,
+        "method": FinderKind::from(args.method).name(), "photos": ious.len(), "mean_iou": mean, "median_iou": median,
         "iou_at_least_0_5": ious.iter().filter(|&&v| v >= 0.5).count() as f64 / n,
         "ms_per_photo": 1e3 * started.elapsed().as_secs_f64() / n,
     });

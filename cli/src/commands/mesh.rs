@@ -7,8 +7,8 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use heapscan_meshvol::io::write_mesh;
 use heapscan_meshvol::{
-    BallPivotingOptions, Boundary, PoissonOptions, RenderOptions, ball_pivoting, measure, poisson,
-    remove_unused_vertices, render,
+    BallPivotingOptions, Boundary, PoissonOptions, RenderOptions, SurfaceMethod, ball_pivoting, measure,
+    poisson, remove_unused_vertices, render,
 };
 use heapscan_pointcloud::io::png::write_rgb8;
 use serde_json::json;
@@ -18,11 +18,20 @@ use crate::progress::spinner;
 
 /// Surface reconstruction methods.
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum Method {
+pub enum MethodArg {
     /// Screened Poisson: a watertight surface that fills gaps.
     Poisson,
     /// Ball pivoting: triangles through the samples themselves; leaves holes where samples are sparse.
     Bpa,
+}
+
+impl From<MethodArg> for SurfaceMethod {
+    fn from(m: MethodArg) -> Self {
+        match m {
+            MethodArg::Poisson => SurfaceMethod::Poisson,
+            MethodArg::Bpa => SurfaceMethod::Bpa,
+        }
+    }
 }
 
 /// Boundary condition of the Poisson solve.
@@ -42,7 +51,7 @@ pub struct MeshArgs {
     cloud: PathBuf,
     /// Reconstruction method.
     #[arg(long, value_enum, default_value = "poisson")]
-    method: Method,
+    method: MethodArg,
     /// Output mesh (.ply, .obj, .stl, .off).
     #[arg(long)]
     out: PathBuf,
@@ -92,7 +101,7 @@ pub fn run(args: &MeshArgs, json_out: bool) -> Result<()> {
     };
     let t = Instant::now();
     let (mesh, details) = match args.method {
-        Method::Poisson => {
+        MethodArg::Poisson => {
             let options = PoissonOptions {
                 depth: args.depth,
                 full_depth: args.full_depth,
@@ -121,7 +130,7 @@ pub fn run(args: &MeshArgs, json_out: bool) -> Result<()> {
             });
             (r.mesh, details)
         }
-        Method::Bpa => {
+        MethodArg::Bpa => {
             let options = BallPivotingOptions { radii: args.radii.clone(), ..BallPivotingOptions::default() };
             let pb = spinner("ball pivoting");
             let r = ball_pivoting(&cloud.positions, normals, &options)

@@ -13,7 +13,7 @@ use heapscan_sfm::evaluate::compare;
 use heapscan_sfm::features::TiltDirections;
 use heapscan_sfm::matching::PairSelection;
 use heapscan_sfm::pipeline::Stage;
-use heapscan_sfm::{SfmOptions, read_photo_dir, reconstruct, write_model};
+use heapscan_sfm::{ScaleSource, SfmOptions, read_photo_dir, reconstruct, write_model};
 use indicatif::ProgressBar;
 use serde_json::json;
 
@@ -158,24 +158,6 @@ fn read_masks(dir: &Path, names: &[(String, u32, u32)]) -> Result<Vec<Option<Vec
         .collect()
 }
 
-/// Why a reconstruction is too weak to use, if it is: most photos did not register, whatever the two-view model
-/// looks like.
-pub(crate) fn weak_capture(result: &heapscan_sfm::SfmResult) -> Option<String> {
-    let s = &result.summary;
-    if s.registered >= 3.min(s.images) && 2 * s.registered >= s.images {
-        return None;
-    }
-    let missing: Vec<&str> =
-        result.photos.iter().filter(|p| !p.registered).map(|p| p.name.as_str()).collect();
-    Some(format!(
-        "only {} of {} photos registered (unregistered: {}); the capture is too weak: take photos closer together \
-         (at most about 25° apart around the heap), each overlapping the previous one by more than half",
-        s.registered,
-        s.images,
-        missing.join(", ")
-    ))
-}
-
 /// Runs `heapscan sfm`.
 pub fn run(args: &SfmArgs, json_out: bool) -> Result<()> {
     let (photos, mut warnings) = read_photo_dir(&args.images)?;
@@ -284,7 +266,7 @@ pub fn run(args: &SfmArgs, json_out: bool) -> Result<()> {
         eprintln!("warning: {w}");
     }
     let s = &result.summary;
-    if let Some(why) = weak_capture(&result) {
+    if let Some(why) = result.weak_capture() {
         bail!("{why}; the partial model and report.json are in {}", args.out.display());
     }
     if json_out {
@@ -307,7 +289,7 @@ pub fn run(args: &SfmArgs, json_out: bool) -> Result<()> {
         s.seconds[2]
     );
     let sc = &result.scale;
-    if sc.source == "gps" {
+    if sc.source == ScaleSource::Gps {
         outln!(
             "scale from GPS: ×{:.4} (±{:.1} %), {} photos fit, camera–GPS rms {:.2} m",
             sc.scale,

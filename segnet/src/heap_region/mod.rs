@@ -8,7 +8,10 @@ pub mod cnn;
 pub mod detector;
 #[cfg(feature = "opencv")]
 pub mod edges;
+pub mod finder;
 pub mod mlp;
+
+pub use finder::{Finder, FinderKind};
 
 use crate::resize::resize_bilinear;
 use crate::{Error, Result};

@@ -41,6 +41,15 @@ pub struct PatchMatchOptions {
     pub seed: u64,
 }
 
+impl PatchMatchOptions {
+    /// Sets the window's half side (px) and, with it, the bilateral weights' spatial spread: the rule COLMAP
+    /// follows too (its `sigma_spatial` defaults to the window radius), so a larger window weighs its rim alike.
+    pub fn set_window_radius(&mut self, radius: usize) {
+        self.window_radius = radius;
+        self.sigma_spatial = radius as f32;
+    }
+}
+
 impl Default for PatchMatchOptions {
     fn default() -> Self {
         Self {

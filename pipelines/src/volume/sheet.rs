@@ -1,16 +1,14 @@
 //! The one-page picture of a heap's measurement: the photos with the heap's outline, a top view of the dense
 //! cloud with the footprint and the cameras, a render of the surface, and the volume with its interval.
 
-use std::path::Path;
-
-use anyhow::Result;
 use heapscan_meshvol::heap_crop::plane_frame;
 use heapscan_meshvol::{RenderOptions, render};
 use heapscan_pointcloud::ColorImage;
 use heapscan_pointcloud::draw::Canvas;
 use heapscan_pointcloud::nalgebra::{Point3, Vector3};
 
-use super::heap::HeapOutcome;
+use super::HeapMeasurement;
+use crate::Result;
 
 const WIDTH: u32 = 1600;
 const HEIGHT: u32 = 1000;
@@ -37,19 +35,19 @@ fn wrap(text: &str, width: usize) -> Vec<String> {
     lines
 }
 
-/// Draws the sheet; `truth_m3` adds the true volume when known.
+/// Draws the sheet (with the true volume when the report has one).
 ///
 /// # Errors
 /// Only on an internal size mismatch.
-pub fn sheet(o: &HeapOutcome, truth_m3: Option<f64>) -> Result<ColorImage> {
+pub fn sheet(o: &HeapMeasurement) -> Result<ColorImage> {
     let r = &o.report;
     let mut c = Canvas::new(WIDTH, HEIGHT, PAPER);
     let title = format!(
         "{}: {:.3} m3 (95 %: {:.3} - {:.3}), {} of {} photos, scale from {}",
         r.id,
         r.volume_m3,
-        r.uncertainty.interval_m3[0],
-        r.uncertainty.interval_m3[1],
+        r.uncertainty.interval_m3.low,
+        r.uncertainty.interval_m3.high,
         r.photos.registered,
         r.photos.given,
         r.scale_source
@@ -66,9 +64,9 @@ pub fn sheet(o: &HeapOutcome, truth_m3: Option<f64>) -> Result<ColorImage> {
         let pixels: Vec<[u8; 3]> = photo.rgb.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
         let img = ColorImage::from_pixels(photo.width, photo.height, pixels)?;
         let (s, ox, oy) = c.paste_fit(&img, x + 2, y, tile_w - 4, 150);
-        if let Some(Some([bx, by, bw, bh])) = r.regions.get(k) {
+        if let Some(Some(b)) = r.regions.get(k) {
             let f = |v: u32| (v as f64 * s) as i64;
-            c.rect(ox + f(*bx), oy + f(*by), ox + f(bx + bw), oy + f(by + bh), BLUE, 2);
+            c.rect(ox + f(b.x), oy + f(b.y), ox + f(b.x + b.width), oy + f(b.y + b.height), BLUE, 2);
         }
         if let Some(im) = rec.images.iter().find(|im| im.name == photo.name)
             && let Some(pose) = im.cam_from_world
@@ -134,24 +132,27 @@ pub fn sheet(o: &HeapOutcome, truth_m3: Option<f64>) -> Result<ColorImage> {
     // The figures.
     let mut lines = vec![
         format!("volume       {:.3} m3", r.volume_m3),
-        format!("95 % range   {:.3} - {:.3} m3", r.uncertainty.interval_m3[0], r.uncertainty.interval_m3[1]),
+        format!(
+            "95 % range   {:.3} - {:.3} m3",
+            r.uncertainty.interval_m3.low, r.uncertainty.interval_m3.high
+        ),
         format!(
             "rel. std     ground {:.1} %, scale {:.1} %",
             100.0 * r.uncertainty.ground_rel_std,
             100.0 * r.uncertainty.scale_rel_std
         ),
     ];
-    if let Some(t) = truth_m3 {
-        lines.push(format!("true volume  {t:.3} m3 ({:+.1} %)", 100.0 * (r.volume_m3 / t - 1.0)));
+    if let Some(t) = &r.truth {
+        lines.push(format!("true volume  {:.3} m3 ({:+.1} %)", t.volume_m3, t.error_pct));
     }
     lines.extend([
         format!("footprint    {:.2} m2, height {:.2} m", r.heap.footprint_area, r.heap.max_height),
         format!("photos       {} of {} registered", r.photos.registered, r.photos.given),
-        format!("scale        {} ({})", r.scale_source, r.units),
-        format!("points       {} dense, {} on the heap", r.points[0], r.points[1]),
+        format!("scale        {} ({})", r.scale_source, r.units.name()),
+        format!("points       {} dense, {} on the heap", r.points.dense, r.points.cropped),
         format!(
             "seconds      {:.1} (sfm {:.1}, dense {:.1}, surface {:.1})",
-            r.seconds[3], r.seconds[0], r.seconds[1], r.seconds[2]
+            r.seconds.total, r.seconds.sfm, r.seconds.dense, r.seconds.surface
         ),
     ]);
     if let Some(g) = &r.gps_centre {
@@ -172,13 +173,4 @@ pub fn sheet(o: &HeapOutcome, truth_m3: Option<f64>) -> Result<ColorImage> {
         y += 4;
     }
     Ok(c.into_image()?)
-}
-
-/// Writes the sheet as PNG.
-///
-/// # Errors
-/// When the file cannot be written.
-pub fn write_sheet(o: &HeapOutcome, truth_m3: Option<f64>, path: &Path) -> Result<()> {
-    sheet(o, truth_m3)?.write_png(path)?;
-    Ok(())
 }

@@ -1,0 +1,106 @@
+//! What a person should be told about a capture: where around the heap photos are missing, which photos did not
+//! register, and how sure the scale is.
+
+use heapscan_meshvol::Coverage;
+use heapscan_sfm::ScaleSource;
+
+/// Photos spread over less than this around the heap leave its far side to the surface's guess (degrees of the
+/// largest empty sector).
+pub const MAX_EMPTY_SECTOR_DEG: f64 = 200.0;
+/// A share of the volume on the side no photo saw past which the report asks for photos of that side.
+pub const MAX_HIDDEN_SHARE: f64 = 0.15;
+/// Neighbouring photos farther apart than this (degrees around the heap) overlap too little.
+pub const MAX_STEP_DEG: f64 = 50.0;
+
+/// What gives a capture without marker or GPS a metric scale.
+pub const NO_SCALE: &str = "no metric scale (no marker found and too little GPS): the volume is in cubed model \
+                            units; place a printed marker of known side (--marker-size) or use photos with GPS";
+
+/// The advice for a measured heap: `coverage` of the registered photos (named in `names`, in its order), the
+/// share of the volume on the side none saw, the photos that did not register, and the scale.
+pub(crate) fn advice(
+    coverage: Option<&Coverage>,
+    names: &[String],
+    hidden_share: f64,
+    unregistered: &[String],
+    scale: ScaleSource,
+    scale_rel_std: f64,
+) -> Vec<String> {
+    let mut advice = Vec::new();
+    let name = |k: usize| names.get(k).cloned().unwrap_or_default();
+    if let Some(c) = coverage {
+        if c.largest_gap_deg > MAX_EMPTY_SECTOR_DEG || hidden_share > MAX_HIDDEN_SHARE {
+            advice.push(format!(
+                "the photos cover {:.0}° around the heap and {:.0} % of the volume lies where none looked (completed \
+                 from what was seen); for a closer figure add photos from the side facing azimuth {:.0}° (between \
+                 {} and {})",
+                360.0 - c.largest_gap_deg,
+                100.0 * hidden_share,
+                c.gap_centre_deg,
+                name(c.gap_between[1]),
+                name(c.gap_between[0])
+            ));
+        }
+        let mut az: Vec<(f64, usize)> = c.azimuths_deg.iter().copied().zip(0..).collect();
+        az.sort_by(|a, b| a.0.total_cmp(&b.0));
+        for w in az.windows(2) {
+            let step = w[1].0 - w[0].0;
+            if step > MAX_STEP_DEG && step < c.largest_gap_deg {
+                advice.push(format!(
+                    "{} and {} are {:.0}° apart around the heap: add a photo between them",
+                    name(w[0].1),
+                    name(w[1].1),
+                    step
+                ));
+            }
+        }
+    }
+    if !unregistered.is_empty() {
+        advice.push(format!(
+            "{} did not register: retake them overlapping their neighbours by more than half",
+            unregistered.join(", ")
+        ));
+    }
+    match scale {
+        ScaleSource::None => advice.push(NO_SCALE.into()),
+        ScaleSource::Gps => advice.push(format!(
+            "the scale comes from phone GPS (±{:.0} % on the volume): a printed marker of known side \
+             (--marker-size) makes it metric to about a per cent",
+            100.0 * scale_rel_std
+        )),
+        ScaleSource::Marker => {}
+    }
+    advice
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_half_circle_asks_for_the_far_side_and_gps_says_how_sure_it_is() {
+        let names: Vec<String> = (0..5).map(|k| format!("IMG_{k}")).collect();
+        let c = Coverage {
+            azimuths_deg: vec![0.0, 45.0, 90.0, 160.0, 180.0],
+            largest_gap_deg: 180.0,
+            gap_centre_deg: 270.0,
+            gap_between: [4, 0],
+        };
+        let a = advice(Some(&c), &names, 0.3, &["IMG_9".into()], ScaleSource::Gps, 0.5);
+        assert!(a[0].contains("30 % of the volume") && a[0].contains("azimuth 270°"), "{a:?}");
+        assert!(a[0].contains("between IMG_0 and IMG_4"), "{a:?}");
+        assert!(a[1].contains("IMG_2 and IMG_3 are 70° apart"), "{a:?}");
+        assert!(a[2].starts_with("IMG_9 did not register"), "{a:?}");
+        assert!(a[3].contains("±50 %"), "{a:?}");
+        assert_eq!(a.len(), 4);
+        // All around, registered, a marker: nothing to say.
+        let c = Coverage {
+            azimuths_deg: (0..8).map(|k| 45.0 * k as f64).collect(),
+            largest_gap_deg: 45.0,
+            gap_centre_deg: 337.5,
+            gap_between: [7, 0],
+        };
+        assert!(advice(Some(&c), &names, 0.05, &[], ScaleSource::Marker, 0.01).is_empty());
+        assert_eq!(advice(None, &names, 0.0, &[], ScaleSource::None, 0.0), [NO_SCALE]);
+    }
+}
