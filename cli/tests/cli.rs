@@ -106,99 +106,32 @@ fn json_summary_and_bad_options_fail_cleanly() {
 }
 
 #[test]
-fn demo_runs_every_pipeline() {
+fn demo_prints_every_step_with_its_figures() {
+    // The demo's figures are checked against the truth in heapscan-pipelines' tests; here, that the table shows
+    // each step's real figures (a summary read back by the wrong keys printed `null`).
     let tmp = tempfile::tempdir().expect("tempdir");
     let out = tmp.path().join("demo");
-    let o = heapscan(&["--json", "demo", "--quick", "--out", out.to_str().expect("utf-8")]);
+    let o = heapscan(&["demo", "--quick", "--out", out.to_str().expect("utf-8")]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
-    let steps: Vec<&str> =
-        v["steps"].as_array().expect("steps").iter().filter_map(|s| s["step"].as_str()).collect();
-    assert_eq!(
-        steps,
-        [
-            "fixtures bin",
-            "fixtures rgbd",
-            "cloud (masks -> per-class clouds, MCAP)",
-            "fixtures heap",
-            "heap volume (true surface above the fitted ground)",
-            "fixtures shapes",
-            "measure (meshes -> volume, watertight)",
-            "cloud ops (normals, Poisson disk 1:6)",
-            "geodesic (train on 3 depth images, segment held-out ones)",
-            "mesh (screened Poisson and ball pivoting of the noisy clouds)",
-            "sfm (8 heap photos -> cameras and points, COLMAP model)",
-            "volume (photos -> dense cloud -> surface -> metric volume, one command)",
-            "heap region (MLP trained on another heap's photos; edge density)",
-            "detector (compact Cascade Mask R-CNN trained on rgbd scenes; COCO AP; extract)"
-        ]
-    );
-    // The detector step trains (a short run: its accuracy is tested in segnet's tests and BENCHMARKS.md),
-    // evaluates on held-out scenes and extracts their clouds.
-    let det = &v["steps"][13]["summary"];
-    assert_eq!((det["steps"].as_u64(), det["held_out"].as_u64()), (Some(60), Some(2)), "{det}");
-    assert!(det["mask_ap"].as_f64().is_some_and(|ap| (0.0..=1.0).contains(&ap)), "{det}");
-    assert!(det["extract_fps"].as_f64().is_some_and(|f| f > 0.0), "{det}");
-    assert!(out.join("detector.safetensors").exists() && out.join("detector_clouds/report.json").exists());
-    // The MLP, trained on another heap, finds this one far better than edge density does.
-    let region = &v["steps"][12]["summary"];
-    assert_eq!(region["photos"], 8, "{region}");
-    let (mlp, edges) = (
-        region["mean_box_iou_mlp"].as_f64().expect("mlp"),
-        region["mean_box_iou_edges"].as_f64().expect("edges"),
-    );
-    assert!(mlp > 0.6 && mlp > edges, "{region}");
-    // The whole photos → volume pipeline (800x600 photos, 320 px stereo): near the true volume, its report and
-    // sheet written.
-    let volume = &v["steps"][11]["summary"];
-    assert!(volume["error_percent"].as_f64().is_some_and(|e| e.abs() < 20.0), "{volume}");
-    assert!(out.join("heap/volume/sheet.png").exists() && out.join("heap/volume/report.json").exists());
-    // Structure from motion on the 800x600 heap photos: all registered, near the true cameras.
-    let sfm = &v["steps"][10]["summary"];
-    assert_eq!(sfm["registered"], 8, "{sfm}");
-    assert!(sfm["rotation_error_mean_deg"].as_f64().is_some_and(|e| e < 2.0), "{sfm}");
-    assert!(sfm["centre_error_percent"].as_f64().is_some_and(|e| e < 1.0), "{sfm}");
-    // The marker sets the scale to within a few per cent (GPS alone is off by tens of per cent).
-    assert_eq!(sfm["scale_source"], "marker", "{sfm}");
-    assert!(sfm["scale_error_percent"].as_f64().is_some_and(|e| e.abs() < 8.0), "{sfm}");
-    assert!(out.join("heap/sfm/images.txt").exists());
-    // Few-shot segmentation: the geodesic method (accurate preset) above the paper's procedure and both
-    // baselines, its overlay written.
-    let geo = &v["steps"][8]["summary"]["methods"];
-    let iou = |i: usize| geo[i]["mean_iou"].as_f64().expect("mean IoU");
-    assert_eq!(geo[1]["method"], "geodesic, paper", "{geo}");
-    assert!(iou(0) > 0.75 && iou(0) > iou(1) && iou(1) > iou(2) && iou(1) > iou(3), "{geo}");
-    assert!(out.join("geodesic/overlay.png").exists());
-    // Quick demo: Poisson at depth 6 on 2000 noisy points per shape; the box's edges round the most.
-    let surfaces = v["steps"][9]["summary"]["meshes"].as_array().expect("surfaces");
-    assert_eq!(surfaces.len(), 8);
-    for m in surfaces.iter().filter(|m| m["method"] == "poisson") {
-        assert!(m["watertight"] == true && m["error_percent"].as_f64().is_some_and(|e| e.abs() < 3.0), "{m}");
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(text.matches("\n== ").count(), 14, "{text}");
+    for figure in [
+        "1 scene(s) in",
+        "err mm",
+        "true volume",
+        "spanning-tree normals",
+        "geodesic, paper",
+        "bpa+fill",
+        "photos registered",
+        "completed on the unseen side",
+        "box IoU with the true heap",
+        "mask AP",
+        "frames/s",
+    ] {
+        assert!(text.contains(figure), "{figure}: {text}");
     }
-    assert!(out.join("shapes/torus_poisson.ply").exists() && out.join("shapes/torus_bpa.png").exists());
-    let ops = &v["steps"][7]["summary"];
-    assert!(ops["normal_error_mean_deg"].as_f64().is_some_and(|d| d < 5.0), "{ops}");
-    assert_eq!(ops["poisson_disk_kept"].as_u64(), ops["points"].as_u64().map(|n| n / 6));
-    let heap = &v["steps"][4]["summary"]["meshes"][0];
-    assert!(heap["error_percent"].as_f64().is_some_and(|e| e.abs() < 1e-6), "{heap}");
-    assert!(out.join("clouds/clouds.mcap").exists());
-    let meshes = v["steps"][6]["summary"]["meshes"].as_array().expect("meshes");
-    assert!(
-        meshes
-            .iter()
-            .all(|m| m["watertight"] == true && m["error_percent"].as_f64().is_some_and(|e| e.abs() < 0.1))
-    );
-    // The demo reports each instance's centroid error against the fixture's truth.
-    let cloud = &v["steps"][2]["summary"]["frames"][0];
-    let errors: Vec<f64> = cloud["instances"]
-        .as_array()
-        .expect("instances")
-        .iter()
-        .filter_map(|i| i["centroid_error_m"].as_f64())
-        .collect();
-    assert!(!errors.is_empty() && errors.iter().all(|&e| e < 0.005), "{errors:?}");
-    assert!(out.join("heap/truth/scene.json").exists());
-    assert!(out.join("rgbd/coco.json").exists());
+    assert!(!text.contains("null") && !text.contains("NaN"), "{text}");
+    assert!(out.join("heap/volume/sheet.png").exists());
 }
 
 #[test]

@@ -1,115 +1,55 @@
-//! `heapscan volume` end to end on a small `heap` fixture: photos → metric volume against the exact one, the
-//! report, sheet and meshes it writes, a batch with a bad entry, resuming, and bad input. Loose bounds at this
-//! size (960×720 photos, 320 px stereo; at 640×480 the marker is 25 px wide and the scale 7 % off); the fixture-scale figures are in BENCHMARKS.md.
+//! `heapscan volume` and `heapscan dense` from the command line: what they print, write and refuse. The
+//! pipeline's answers against the truth are tested in heapscan-pipelines' tests.
 #![allow(clippy::expect_used, clippy::unwrap_used)]
 
 mod common;
 
 use common::heapscan;
 
-/// Relative volume error allowed at this small size.
-const VOLUME_REL: f64 = 0.2;
-
 fn s(p: &std::path::Path) -> String {
     p.to_str().unwrap().to_string()
 }
 
 #[test]
-fn photos_become_a_volume_and_a_batch_keeps_going_past_a_bad_heap() {
+fn volume_prints_the_heap_and_a_batch_table() {
     let tmp = tempfile::tempdir().unwrap();
     let heap = tmp.path().join("heap");
-    let args = ["fixtures", "heap", "--out", &s(&heap), "--seed", "5", "--width", "960", "--height", "720"];
+    let args = ["fixtures", "heap", "--out", &s(&heap), "--seed", "5", "--width", "640", "--height", "480"];
     assert!(heapscan(&args).status.success());
-    let truth: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(heap.join("truth/scene.json")).unwrap()).unwrap();
-    let true_volume = truth["volume_m3"].as_f64().unwrap();
     let out = tmp.path().join("out");
-    let fast = ["--dense-size", "320", "--bootstrap", "20"];
     let (images, o, t) = (s(&heap.join("images")), s(&out), s(&heap.join("truth/scene.json")));
-    let mut args =
-        vec!["--json", "volume", "--images", &images, "--out", &o, "--truth", &t, "--marker-size", "0.25"];
+    let fast = ["--dense-size", "240", "--bootstrap", "10"];
+    let mut args = vec!["volume", "--images", &images, "--out", &o, "--truth", &t, "--marker-size", "0.25"];
     args.extend(fast);
     let run = heapscan(&args);
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
-    let r: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
-    let v = r["volume_m3"].as_f64().unwrap();
-    assert!((v / true_volume - 1.0).abs() < VOLUME_REL, "{v} vs {true_volume}");
-    assert_eq!(r["scale_source"], "marker");
-    assert_eq!(r["photos"]["registered"], 8);
-    let [lo, hi] = ["low", "high"].map(|k| r["uncertainty"]["interval_m3"][k].as_f64().unwrap());
-    assert!(lo < v && v < hi, "{lo} {v} {hi}");
-    assert!(r["completion"]["hidden_heap_cells"].as_u64().unwrap() > 0, "the far side was completed");
-    // 180° of photos: the report says where to add photos.
-    let advice = r["advice"].to_string();
+    let text = String::from_utf8_lossy(&run.stdout);
+    // The heap is named after the fixture's folder, not `images`; every figure printed.
+    assert!(text.starts_with("heap: volume ") && text.contains("scale from marker"), "{text}");
     assert!(
-        advice.contains("add photos from the side facing azimuth") && advice.contains("where none looked"),
-        "{advice}"
+        text.contains("true volume") && text.contains("8 of 8 photos") && text.contains("poisson faces"),
+        "{text}"
     );
-    for f in [
-        "report.json",
-        "sheet.png",
-        "mesh.ply",
-        "cloud.ply",
-        "dense.ply",
-        "sparse/cameras.txt",
-        "sparse/images.txt",
-    ] {
-        assert!(out.join(f).exists(), "{f}");
-    }
-    let sheet = image::open(out.join("sheet.png")).unwrap();
-    assert!(sheet.width() >= 1000 && sheet.height() >= 600);
-    let info = heapscan(&["--json", "info", &s(&out.join("mesh.ply"))]);
-    assert!(info.status.success(), "{}", String::from_utf8_lossy(&info.stderr));
+    assert!(text.contains("seconds: ") && text.contains("note: "), "{text}");
+    assert!(!text.contains("NaN"), "{text}");
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["id"], "heap");
+    let v = report["volume_m3"].as_f64().unwrap();
+    assert!(text.contains(&format!("volume {v:.3} m³")), "{text}");
 
-    // A batch: the good heap, a missing folder, an empty one, photos that do not overlap (unrelated noise). The
-    // good one is measured, the others fail with their reasons, the run ends non-zero, and both files list every
-    // heap.
-    let empty = tmp.path().join("empty");
-    std::fs::create_dir_all(&empty).unwrap();
-    let noise = tmp.path().join("noise");
-    std::fs::create_dir_all(&noise).unwrap();
-    for k in 0..3u32 {
-        let img = image::RgbImage::from_fn(320, 240, |x, y| {
-            let h = (x.wrapping_mul(2_654_435_761) ^ y.wrapping_mul(40_503) ^ (k * 97))
-                .wrapping_mul(2_246_822_519);
-            image::Rgb([(h >> 24) as u8, (h >> 16) as u8, (h >> 8) as u8])
-        });
-        img.save(noise.join(format!("n{k}.png"))).unwrap();
-    }
+    // A batch of bad heaps: each row printed with its status, the run ends non-zero and says how many failed.
+    std::fs::create_dir_all(tmp.path().join("empty")).unwrap();
     let manifest = tmp.path().join("heaps.json");
-    let m = serde_json::json!({"heaps": [
-        {"id": "good", "images": heap.join("images"), "marker_size_m": 0.25},
-        {"id": "missing", "images": "nowhere/photos"},
-        {"id": "empty", "images": "empty"},
-        {"id": "noise", "images": "noise"},
-    ]});
+    let m = serde_json::json!({"heaps": [{"id": "missing", "images": "nowhere"}, {"id": "empty", "images": "empty"}]});
     std::fs::write(&manifest, m.to_string()).unwrap();
-    let batch_out = tmp.path().join("batch");
-    let (mf, b) = (s(&manifest), s(&batch_out));
-    let mut args = vec!["volume", "--batch", &mf, "--out", &b];
-    args.extend(fast);
-    let run = heapscan(&args);
+    let (mf, b) = (s(&manifest), s(&tmp.path().join("batch")));
+    let run = heapscan(&["volume", "--batch", &mf, "--out", &b]);
     assert!(!run.status.success());
-    let stderr = String::from_utf8_lossy(&run.stderr);
-    assert!(stderr.contains("3 of 4 heaps failed"), "{stderr}");
-    let csv = std::fs::read_to_string(batch_out.join("heaps.csv")).unwrap();
-    assert_eq!(csv.lines().count(), 5, "{csv}");
-    let good = csv.lines().find(|l| l.starts_with("good,")).unwrap();
-    assert!(good.contains(",ok,"), "{good}");
-    assert!(
-        csv.lines().any(|l| l.starts_with("missing,") && l.contains("failed") && l.contains("nowhere")),
-        "{csv}"
-    );
-    assert!(
-        csv.lines().any(|l| l.starts_with("empty,") && l.contains("failed") && l.contains("photo")),
-        "{csv}"
-    );
-    assert!(batch_out.join("heaps.sqlite").exists() && batch_out.join("good/report.json").exists());
-    // Again: the finished heap is skipped, the failed ones tried again.
-    let run = heapscan(&args);
-    let stderr = String::from_utf8_lossy(&run.stderr);
-    assert!(stderr.contains("good: finished before, skipped"), "{stderr}");
-    assert!(stderr.contains("3 of 4 heaps failed"), "{stderr}");
+    let (text, err) = (String::from_utf8_lossy(&run.stdout), String::from_utf8_lossy(&run.stderr));
+    assert!(text.lines().any(|l| l.starts_with("missing") && l.contains("failed")), "{text}");
+    assert!(text.contains("0 measured, 0 skipped (finished before), 2 failed"), "{text}");
+    assert!(err.contains("2 of 2 heaps failed") && err.contains("0 readable photo"), "{err}");
 }
 
 #[test]

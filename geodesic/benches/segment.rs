@@ -6,7 +6,7 @@
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use heapscan_fixtures::bin::{BinOptions, BinScene, opening_mask, render_scene};
+use heapscan_fixtures::bin_scene::{BinOptions, BinScene, opening_mask, render_scene};
 use heapscan_fixtures::items::ItemClass;
 use heapscan_geodesic::{AnnotatedDepth, SegmentOptions, TrainOptions, segment, train};
 use heapscan_pointcloud::Mask;

@@ -6,7 +6,7 @@
 
 use candle_core::Tensor;
 use faer::{Accum, Mat, MatMut, MatRef, Par};
-use heapscan_pointcloud::cpu::clear_upper_simd_state;
+use heapscan_pointcloud::simd_state::clear_upper_simd_state;
 
 use crate::Result;
 

@@ -1,7 +1,7 @@
 //! Train on three `bin` fixture scenes of one class, segment held-out ones, and score against the exact labels.
 #![allow(clippy::expect_used, clippy::unwrap_used)]
 
-use heapscan_fixtures::bin::{BinOptions, BinScene, opening_mask, render_scene};
+use heapscan_fixtures::bin_scene::{BinOptions, BinScene, opening_mask, render_scene};
 use heapscan_fixtures::items::ItemClass;
 use heapscan_geodesic::{
     AnnotatedDepth, EndpointSampler, GeodesicNet, MaskShape, Method, SegmentOptions, TrainOptions, evaluate,

@@ -6,7 +6,8 @@
 //! duplicate faces, orient consistently, keep the largest component), and exact measures (signed volume by the
 //! divergence theorem, area).
 //!
-//! Heap volume: an open surface closed against a given or RANSAC-fitted ground plane ([`ground`]).
+//! Heap volume: an open surface closed against a given or RANSAC-fitted ground plane ([`ground`]), as the
+//! example below measures a heap.
 //!
 //! Surface reconstruction from oriented points, our own: screened Poisson ([`poisson`]: adaptive octree,
 //! trilinear B-splines, one energy over every depth solved by a cascade and conjugate gradients over the whole
@@ -15,14 +16,38 @@
 //! [`render`] draws a mesh to an RGB picture.
 //!
 //! ```
-//! use heapscan_meshvol::{MeshReport, measure};
+//! use heapscan_meshvol::{GroundOptions, MeshReport, fit_ground, measure, volume_above};
 //! use heapscan_pointcloud::TriangleMesh;
 //! use heapscan_pointcloud::nalgebra::Point3;
 //!
+//! // A closed box: its exact volume.
 //! let cube = TriangleMesh::cuboid(Point3::new(0.0, 0.0, 0.0), Point3::new(2.0, 1.0, 1.0));
 //! let report: MeshReport = measure(&cube);
 //! assert!(report.topology.watertight);
 //! assert!((report.volume_m3.unwrap() - 2.0).abs() < 1e-12);
+//!
+//! // A heap as the paper measures one: an open surface (a paraboloid of radius 2 m and height 1 m on flat
+//! // ground, as a 121 × 121 height field), closed against the ground plane RANSAC fits to its rim.
+//! let (n, r, h) = (121usize, 2.0f64, 1.0f64);
+//! let side = 2.4 * r;
+//! let mut heap = TriangleMesh::default();
+//! for i in 0..n {
+//!     for j in 0..n {
+//!         let (x, y) = ((i as f64 / (n - 1) as f64 - 0.5) * side, (j as f64 / (n - 1) as f64 - 0.5) * side);
+//!         heap.vertices.push(Point3::new(x, y, (h * (1.0 - (x * x + y * y) / (r * r))).max(0.0)));
+//!     }
+//! }
+//! for i in 0..n as u32 - 1 {
+//!     for j in 0..n as u32 - 1 {
+//!         let v = |a: u32, b: u32| a * n as u32 + b;
+//!         heap.faces.push([v(i, j), v(i + 1, j), v(i + 1, j + 1)]);
+//!         heap.faces.push([v(i, j), v(i + 1, j + 1), v(i, j + 1)]);
+//!     }
+//! }
+//! let ground = fit_ground(&heap, &GroundOptions::default())?;
+//! let exact = std::f64::consts::PI * r * r * h / 2.0;
+//! assert!((volume_above(&heap, &ground) / exact - 1.0).abs() < 0.01);
+//! # Ok::<(), heapscan_meshvol::Error>(())
 //! ```
 
 pub mod ball_pivoting;

@@ -63,23 +63,43 @@ pub enum Error {
     },
     /// The data model (`heapscan-pointcloud`).
     #[error(transparent)]
-    PointCloud(#[from] heapscan_pointcloud::Error),
+    PointCloud(Box<heapscan_pointcloud::Error>),
     /// Structure from motion and dense stereo (`heapscan-sfm`).
     #[error(transparent)]
-    Sfm(#[from] heapscan_sfm::Error),
+    Sfm(Box<heapscan_sfm::Error>),
     /// Surfaces and volumes (`heapscan-meshvol`).
     #[error(transparent)]
-    Meshvol(#[from] heapscan_meshvol::Error),
+    Meshvol(Box<heapscan_meshvol::Error>),
     /// Detection, training and heap finding (`heapscan-segnet`).
     #[error(transparent)]
-    Segnet(#[from] heapscan_segnet::Error),
+    Segnet(Box<heapscan_segnet::Error>),
     /// Few-shot depth segmentation (`heapscan-geodesic`).
     #[error(transparent)]
-    Geodesic(#[from] heapscan_geodesic::Error),
+    Geodesic(Box<heapscan_geodesic::Error>),
     /// Synthetic scenes (`heapscan-fixtures`).
     #[error(transparent)]
-    Fixtures(#[from] heapscan_fixtures::Error),
+    Fixtures(Box<heapscan_fixtures::Error>),
 }
+
+/// The stage crates' errors, boxed: some are large, and a pipeline's `Result` travels far.
+macro_rules! from_stage {
+    ($($variant:ident($error:ty)),* $(,)?) => {$(
+        impl From<$error> for Error {
+            fn from(e: $error) -> Self {
+                Error::$variant(Box::new(e))
+            }
+        }
+    )*};
+}
+
+from_stage!(
+    PointCloud(heapscan_pointcloud::Error),
+    Sfm(heapscan_sfm::Error),
+    Meshvol(heapscan_meshvol::Error),
+    Segnet(heapscan_segnet::Error),
+    Geodesic(heapscan_geodesic::Error),
+    Fixtures(heapscan_fixtures::Error),
+);
 
 /// `Result` with this crate's [`Error`].
 pub type Result<T> = std::result::Result<T, Error>;

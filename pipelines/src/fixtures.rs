@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use heapscan_fixtures::bin::{BinOptions, write_bin};
+use heapscan_fixtures::bin_scene::{BinOptions, write_bin};
 use heapscan_fixtures::heap::{HeapOptions, write_heap};
 use heapscan_fixtures::rgbd::write_rgbd;
 use heapscan_fixtures::shapes::{ShapesOptions, write_shapes};

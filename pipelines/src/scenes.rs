@@ -48,7 +48,7 @@ pub fn workspace(
     let scene = dir.join("scene.json");
     let (Some(k), true) = (intrinsics, scene.is_file()) else { return Ok(None) };
     let bytes = std::fs::read(&scene).map_err(|e| Error::io(&scene, e))?;
-    match heapscan_fixtures::bin::opening_mask_from_scene_json(&bytes, *k) {
+    match heapscan_fixtures::bin_scene::opening_mask_from_scene_json(&bytes, *k) {
         Some(pixels) => Ok(Some(Mask::from_bools(width, height, &pixels)?)),
         None => Ok(None),
     }

@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use heapscan_fixtures::bin::{BinOptions, render_scene};
+use heapscan_fixtures::bin_scene::{BinOptions, render_scene};
 use heapscan_fixtures::rgbd::shade;
 use heapscan_pointcloud::ColorImage;
 use heapscan_pointcloud::extract::{Backprojector, ExtractOptions, extract_depth_frame, masks_from_labels};

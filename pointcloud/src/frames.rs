@@ -75,7 +75,7 @@ pub fn list_frames(paths: &[PathBuf]) -> Result<Vec<FrameFiles>> {
             .filter(|d| d.join(DEPTH_FILE).is_file())
             .collect();
         if dirs.is_empty() {
-            return Err(Error::malformed(p, format!("no frame folder (one with a {DEPTH_FILE}) in it")));
+            return Err(Error::malformed(p, format!("no frame folders (folders with a {DEPTH_FILE}) in it")));
         }
         dirs.sort();
         for d in dirs {

@@ -34,7 +34,6 @@ pub mod coco;
 pub mod coco_eval;
 pub mod colmap;
 pub mod color;
-pub mod cpu;
 pub mod depth;
 pub mod draw;
 pub mod error;
@@ -47,6 +46,7 @@ pub mod mesh;
 pub mod ops;
 pub mod rle;
 pub mod ros2;
+pub mod simd_state;
 
 pub use camera::{CameraIntrinsics, Distortion};
 pub use cloud::{CloudFormat, PointCloud};

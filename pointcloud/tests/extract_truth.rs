@@ -3,7 +3,7 @@
 
 use std::collections::BTreeMap;
 
-use heapscan_fixtures::bin::{BinOptions, RenderedScene, render_scene};
+use heapscan_fixtures::bin_scene::{BinOptions, RenderedScene, render_scene};
 use heapscan_fixtures::rgbd::shade;
 use heapscan_fixtures::sensor::SensorModel;
 use heapscan_pointcloud::extract::{

@@ -6,7 +6,7 @@
 
 use candle_core::{Device, Tensor};
 use criterion::{Criterion, criterion_group, criterion_main};
-use heapscan_segnet::model::{nhwc, winograd};
+use heapscan_segnet::model::{channel_last, winograd};
 
 fn bench(c: &mut Criterion) {
     let dev = Device::Cpu;
@@ -24,9 +24,9 @@ fn bench(c: &mut Criterion) {
         group.sample_size(10);
         for (name, (n, h, wd)) in [("p2_120x160", (1, 120, 160)), ("masks_100x14x14", (100, 14, 14))] {
             let x = Tensor::randn(0f32, 1.0, (n, channels, h, wd), &dev).unwrap();
-            let x_nhwc = nhwc::to_nhwc(&x).unwrap();
+            let x_nhwc = channel_last::to_nhwc(&x).unwrap();
             group.bench_function(format!("{name}/heapscan_nhwc_faer"), |bch| {
-                bch.iter(|| nhwc::conv2d(&x_nhwc, &w_ohwc, &b, 1, 1, true).unwrap())
+                bch.iter(|| channel_last::conv2d(&x_nhwc, &w_ohwc, &b, 1, 1, true).unwrap())
             });
             group.bench_function(format!("{name}/heapscan_winograd"), |bch| {
                 bch.iter(|| winograd::conv3x3(&x_nhwc, &u, &b, true).unwrap())

@@ -5,9 +5,9 @@ use crate::boxes::{self, BoxXyxy};
 use crate::checkpoint::{Layout, Weights};
 use crate::conventions::Conventions;
 use crate::feature_maps::FeatureMaps;
+use crate::model::channel_last;
 use crate::model::fpn::Fpn;
 use crate::model::heads::{BoxHead, BoxHeadOutput, MaskHead, RpnHead, RpnLevelOutput};
-use crate::model::nhwc;
 use crate::model::resnet::ResNet;
 use crate::nms::batched_nms;
 use crate::paste::{SoftMask, paste_mask};
@@ -257,8 +257,9 @@ impl Detector {
     /// # Errors
     /// Tensor failures.
     pub fn features(&self, x: &Tensor) -> Result<(Vec<Tensor>, Vec<Tensor>)> {
-        let (c, p) = self.features_nhwc(&nhwc::to_nhwc(x)?)?;
-        let to_nchw = |v: Vec<Tensor>| v.iter().map(|t| Ok(nhwc::to_nchw(t)?)).collect::<Result<Vec<_>>>();
+        let (c, p) = self.features_nhwc(&channel_last::to_nhwc(x)?)?;
+        let to_nchw =
+            |v: Vec<Tensor>| v.iter().map(|t| Ok(channel_last::to_nchw(t)?)).collect::<Result<Vec<_>>>();
         Ok((to_nchw(c)?, to_nchw(p)?))
     }
 
@@ -274,7 +275,7 @@ impl Detector {
     /// # Errors
     /// Tensor failures.
     pub fn rpn_outputs(&self, fpn: &[Tensor]) -> Result<Vec<RpnLevelOutput>> {
-        fpn.iter().map(|p| self.rpn.forward(&nhwc::to_nhwc(p)?)).collect()
+        fpn.iter().map(|p| self.rpn.forward(&channel_last::to_nhwc(p)?)).collect()
     }
 
     /// 28 × 28 mask probabilities of each box (resized-image pixels) for its class, averaged over the mask heads

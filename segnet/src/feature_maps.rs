@@ -4,7 +4,7 @@
 use crate::Result;
 use crate::boxes::{self, BoxXyxy};
 use crate::conventions::Conventions;
-use crate::model::nhwc;
+use crate::model::channel_last;
 use crate::roi_align::{FeatureMap, RoiAlignOptions, roi_align_hwc};
 use candle_core::{Device, Tensor};
 
@@ -35,7 +35,7 @@ impl FeatureMaps {
     /// # Errors
     /// Tensor failures.
     pub fn from_nchw(maps: &[Tensor]) -> Result<Self> {
-        let hwc = maps.iter().map(|t| Ok(nhwc::to_nhwc(t)?)).collect::<Result<Vec<_>>>()?;
+        let hwc = maps.iter().map(|t| Ok(channel_last::to_nhwc(t)?)).collect::<Result<Vec<_>>>()?;
         Self::new(&hwc)
     }
 

@@ -10,11 +10,18 @@
 //! COLMAP export adds 0.5), poses `cam_from_world` as COLMAP stores them, f64 throughout.
 //!
 //! ```
-//! use heapscan_sfm::camera::Camera;
-//! use nalgebra::Point3;
-//! let camera = Camera::centred(1600, 1200, 1200.0);
-//! let px = camera.project(&Point3::new(0.0, 0.0, 2.0)).unwrap();
-//! assert_eq!((px.x, px.y), (799.5, 599.5));
+//! use heapscan_sfm::bundle_adjustment::{BundleConfig, BundleOptions, bundle_adjust};
+//! use heapscan_sfm::synthetic::{SyntheticOptions, synthetic_problem};
+//!
+//! // Bundle adjustment (§5.3) of a synthetic ring of 6 cameras around 300 points, started half a degree and a
+//! // few centimetres off the exact poses: it comes back to the observations to a thousandth of a pixel.
+//! let options = SyntheticOptions { cameras: 6, points: 300, ..SyntheticOptions::default() };
+//! let (mut start, _truth) = synthetic_problem(&options);
+//! let config = BundleConfig::global(&start);
+//! let summary = bundle_adjust(&mut start, &config, &BundleOptions::default())?;
+//! assert!(summary.initial_rms_px > 1.0, "{}", summary.initial_rms_px);
+//! assert!(summary.final_rms_px < 1e-3, "{}", summary.final_rms_px);
+//! # Ok::<(), heapscan_sfm::Error>(())
 //! ```
 
 pub mod affine_simulation;

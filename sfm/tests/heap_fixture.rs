@@ -34,7 +34,7 @@ fn run(seed: u64, options: HeapOptions) -> (Vec<heapscan_sfm::photo::Photo>, hea
     assert!(c.centre_error_mean <= CENTRE_SHARE * c.scene_size, "{c:?}");
     assert!(result.summary.mean_reprojection_error_px <= REPROJECTION_PX, "{:?}", result.summary);
     // The marker set the scale: the model is in metres to a few per cent, where GPS alone was far off.
-    assert_eq!(result.scale.source, "marker", "{:?}", result.scale);
+    assert_eq!(result.scale.source, heapscan_sfm::ScaleSource::Marker, "{:?}", result.scale);
     assert!((1.0 / c.scale - 1.0).abs() < MARKER_SCALE_SHARE, "{c:?} {:?}", result.scale);
     // What GPS alone would have given (3 m of noise per axis): worse than the marker.
     let gps = result.scale.gps_scale.unwrap() / result.scale.scale / c.scale;

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
-use heapscan_fixtures::bin::BinOptions;
+use heapscan_fixtures::bin_scene::BinOptions;
 use heapscan_fixtures::heap::HeapOptions;
 use heapscan_fixtures::items::ItemClass;
 use heapscan_fixtures::shapes::ShapesOptions;

@@ -12,7 +12,7 @@ pub use summary::{
     MethodScore, SfmStepSummary, StepSummary, SurfaceRow, VolumeStepSummary,
 };
 
-use heapscan_fixtures::bin::BinOptions;
+use heapscan_fixtures::bin_scene::BinOptions;
 use heapscan_fixtures::heap::HeapOptions;
 use heapscan_fixtures::shapes::ShapesOptions;
 

@@ -13,7 +13,7 @@ use heapscan_pointcloud::PointCloud;
 use heapscan_pointcloud::colmap::ColmapModel;
 use heapscan_pointcloud::io::png::write_rgb8;
 
-use heapscan_fixtures::bin::BinOptions;
+use heapscan_fixtures::bin_scene::BinOptions;
 
 use super::summary::{
     CloudOpsSummary, DetectorSummary, GeodesicSummary, HeapRegionSummary, MeshVolume, MethodScore,

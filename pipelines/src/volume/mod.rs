@@ -173,13 +173,19 @@ pub fn heap_id(images: &Path) -> String {
     }
 }
 
-/// The heap region of each photo grown by the margin, as a feature mask and a box.
+/// Per photo, the heap region grown by the margin as a feature mask, and its box.
+struct Regions {
+    masks: Vec<Option<Vec<bool>>>,
+    boxes: Vec<Option<PhotoBox>>,
+}
+
+/// The heap region of each photo grown by the margin.
 fn find_regions(
     photos: &[Photo],
     options: &RegionOptions,
     warnings: &mut Vec<String>,
     progress: &dyn Progress,
-) -> Result<(Vec<Option<Vec<bool>>>, Vec<Option<PhotoBox>>)> {
+) -> Result<Regions> {
     let finder = Finder::load(options.finder, options.model.as_deref())?;
     progress.begin("heap region", Some(photos.len() as u64));
     let mut masks = Vec::with_capacity(photos.len());
@@ -207,7 +213,7 @@ fn find_regions(
         progress.advance(k as u64 + 1);
     }
     progress.end();
-    Ok((masks, boxes))
+    Ok(Regions { masks, boxes })
 }
 
 fn points_f64(cloud: &PointCloud) -> Vec<Point3<f64>> {
@@ -239,8 +245,8 @@ pub fn measure_heap(
     }
     let (masks, regions) = match &options.region {
         Some(r) => {
-            let (m, b) = find_regions(&photos, r, &mut warnings, progress)?;
-            (Some(m), b)
+            let found = find_regions(&photos, r, &mut warnings, progress)?;
+            (Some(found.masks), found.boxes)
         }
         None => (None, vec![None; photos.len()]),
     };

@@ -48,10 +48,10 @@ impl Fpn {
         let mut out = vec![self.output[n - 1].forward(&last)?];
         for i in (0..n - 1).rev() {
             let lateral = self.lateral[i].forward(&c[i])?;
-            last = super::nhwc::add_upsampled(&lateral, &last)?;
+            last = super::channel_last::add_upsampled(&lateral, &last)?;
             out.insert(0, self.output[i].forward(&last)?);
         }
-        let p6 = super::nhwc::subsample2(&out[n - 1])?;
+        let p6 = super::channel_last::subsample2(&out[n - 1])?;
         out.push(p6);
         Ok(out)
     }

@@ -1,7 +1,7 @@
 //! Fully connected layers on faer's matrix product (with the bias and ReLU fused) and the residual add + ReLU,
 //! as candle custom ops.
 
-use super::nhwc::{bias_relu, gemm, slice};
+use super::channel_last::{bias_relu, gemm, slice};
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
 use faer::{MatMut, MatRef, Par};
 use rayon::prelude::*;

@@ -175,7 +175,7 @@ impl MaskHead {
         for c in &self.convs {
             x = c.forward_relu(&x)?;
         }
-        let x = super::nhwc::deconv2x2(&x, &self.upsample_weight, &self.upsample_bias, true)?;
+        let x = super::channel_last::deconv2x2(&x, &self.upsample_weight, &self.upsample_bias, true)?;
         Ok(candle_nn::ops::sigmoid(&self.logits.forward(&x)?)?)
     }
 }

@@ -1,10 +1,10 @@
 //! The network's layers in candle, built from a [`Weights`](crate::checkpoint::Weights) store.
 
+pub mod channel_last;
 pub mod fpn;
 pub mod gemm_ops;
 pub mod heads;
 pub(crate) mod im2col;
-pub mod nhwc;
 pub mod resnet;
 pub mod winograd;
 
@@ -100,7 +100,7 @@ impl Conv {
     fn apply(&self, x: &Tensor, relu: bool) -> Result<Tensor> {
         Ok(match &self.winograd {
             Some(u) => winograd::conv3x3(x, u, &self.bias, relu)?,
-            None => nhwc::conv2d(x, &self.weight, &self.bias, self.stride, self.padding, relu)?,
+            None => channel_last::conv2d(x, &self.weight, &self.bias, self.stride, self.padding, relu)?,
         })
     }
 

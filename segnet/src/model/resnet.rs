@@ -133,7 +133,7 @@ impl ResNet {
     /// # Errors
     /// Shape mismatch.
     pub fn forward(&self, x: &Tensor) -> Result<Vec<Tensor>> {
-        let mut x = super::nhwc::max_pool_3x3_s2(&self.stem.forward_relu(x)?)?;
+        let mut x = super::channel_last::max_pool_3x3_s2(&self.stem.forward_relu(x)?)?;
         let mut out = Vec::with_capacity(4);
         for stage in &self.stages {
             for block in stage {

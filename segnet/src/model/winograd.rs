@@ -4,7 +4,7 @@
 //! 2.25× fewer multiplications than the direct convolution; the transforms use only ±1 and ½, so rounding stays
 //! at the level of a direct f32 convolution (the parity tests against PyTorch hold at their tolerances).
 
-use super::nhwc::{gemm, slice};
+use super::channel_last::{gemm, slice};
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
 use faer::{MatMut, MatRef, Par};
 use rayon::prelude::*;

@@ -4,16 +4,15 @@
 //! passes ([`backward`], [`roi_pool`]), data and augmentation ([`data`]), AdamW with a resumable state
 //! ([`optim`]) and the loop with checkpoints ([`trainer`]).
 
-pub(crate) mod backward;
 pub mod data;
-pub mod model;
 pub mod optim;
 pub mod roi_pool;
 pub mod step;
 pub mod targets;
+pub mod trainable;
 pub mod trainer;
 
 pub use data::{Augment, Dataset, Sample};
-pub use model::{ModelConfig, TrainableDetector};
 pub use step::{Losses, StepOptions};
+pub use trainable::{ModelConfig, TrainableDetector};
 pub use trainer::{StepReport, TrainOptions, TrainSummary, Trainer};

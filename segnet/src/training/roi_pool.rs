@@ -4,7 +4,7 @@
 
 use crate::boxes::{self, BoxXyxy};
 use crate::conventions::Conventions;
-use crate::model::nhwc::slice;
+use crate::model::channel_last::slice;
 use crate::roi_align::{FeatureMap, RoiAlignOptions, roi_align_hwc, roi_taps};
 use candle_core::{CpuStorage, CustomOp1, Layout, Shape, Tensor};
 use rayon::prelude::*;

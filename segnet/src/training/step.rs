@@ -6,9 +6,9 @@
 //! its own regression (without gradient) for the next.
 
 use super::data::Sample;
-use super::model::TrainableDetector;
 use super::roi_pool;
 use super::targets::{Assignment, MatcherOptions, mask_target, match_boxes, sample_balanced};
+use super::trainable::TrainableDetector;
 use crate::boxes::{self, BoxXyxy};
 use crate::model::heads::RpnLevelOutput;
 use crate::proposals::{ProposalLimits, select_proposals};

@@ -3,9 +3,9 @@
 //! run resumes where it stopped, and the export of the trained detector for [`crate::Detector::load`].
 
 use super::data::{Augment, Dataset};
-use super::model::{ModelConfig, TrainableDetector};
 use super::optim::{AdamW, AdamWOptions, learning_rate};
 use super::step::{Losses, StepOptions, losses};
+use super::trainable::{ModelConfig, TrainableDetector};
 use crate::checkpoint::{DETECTOR_KEY, DetectorMetadata, read_safetensors, write_safetensors};
 use crate::resize::InputTransform;
 use crate::{Error, Result};

@@ -9,7 +9,7 @@
 
 use crate::checkpoint::{Layout, Weights, external_name};
 use crate::conventions::Conventions;
-use crate::model::nhwc::{AddUpsampled, Conv2dNhwc, Deconv2x2Nhwc, MaxPool3x3s2, Subsample2};
+use crate::model::channel_last::{AddUpsampled, Conv2dNhwc, Deconv2x2Nhwc, MaxPool3x3s2, Subsample2};
 use crate::{Detector, DetectorOptions, Error, Result};
 use candle_core::{DType, Device, Tensor, Var};
 use rand::SeedableRng;
@@ -531,7 +531,7 @@ impl Init {
 mod tests {
     use super::*;
     use crate::FeatureMaps;
-    use crate::model::nhwc::to_nhwc;
+    use crate::model::channel_last::to_nhwc;
 
     /// The exported detector computes what the trainable one does, to float rounding (the inference path sums
     /// in other orders: Winograd 3×3 convolutions, fused bias).
