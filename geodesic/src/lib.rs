@@ -29,6 +29,7 @@
 //! assert!(p[2] < -0.09 && p[0].abs() < 1e-6 && p[4].abs() < 1e-6);
 //! ```
 
+pub mod ablation;
 pub mod baselines;
 pub mod dataset;
 pub mod eval;

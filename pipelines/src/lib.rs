@@ -8,6 +8,7 @@
 //!   structure from motion with a marker or GPS scale, dense stereo, the heap cropped above a fitted ground, its
 //!   unseen side completed, a surface, advice on what photo to add, a one-page sheet.
 //! - [`batch`]: many heaps from a manifest, resumable, in an SQLite database and a CSV export.
+//! - [`detect`]: a (Cascade) Mask R-CNN over images or a COCO data set → COCO results and overlays.
 //! - [`extract`]: the food paper's frame loop, detect → masks → per-class clouds with grasp data, PLY and MCAP.
 //! - [`clouds`]: instance masks (label images, COCO) → per-class clouds, without a detector.
 //! - [`scenes`]: annotated depth scenes for the few-shot segmentation of the first paper.
@@ -32,6 +33,7 @@
 pub mod batch;
 pub mod clouds;
 pub mod demo;
+pub mod detect;
 mod error;
 pub mod extract;
 pub mod fixtures;

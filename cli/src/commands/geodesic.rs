@@ -5,6 +5,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
+use heapscan_geodesic::ablation::{Ablation, ablate};
 use heapscan_geodesic::{
     AnnotatedDepth, EndpointSampler, FeatureOptions, GeodesicNet, MaskShape, Method, Normalisation,
     PairOptions, SegmentOptions, TrainOptions, evaluate, segment, train,
@@ -426,68 +427,19 @@ fn run_eval(a: &EvalArgs, json_out: bool) -> Result<()> {
 fn run_ablate(a: &AblateArgs, json_out: bool) -> Result<()> {
     let train_all = load_scenes(&a.train, None)?;
     let test = load_scenes(&a.test, None)?;
-    let base = TrainOptions {
-        pairs: PairOptions { seed: a.seed, ..PairOptions::default() },
-        seed: a.seed,
-        ..TrainOptions::default()
+    let vary = match a.vary {
+        AblationArg::Bins => Ablation::Bins,
+        AblationArg::Images => Ablation::Images,
+        AblationArg::Beta => Ablation::Beta,
+        AblationArg::Normalisation => Ablation::Normalisation,
     };
-    // (label, training options, training images, inference options) per value.
-    let mut runs: Vec<(String, TrainOptions, usize, SegmentOptions)> = Vec::new();
-    let plain = SegmentOptions::fast();
-    match a.vary {
-        AblationArg::Bins => {
-            for bins in [5, 10, 20, 40] {
-                let o = TrainOptions { features: FeatureOptions { bins, ..base.features }, ..base.clone() };
-                runs.push((format!("bins {bins}"), o, a.images, plain));
-            }
-        }
-        AblationArg::Images => {
-            for n in 1..=5 {
-                runs.push((format!("images {n}"), base.clone(), n, plain));
-            }
-        }
-        AblationArg::Beta => {
-            for beta in [5, 10, 15, 20, 30] {
-                let s = SegmentOptions {
-                    sampler: EndpointSampler::Systematic { radii: beta, step_deg: 2.0 },
-                    ..plain
-                };
-                runs.push((format!("beta {beta}"), base.clone(), a.images, s));
-            }
-        }
-        AblationArg::Normalisation => {
-            for n in Normalisation::ALL {
-                let o = TrainOptions {
-                    features: FeatureOptions { normalisation: n, ..base.features },
-                    ..base.clone()
-                };
-                runs.push((format!("normalisation {}", n.name()), o, a.images, plain));
-            }
-        }
-    }
-    let most = runs.iter().map(|r| r.2).max().unwrap_or(0);
-    if train_all.len() < most + 1 {
-        bail!(
-            "{} training scenes: this ablation needs {} (the last one is for early stopping)",
-            train_all.len(),
-            most + 1
-        );
-    }
-    let validation = &train_all[train_all.len() - 1..];
-    let mut rows = Vec::new();
-    let pb = bar(runs.len() as u64, "ablation");
-    for (label, options, n, seg) in &runs {
-        let t = Instant::now();
-        let (net, _) = train(&train_all[..*n], validation, options, |_| {})?;
-        let train_seconds = t.elapsed().as_secs_f64();
-        let r = evaluate(Method::Geodesic, Some(&net), &test, seg)?;
-        rows.push(json!({
-            "run": label, "mean_iou": r.mean_iou, "matched_iou": r.matched_iou, "mask_ap": r.mask_ap.ap,
-            "instances": r.instances, "train_seconds": train_seconds, "ms_per_instance": r.ms_per_instance,
-        }));
-        pb.inc(1);
-    }
+    let pb = bar(0, "ablation");
+    let rows = ablate(vary, &train_all, &test, a.images, a.seed, &|done, total| {
+        pb.set_length(total as u64);
+        pb.set_position(done as u64);
+    });
     pb.finish_and_clear();
+    let rows = rows?;
     if json_out {
         outln!("{}", serde_json::to_string_pretty(&rows)?);
     } else {
@@ -505,13 +457,13 @@ fn run_ablate(a: &AblateArgs, json_out: bool) -> Result<()> {
         for r in &rows {
             outln!(
                 "{:<22} {:>10.3} {:>12.3} {:>8.3} {:>10} {:>9.1} {:>12.2}",
-                r["run"].as_str().unwrap_or("?"),
-                r["mean_iou"].as_f64().unwrap_or(f64::NAN),
-                r["matched_iou"].as_f64().unwrap_or(f64::NAN),
-                r["mask_ap"].as_f64().unwrap_or(f64::NAN),
-                r["instances"].as_u64().unwrap_or(0),
-                r["train_seconds"].as_f64().unwrap_or(f64::NAN),
-                r["ms_per_instance"].as_f64().unwrap_or(f64::NAN)
+                r.run,
+                r.mean_iou,
+                r.matched_iou,
+                r.mask_ap,
+                r.instances,
+                r.train_seconds,
+                r.ms_per_instance
             );
         }
     }

@@ -12,8 +12,8 @@ use heapscan_segnet::heap_region::mlp::{MlpOptions, PatchMlp};
 use heapscan_segnet::heap_region::{Finder, FinderKind, HeapPhoto, box_iou, read_heap_set};
 use serde_json::json;
 
-use crate::commands::detect::list_images;
 use crate::progress::bar;
+use heapscan_pipelines::detect::list_images;
 
 /// The finders.
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum, Debug)]
