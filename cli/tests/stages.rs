@@ -243,14 +243,14 @@ fn sfm_registers_a_heap_walk_and_explains_what_it_cannot_use() {
     }
     // With the keypoints where SIFT put them, not in sub-pixel agreement along each track, the cameras come out
     // farther from the truth.
-    assert!(v["summary"]["refined"][0].as_u64().is_some_and(|n| n > 100), "{}", v["summary"]);
+    assert!(v["summary"]["refined"]["moved"].as_u64().is_some_and(|n| n > 100), "{}", v["summary"]);
     let plain_model = tmp.path().join("plain");
     let (im, pm, truth) = (s(&images), s(&plain_model), s(&heap.join("truth")));
     let o = heapscan(&["--json", "sfm", "--images", &im, "--out", &pm, "--truth", &truth, "--no-refine"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let plain: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
     assert_eq!(plain["summary"]["registered"], 8, "{plain}");
-    assert_eq!(plain["summary"]["refined"][0], 0, "{}", plain["summary"]);
+    assert_eq!(plain["summary"]["refined"]["moved"], 0, "{}", plain["summary"]);
     let rotation =
         |v: &serde_json::Value| v["comparison"]["rotation_error_mean_deg"].as_f64().expect("rotation");
     assert!(

@@ -160,6 +160,14 @@ fn each_bad_capture_reaches_its_error() {
     assert!(capture.unregistered.iter().all(|n| n.starts_with("noise_")), "{e}");
     assert!(e.to_string().contains("overlapping"), "{e}");
 
+    // Bare ground, the marker beside where a heap would be: the photos register, metric, and nothing stands on
+    // the ground.
+    let bare = tmp.path().join("bare");
+    let o = HeapOptions { width: 640, height: 480, heap_height_factor: 0.0, ..HeapOptions::default() };
+    write_heap(&bare, 3, &o, &|_| {}).unwrap();
+    let e = measure_heap(&bare.join("images"), &fast(Some(0.25)), &Silent).err().unwrap();
+    assert!(matches!(&e, Error::NoHeap { .. }), "{e}");
+
     // GPS that contradicts the walk (positions a kilometre apart, zig-zag) and no marker: no metric scale,
     // refused when one is required, in model units otherwise.
     let lost = tmp.path().join("lost");

@@ -21,7 +21,8 @@ use crate::photo::{FocalSource, Photo};
 use crate::reconstruction::{Image, Observation, Reconstruction};
 use crate::refine::{RefineOptions, refine_and_prune};
 pub use crate::report::{
-    PairReport, PhotoReport, ScaleReport, ScaleSource, SfmResult, SfmSummary, WeakCapture,
+    PairReport, PhotoReport, RefinedObservations, ScaleReport, ScaleSource, SfmResult, SfmSeconds,
+    SfmSummary, WeakCapture,
 };
 use crate::scale::{GpsAlignOptions, align_robust};
 use crate::tracks::build_tracks;
@@ -214,7 +215,7 @@ pub fn reconstruct(
         r.summary.affine = true;
         // The plain run's time is part of the answer's.
         if let Ok(f) = &first {
-            r.summary.seconds.iter_mut().zip(f.summary.seconds).for_each(|(s, p)| *s += p);
+            r.summary.seconds.add(&f.summary.seconds);
         }
         Ok(r)
     } else {
@@ -482,8 +483,8 @@ fn reconstruct_once(
         pairs_matched: pairs.len(),
         affine: options.features.affine_max_tilt > 0,
         loop_closure_skipped,
-        seconds: [t_features, t_matching, t_mapping],
-        refined,
+        seconds: SfmSeconds { features: t_features, matching: t_matching, mapping: t_mapping },
+        refined: RefinedObservations { moved: refined[0], dropped: refined[1] },
     };
     Ok(SfmResult { reconstruction: rec, photos: reports, pairs, mapper, scale, summary, warnings })
 }

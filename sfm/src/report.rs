@@ -115,10 +115,44 @@ pub struct SfmSummary {
     pub affine: bool,
     /// The sequential matcher's loop-closure pairs were left out because GPS shows an open walk.
     pub loop_closure_skipped: bool,
-    /// Seconds per stage: features, matching, mapping (with the keypoint refinement before it).
-    pub seconds: [f64; 3],
-    /// Track observations moved by the sub-pixel refinement, and dropped from their tracks as unaligned.
-    pub refined: [usize; 2],
+    /// Seconds per stage.
+    pub seconds: SfmSeconds,
+    /// What the sub-pixel refinement of the tracks did.
+    pub refined: RefinedObservations,
+}
+
+/// Seconds of each stage of a reconstruction.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct SfmSeconds {
+    /// Feature extraction.
+    pub features: f64,
+    /// Matching and verification.
+    pub matching: f64,
+    /// Mapping, with the keypoint refinement before it.
+    pub mapping: f64,
+}
+
+impl SfmSeconds {
+    /// All stages.
+    pub fn total(&self) -> f64 {
+        self.features + self.matching + self.mapping
+    }
+
+    /// Adds another run's stage times (a first run whose answer was not kept still took its time).
+    pub fn add(&mut self, other: &SfmSeconds) {
+        self.features += other.features;
+        self.matching += other.matching;
+        self.mapping += other.mapping;
+    }
+}
+
+/// Track observations the sub-pixel refinement changed.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct RefinedObservations {
+    /// Moved into agreement with their track.
+    pub moved: usize,
+    /// Dropped from their tracks as unaligned.
+    pub dropped: usize,
 }
 
 /// Fewer than half the photos (or fewer than three) registered: the capture cannot be measured, and a person

@@ -98,7 +98,7 @@ pub fn run(args: &DenseArgs, json_out: bool) -> Result<()> {
     }
     let report = json!({
         "model": args.model, "images": args.images, "out": args.out, "points": result.cloud.len(),
-        "voxel": result.voxel, "seconds": { "patch_match": result.seconds[0], "fusion": result.seconds[1] },
+        "voxel": result.voxel, "seconds": result.seconds,
         "views": result.views, "warnings": result.warnings,
     });
     if let Some(path) = &args.report {
@@ -125,9 +125,9 @@ pub fn run(args: &DenseArgs, json_out: bool) -> Result<()> {
         "{} points (merged on a {:.4} voxel) in {:.1} s (PatchMatch {:.1} s, fusion {:.1} s) → {}",
         result.cloud.len(),
         result.voxel,
-        result.seconds[0] + result.seconds[1],
-        result.seconds[0],
-        result.seconds[1],
+        result.seconds.patch_match + result.seconds.fusion,
+        result.seconds.patch_match,
+        result.seconds.fusion,
         args.out.display()
     );
     Ok(())

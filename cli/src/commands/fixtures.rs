@@ -105,6 +105,9 @@ pub struct HeapArgs {
     /// GPS error per horizontal axis in metres (vertical: 1.5 times this).
     #[arg(long, default_value_t = 3.0)]
     pub gps_noise: f64,
+    /// Scale the heap's heights by this (0: bare ground, a capture with no heap in it).
+    #[arg(long, default_value_t = 1.0)]
+    pub heap_height_factor: f64,
 }
 
 impl HeapArgs {
@@ -116,6 +119,7 @@ impl HeapArgs {
             arc_deg: self.arc,
             marker: !self.no_marker,
             gps_noise_m: self.gps_noise,
+            heap_height_factor: self.heap_height_factor,
             ..HeapOptions::default()
         }
     }

@@ -111,6 +111,15 @@ impl From<FinderArg> for FinderKind {
     }
 }
 
+/// The finder of `--method`, with its `--model`.
+fn load_finder(method: FinderArg, model: Option<&std::path::Path>) -> Result<Finder> {
+    let kind = FinderKind::from(method);
+    if kind.needs_model() && model.is_none() {
+        bail!("--method {kind} needs --model (train one with `heapscan heap-region train`)");
+    }
+    Ok(Finder::load(kind, model)?)
+}
+
 fn read_sets(sets: &[PathBuf]) -> Result<Vec<HeapPhoto>> {
     let mut photos = Vec::new();
     for s in sets {
@@ -129,7 +138,7 @@ pub fn run(args: &HeapRegionArgs, json_out: bool) -> Result<()> {
 }
 
 fn find(args: &FindArgs, json_out: bool) -> Result<()> {
-    let finder = Finder::load(args.method.into(), args.model.as_deref())?;
+    let finder = load_finder(args.method, args.model.as_deref())?;
     let paths = list_images(&args.images)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
     let pb = bar(paths.len() as u64, "heap region");
@@ -231,7 +240,7 @@ fn train(args: &TrainArgs, json_out: bool) -> Result<()> {
 }
 
 fn eval(args: &EvalArgs, json_out: bool) -> Result<()> {
-    let finder = Finder::load(args.method.into(), args.model.as_deref())?;
+    let finder = load_finder(args.method, args.model.as_deref())?;
     let photos = read_sets(&args.sets)?;
     let pb = bar(photos.len() as u64, "eval");
     let mut ious = Vec::new();

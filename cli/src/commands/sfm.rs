@@ -284,9 +284,9 @@ pub fn run(args: &SfmArgs, json_out: bool) -> Result<()> {
     );
     outln!(
         "seconds: features {:.2}, matching {:.2}, mapping {:.2}",
-        s.seconds[0],
-        s.seconds[1],
-        s.seconds[2]
+        s.seconds.features,
+        s.seconds.matching,
+        s.seconds.mapping
     );
     let sc = &result.scale;
     if sc.source == ScaleSource::Gps {

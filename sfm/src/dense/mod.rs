@@ -132,10 +132,19 @@ pub struct DenseResult {
     pub voxel: f64,
     /// Sight lines of the confirmed pixels: (camera centre, point), see [`Fused::sight_lines`].
     pub sight_lines: Vec<(nalgebra::Point3<f64>, nalgebra::Point3<f64>)>,
-    /// Seconds: PatchMatch, fusion.
-    pub seconds: [f64; 2],
+    /// Seconds of each stage.
+    pub seconds: DenseSeconds,
     /// What a user should know.
     pub warnings: Vec<String>,
+}
+
+/// Seconds of dense reconstruction's stages.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct DenseSeconds {
+    /// PatchMatch over every view.
+    pub patch_match: f64,
+    /// Fusion of the depth maps.
+    pub fusion: f64,
 }
 
 /// Dense reconstruction of `input`; `progress(done, total)` after each view's depth map.
@@ -214,7 +223,7 @@ pub fn densify(
         maps,
         voxel: fused.voxel,
         sight_lines: fused.sight_lines,
-        seconds: [matching_s, t.elapsed().as_secs_f64()],
+        seconds: DenseSeconds { patch_match: matching_s, fusion: t.elapsed().as_secs_f64() },
         warnings,
     })
 }
