@@ -6,10 +6,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use heapscan_pointcloud::ColorImage;
-use heapscan_segnet::heap_region::cnn::{BoxCnn, CnnOptions};
-use heapscan_segnet::heap_region::detector::{DetectorFinderOptions, HeapDetector};
-use heapscan_segnet::heap_region::mlp::{MlpOptions, PatchMlp};
-use heapscan_segnet::heap_region::{Finder, FinderKind, HeapPhoto, box_iou, read_heap_set};
+use heapscan_segnet::heap_region::{Finder, FinderKind, HeapPhoto, read_heap_set, train_finder};
 use serde_json::json;
 
 use crate::progress::bar;
@@ -176,64 +173,23 @@ fn find(args: &FindArgs, json_out: bool) -> Result<()> {
 
 fn train(args: &TrainArgs, json_out: bool) -> Result<()> {
     let photos = read_sets(&args.sets)?;
-    let started = std::time::Instant::now();
-    let epochs;
-    let report_loss;
-    match args.method {
-        FinderArg::Edges => bail!("the edge-density finder has nothing to train"),
-        FinderArg::Mlp => {
-            let o = MlpOptions { epochs: args.epochs.unwrap_or(8), seed: args.seed, ..Default::default() };
-            epochs = o.epochs;
-            let pb = bar(o.epochs as u64, "train mlp");
-            let last = std::cell::Cell::new(0.0f32);
-            let m = PatchMlp::train(&photos, &o, &|e, loss| {
-                pb.set_position(e as u64);
-                pb.set_message(format!("loss {loss:.4}"));
-                last.set(loss);
-            })?;
-            pb.finish_and_clear();
-            m.save(&args.out)?;
-            report_loss = last.get();
-        }
-        FinderArg::Cnn => {
-            let o = CnnOptions { epochs: args.epochs.unwrap_or(150), seed: args.seed, ..Default::default() };
-            epochs = o.epochs;
-            let pb = bar(o.epochs as u64, "train cnn");
-            let last = std::cell::Cell::new(0.0f32);
-            let m = BoxCnn::train(&photos, &o, &|e, loss| {
-                pb.set_position(e as u64);
-                pb.set_message(format!("L1 {loss:.4}"));
-                last.set(loss);
-            })?;
-            pb.finish_and_clear();
-            m.save(&args.out)?;
-            report_loss = last.get();
-        }
-        FinderArg::Detector => {
-            let o = DetectorFinderOptions {
-                iterations: args.epochs.unwrap_or(1500),
-                seed: args.seed,
-                ..Default::default()
-            };
-            epochs = o.iterations;
-            let pb = bar(o.iterations as u64, "train detector");
-            let summary = HeapDetector::train(&photos, &o, &args.out, &|step, loss| {
-                pb.set_position(step as u64);
-                pb.set_message(format!("loss {loss:.3}"));
-            })?;
-            pb.finish_and_clear();
-            report_loss = summary.final_losses.total;
-        }
-    }
-    let report = json!({"photos": photos.len(), "epochs": epochs, "final_loss": report_loss, "seconds": started.elapsed().as_secs_f64(), "model": args.out.display().to_string()});
+    let pb = bar(args.epochs.unwrap_or(0) as u64, "train");
+    let t = train_finder(args.method.into(), &photos, args.epochs, args.seed, &args.out, &|e, loss| {
+        pb.set_position(e as u64);
+        pb.set_message(format!("loss {loss:.4}"));
+    });
+    pb.finish_and_clear();
+    let t = t?;
     if json_out {
-        outln!("{}", serde_json::to_string_pretty(&report)?);
+        outln!("{}", serde_json::to_string_pretty(&t)?);
     } else {
         outln!(
-            "trained on {} photos, {epochs} epochs, final loss {report_loss:.4}, {:.1} s; wrote {}",
-            photos.len(),
-            started.elapsed().as_secs_f64(),
-            args.out.display()
+            "trained on {} photos, {} epochs, final loss {:.4}, {:.1} s; wrote {}",
+            t.photos,
+            t.epochs,
+            t.final_loss,
+            t.seconds,
+            t.model.display()
         );
     }
     Ok(())
@@ -243,35 +199,24 @@ fn eval(args: &EvalArgs, json_out: bool) -> Result<()> {
     let finder = load_finder(args.method, args.model.as_deref())?;
     let photos = read_sets(&args.sets)?;
     let pb = bar(photos.len() as u64, "eval");
-    let mut ious = Vec::new();
-    let started = std::time::Instant::now();
-    for p in &photos {
-        let Some(truth) = p.truth_box() else {
-            pb.suspend(|| eprintln!("warning: {}: no true heap mask, skipped", p.path.display()));
-            continue;
-        };
-        let iou = finder.find(&p.image)?.map_or(0.0, |r| box_iou(&r.bbox, &truth));
-        ious.push(iou);
-        pb.inc(1);
-    }
+    let e = finder.evaluate(&photos, &|done, _| pb.set_position(done as u64));
     pb.finish_and_clear();
-    if ious.is_empty() {
-        bail!("no photo with a true heap mask in the sets");
+    let e = e?;
+    for p in &e.skipped {
+        eprintln!("warning: {}: no true heap mask, skipped", p.display());
     }
-    let n = ious.len() as f64;
-    let mean = ious.iter().sum::<f64>() / n;
-    let mut sorted = ious.clone();
-    sorted.sort_by(f64::total_cmp);
-    let median = sorted[sorted.len() / 2];
-    let report = json!({
-        "method": FinderKind::from(args.method).name(), "photos": ious.len(), "mean_iou": mean, "median_iou": median,
-        "iou_at_least_0_5": ious.iter().filter(|&&v| v >= 0.5).count() as f64 / n,
-        "ms_per_photo": 1e3 * started.elapsed().as_secs_f64() / n,
-    });
     if json_out {
-        outln!("{}", serde_json::to_string_pretty(&report)?);
+        let mut v = serde_json::to_value(&e)?;
+        v["method"] = json!(FinderKind::from(args.method).name());
+        outln!("{}", serde_json::to_string_pretty(&v)?);
     } else {
-        outln!("{:?}: {} photos, box IoU mean {mean:.3}, median {median:.3}", args.method, ious.len());
+        outln!(
+            "{:?}: {} photos, box IoU mean {:.3}, median {:.3}",
+            args.method,
+            e.photos,
+            e.mean_iou,
+            e.median_iou
+        );
     }
     Ok(())
 }

@@ -1,13 +1,14 @@
 //! The choice among the heap finders, and a loaded finder behind one call: what a pipeline asks for by name.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 use heapscan_pointcloud::ColorImage;
 
-use super::HeapRegion;
-use super::cnn::BoxCnn;
-use super::detector::HeapDetector;
-use super::mlp::PatchMlp;
+use super::cnn::{BoxCnn, CnnOptions};
+use super::detector::{DetectorFinderOptions, HeapDetector};
+use super::mlp::{MlpOptions, PatchMlp};
+use super::{HeapPhoto, HeapRegion, box_iou};
 use crate::{Error, Result};
 
 /// The heap finders.
@@ -104,6 +105,132 @@ impl Finder {
             Finder::Detector(m) => m.find(image),
         }
     }
+}
+
+/// A finder scored by box IoU against the true heap extent.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct FinderEvaluation {
+    /// Photos scored (those with a true heap mask).
+    pub photos: usize,
+    /// Photos without a true heap mask, left out.
+    pub skipped: Vec<PathBuf>,
+    /// Mean box IoU (a photo where nothing is found scores 0).
+    pub mean_iou: f64,
+    /// Median box IoU.
+    pub median_iou: f64,
+    /// Share of photos with IoU ≥ 0.5.
+    pub iou_at_least_0_5: f64,
+    /// Milliseconds per photo.
+    pub ms_per_photo: f64,
+}
+
+impl Finder {
+    /// Scores the finder on `photos` by box IoU with their true heap extent; `progress(done, total)` per photo.
+    ///
+    /// # Errors
+    /// [`Error::InvalidOption`] when no photo has a true heap mask; the finder's own errors.
+    pub fn evaluate(
+        &self,
+        photos: &[HeapPhoto],
+        progress: &dyn Fn(usize, usize),
+    ) -> Result<FinderEvaluation> {
+        let started = Instant::now();
+        let mut ious = Vec::new();
+        let mut skipped = Vec::new();
+        for (k, p) in photos.iter().enumerate() {
+            match p.truth_box() {
+                Some(truth) => ious.push(self.find(&p.image)?.map_or(0.0, |r| box_iou(&r.bbox, &truth))),
+                None => skipped.push(p.path.clone()),
+            }
+            progress(k + 1, photos.len());
+        }
+        if ious.is_empty() {
+            return Err(Error::InvalidOption {
+                option: "photos",
+                reason: "no photo with a true heap mask to score against".into(),
+            });
+        }
+        let n = ious.len() as f64;
+        let mut sorted = ious.clone();
+        sorted.sort_by(f64::total_cmp);
+        Ok(FinderEvaluation {
+            photos: ious.len(),
+            skipped,
+            mean_iou: ious.iter().sum::<f64>() / n,
+            median_iou: sorted[sorted.len() / 2],
+            iou_at_least_0_5: ious.iter().filter(|&&v| v >= 0.5).count() as f64 / n,
+            ms_per_photo: 1e3 * started.elapsed().as_secs_f64() / n,
+        })
+    }
+}
+
+/// What training a finder did.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct FinderTraining {
+    /// The finder.
+    pub kind: FinderKind,
+    /// Photos trained on.
+    pub photos: usize,
+    /// Epochs (MLP, CNN) or steps (detector).
+    pub epochs: usize,
+    /// The last epoch's or step's loss.
+    pub final_loss: f32,
+    /// Wall time (s).
+    pub seconds: f64,
+    /// The model written.
+    pub model: PathBuf,
+}
+
+/// Trains the learned finder `kind` on `photos` and writes its model to `out`: `epochs` epochs (default 8 for
+/// the MLP, 150 for the CNN) or steps for the detector (default 1500); `progress(epoch or step, loss)`.
+///
+/// # Errors
+/// [`Error::InvalidOption`] for edge density, which learns nothing; training and writing errors.
+pub fn train_finder(
+    kind: FinderKind,
+    photos: &[HeapPhoto],
+    epochs: Option<usize>,
+    seed: u64,
+    out: &Path,
+    progress: &dyn Fn(usize, f32),
+) -> Result<FinderTraining> {
+    let started = Instant::now();
+    let last = std::cell::Cell::new(0.0f32);
+    let track = |e: usize, loss: f32| {
+        last.set(loss);
+        progress(e, loss);
+    };
+    let (epochs, final_loss) = match kind {
+        FinderKind::Edges => {
+            return Err(Error::InvalidOption {
+                option: "finder",
+                reason: "edge density has nothing to train".into(),
+            });
+        }
+        FinderKind::Mlp => {
+            let o = MlpOptions { epochs: epochs.unwrap_or(8), seed, ..Default::default() };
+            PatchMlp::train(photos, &o, &track)?.save(out)?;
+            (o.epochs, last.get())
+        }
+        FinderKind::Cnn => {
+            let o = CnnOptions { epochs: epochs.unwrap_or(150), seed, ..Default::default() };
+            BoxCnn::train(photos, &o, &track)?.save(out)?;
+            (o.epochs, last.get())
+        }
+        FinderKind::Detector => {
+            let o = DetectorFinderOptions { iterations: epochs.unwrap_or(1500), seed, ..Default::default() };
+            let summary = HeapDetector::train(photos, &o, out, &track)?;
+            (o.iterations, summary.final_losses.total)
+        }
+    };
+    Ok(FinderTraining {
+        kind,
+        photos: photos.len(),
+        epochs,
+        final_loss,
+        seconds: started.elapsed().as_secs_f64(),
+        model: out.to_path_buf(),
+    })
 }
 
 #[cfg(test)]

@@ -11,7 +11,7 @@ pub mod edges;
 pub mod finder;
 pub mod mlp;
 
-pub use finder::{Finder, FinderKind};
+pub use finder::{Finder, FinderEvaluation, FinderKind, FinderTraining, train_finder};
 
 use crate::resize::resize_bilinear;
 use crate::{Error, Result};
