@@ -186,6 +186,42 @@ fn orient(img: DynamicImage, orientation: u16) -> DynamicImage {
     }
 }
 
+/// Feature masks of `photos` from `dir`: `<stem>.png` per photo (non-zero = detect features there, as
+/// `heapscan heap-region find` writes them); a photo without one uses its whole frame.
+///
+/// # Errors
+/// [`Error::Io`] when `dir` is not a folder; [`Error::Image`] for a mask that cannot be read or whose size is not
+/// its photo's.
+pub fn read_feature_masks(dir: &Path, photos: &[Photo]) -> Result<Vec<Option<Vec<bool>>>> {
+    if !dir.is_dir() {
+        let source = std::io::Error::new(std::io::ErrorKind::NotFound, "no such folder of masks");
+        return Err(Error::Io { path: dir.to_path_buf(), source });
+    }
+    photos
+        .iter()
+        .map(|p| {
+            let stem =
+                Path::new(&p.name).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+            let path = dir.join(format!("{stem}.png"));
+            if !path.exists() {
+                return Ok(None);
+            }
+            let bad = |reason: String| Error::Image { path: path.clone(), reason };
+            let img = image::open(&path).map_err(|e| bad(e.to_string()))?.to_luma8();
+            if (img.width(), img.height()) != (p.width, p.height) {
+                return Err(bad(format!(
+                    "a mask of {}x{} for a photo of {}x{}",
+                    img.width(),
+                    img.height(),
+                    p.width,
+                    p.height
+                )));
+            }
+            Ok(Some(img.into_raw().into_iter().map(|v| v != 0).collect()))
+        })
+        .collect()
+}
+
 impl Photo {
     /// Reads and decodes a photo, turned upright as its EXIF orientation says.
     ///
@@ -238,6 +274,36 @@ impl Photo {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn feature_masks_are_read_per_photo_and_checked() {
+        let tmp = tempfile::tempdir().unwrap();
+        let photo = tmp.path().join("IMG_1.png");
+        image::RgbImage::from_fn(32, 24, |x, y| image::Rgb([(x * 7) as u8, (y * 9) as u8, 7]))
+            .save(&photo)
+            .unwrap();
+        let other = tmp.path().join("IMG_2.png");
+        std::fs::copy(&photo, &other).unwrap();
+        let photos = [Photo::read(&photo).unwrap(), Photo::read(&other).unwrap()];
+        let masks = tmp.path().join("masks");
+        std::fs::create_dir_all(&masks).unwrap();
+        // The left half of the first photo; none for the second.
+        image::GrayImage::from_fn(32, 24, |x, _| image::Luma([if x < 16 { 255 } else { 0 }]))
+            .save(masks.join("IMG_1.png"))
+            .unwrap();
+        let m = read_feature_masks(&masks, &photos).unwrap();
+        let first = m[0].as_ref().unwrap();
+        assert_eq!(first.iter().filter(|&&b| b).count(), 16 * 24);
+        assert!(first[0] && !first[31]);
+        assert!(m[1].is_none());
+        // A mask of another size, and a folder that is not there, are named.
+        image::GrayImage::new(4, 4).save(masks.join("IMG_2.png")).unwrap();
+        let e = read_feature_masks(&masks, &photos).unwrap_err().to_string();
+        assert!(e.contains("IMG_2.png") && e.contains("4x4"), "{e}");
+        let e = read_feature_masks(&tmp.path().join("nowhere"), &photos).unwrap_err().to_string();
+        assert!(e.contains("nowhere"), "{e}");
+    }
+
     use super::*;
 
     #[test]

@@ -1,7 +1,7 @@
 //! `heapscan sfm`: cameras and sparse points from overlapping photos (incremental SfM with our own bundle
 //! adjustment), written as a COLMAP text model.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Mutex;
 
 use anyhow::{Context, Result, bail};
@@ -12,6 +12,7 @@ use heapscan_sfm::bundle_adjustment::Loss;
 use heapscan_sfm::evaluate::compare;
 use heapscan_sfm::features::TiltDirections;
 use heapscan_sfm::matching::PairSelection;
+use heapscan_sfm::photo::read_feature_masks;
 use heapscan_sfm::pipeline::Stage;
 use heapscan_sfm::{ScaleSource, SfmOptions, read_photo_dir, reconstruct, write_model};
 use indicatif::ProgressBar;
@@ -138,26 +139,6 @@ pub struct SfmArgs {
     truth: Option<PathBuf>,
 }
 
-fn read_masks(dir: &Path, names: &[(String, u32, u32)]) -> Result<Vec<Option<Vec<bool>>>> {
-    names
-        .iter()
-        .map(|(name, w, h)| {
-            let stem =
-                Path::new(name).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-            let path = dir.join(format!("{stem}.png"));
-            if !path.exists() {
-                return Ok(None);
-            }
-            let img =
-                image::open(&path).with_context(|| format!("reading mask {}", path.display()))?.to_luma8();
-            if (img.width(), img.height()) != (*w, *h) {
-                bail!("{}: mask is {}x{}, its photo {w}x{h}", path.display(), img.width(), img.height());
-            }
-            Ok(Some(img.into_raw().into_iter().map(|v| v != 0).collect()))
-        })
-        .collect()
-}
-
 /// Runs `heapscan sfm`.
 pub fn run(args: &SfmArgs, json_out: bool) -> Result<()> {
     let (photos, mut warnings) = read_photo_dir(&args.images)?;
@@ -165,13 +146,7 @@ pub fn run(args: &SfmArgs, json_out: bool) -> Result<()> {
         eprintln!("warning: {w}");
     }
     let n_read_warnings = warnings.len();
-    let masks = match &args.masks {
-        Some(dir) => {
-            let names: Vec<_> = photos.iter().map(|p| (p.name.clone(), p.width, p.height)).collect();
-            Some(read_masks(dir, &names)?)
-        }
-        None => None,
-    };
+    let masks = args.masks.as_deref().map(|dir| read_feature_masks(dir, &photos)).transpose()?;
     let pairs = match args.matcher {
         Matcher::Sequential => {
             PairSelection::Sequential { window: args.window, loop_closure: args.loop_closure }
