@@ -28,6 +28,10 @@ fn opt(v: Option<f64>, digits: usize) -> String {
     v.map_or("-".to_string(), |v| format!("{v:.digits$}"))
 }
 
+fn signed(v: Option<f64>) -> String {
+    v.map_or("-".to_string(), |v| format!("{v:+.1}"))
+}
+
 /// Prints one step's figures.
 fn print_step(s: &DemoStep) {
     outln!("\n== {} ({:.1} s)", s.step, s.seconds);
@@ -129,8 +133,8 @@ fn print_step(s: &DemoStep) {
             opt(x.rotation_error_mean_deg, 3),
             opt(x.centre_error_percent, 3),
             x.scale_source,
-            opt(x.scale_error_percent, 1),
-            opt(x.gps_scale_error_percent, 1),
+            signed(x.scale_error_percent),
+            signed(x.gps_scale_error_percent),
             x.model.display()
         ),
         StepSummary::Volume(v) => outln!(
