@@ -61,6 +61,31 @@ pub struct PhotoMetadata {
     pub gps: Option<GeoPoint>,
     /// Capture time as written (`YYYY:MM:DD HH:MM:SS`).
     pub date_time_original: Option<String>,
+    /// EXIF values outside what a camera can record, left out (a focal length of 65535 mm, a latitude of 1000°),
+    /// each in words.
+    pub ignored: Vec<String>,
+}
+
+/// Lens focal lengths (mm) a camera can record; outside, EXIF's `FocalLength` is ignored.
+pub const FOCAL_MM_RANGE: std::ops::RangeInclusive<f64> = 0.5..=2000.0;
+/// 35 mm-equivalent focal lengths (mm) a camera can record (a 8 mm fisheye to a 2000 mm telephoto).
+pub const FOCAL_35MM_RANGE: std::ops::RangeInclusive<f64> = 8.0..=2000.0;
+/// Altitudes (m) GPS can report, the Dead Sea shore to above the highest mountains.
+pub const ALTITUDE_RANGE_M: std::ops::RangeInclusive<f64> = -500.0..=10_000.0;
+
+/// `value` when it lies in `range`; else `None`, noting in `ignored` what was left out.
+fn plausible(
+    value: Option<f64>,
+    range: &std::ops::RangeInclusive<f64>,
+    what: &str,
+    ignored: &mut Vec<String>,
+) -> Option<f64> {
+    let v = value?;
+    if range.contains(&v) {
+        return Some(v);
+    }
+    ignored.push(format!("EXIF {what} {v} is outside {}..={}, ignored", range.start(), range.end()));
+    None
 }
 
 /// A decoded photo, upright.
@@ -126,26 +151,38 @@ impl PhotoMetadata {
             }
             Err(e) => return Err(Error::Exif { path: path.to_path_buf(), reason: e.to_string() }),
         };
+        let mut ignored = Vec::new();
         let lat = degrees(&ex, Tag::GPSLatitude, "S", Tag::GPSLatitudeRef);
         let lon = degrees(&ex, Tag::GPSLongitude, "W", Tag::GPSLongitudeRef);
+        let lat = plausible(lat, &(-90.0..=90.0), "GPS latitude (degrees)", &mut ignored);
+        let lon = plausible(lon, &(-180.0..=180.0), "GPS longitude (degrees)", &mut ignored);
         let alt = number(&ex, Tag::GPSAltitude).map(|a| {
             let below =
                 ex.get_field(Tag::GPSAltitudeRef, In::PRIMARY).and_then(|f| f.value.get_uint(0)) == Some(1);
             if below { -a } else { a }
         });
+        let alt = plausible(alt, &ALTITUDE_RANGE_M, "GPS altitude (m)", &mut ignored);
         let gps = match (lat, lon) {
             (Some(lat_deg), Some(lon_deg)) => Some(GeoPoint { lat_deg, lon_deg, alt_m: alt.unwrap_or(0.0) }),
             _ => None,
         };
+        let focal_length_mm = number(&ex, Tag::FocalLength).filter(|f| *f > 0.0);
+        let focal_length_35mm = number(&ex, Tag::FocalLengthIn35mmFilm).filter(|f| *f > 0.0);
         let orientation = number(&ex, Tag::Orientation).map_or(1, |o| o as u16);
         Ok(Self {
             make: ascii(&ex, Tag::Make),
             model: ascii(&ex, Tag::Model),
-            focal_length_mm: number(&ex, Tag::FocalLength).filter(|f| *f > 0.0),
-            focal_length_35mm: number(&ex, Tag::FocalLengthIn35mmFilm).filter(|f| *f > 0.0),
+            focal_length_mm: plausible(focal_length_mm, &FOCAL_MM_RANGE, "focal length (mm)", &mut ignored),
+            focal_length_35mm: plausible(
+                focal_length_35mm,
+                &FOCAL_35MM_RANGE,
+                "35 mm-equivalent focal length (mm)",
+                &mut ignored,
+            ),
             orientation: if (1..=8).contains(&orientation) { orientation } else { 1 },
             gps,
             date_time_original: ascii(&ex, Tag::DateTimeOriginal),
+            ignored,
         })
     }
 
@@ -274,6 +311,7 @@ impl Photo {
 
 #[cfg(test)]
 mod tests {
+    use super::*;
 
     #[test]
     fn feature_masks_are_read_per_photo_and_checked() {
@@ -304,7 +342,39 @@ mod tests {
         assert!(e.contains("nowhere"), "{e}");
     }
 
-    use super::*;
+    #[test]
+    fn implausible_exif_values_are_left_out_and_named() {
+        use heapscan_fixtures::exif::{PhotoExif, jpeg_with_exif};
+        let rgb = vec![128u8; 32 * 24 * 3];
+        let exif = |focal_35: u16, lat_deg: f64| PhotoExif {
+            make: "Apple".into(),
+            model: "iPhone 12".into(),
+            focal_length_mm: 4.2,
+            focal_length_35mm: focal_35,
+            width: 32,
+            height: 24,
+            date_time_original: "2026:05:01 10:00:00".into(),
+            gps: GeoPoint { lat_deg, lon_deg: 2.35, alt_m: 35.0 },
+        };
+        let p = Path::new("IMG_1.jpg");
+        let good = PhotoMetadata::from_bytes(p, &jpeg_with_exif(&rgb, 32, 24, 90, &exif(26, 48.85)).unwrap())
+            .unwrap();
+        assert!(
+            good.ignored.is_empty() && good.gps.is_some() && good.focal_length_35mm == Some(26.0),
+            "{good:?}"
+        );
+        let bad =
+            PhotoMetadata::from_bytes(p, &jpeg_with_exif(&rgb, 32, 24, 90, &exif(65535, 1000.0)).unwrap())
+                .unwrap();
+        assert!(bad.gps.is_none() && bad.focal_length_35mm.is_none(), "{bad:?}");
+        assert_eq!(bad.ignored.len(), 2, "{:?}", bad.ignored);
+        assert!(
+            bad.ignored.iter().any(|w| w.contains("latitude") && w.contains("1000")),
+            "{:?}",
+            bad.ignored
+        );
+        assert!(bad.ignored.iter().any(|w| w.contains("65535")), "{:?}", bad.ignored);
+    }
 
     #[test]
     fn focal_sources_in_order_of_trust() {

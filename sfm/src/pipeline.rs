@@ -137,6 +137,7 @@ pub fn read_photos(paths: &[PathBuf]) -> Result<(Vec<Photo>, Vec<String>)> {
     for r in decoded {
         match r {
             Ok(p) => {
+                warnings.extend(p.metadata.ignored.iter().map(|w| format!("{}: {w}", p.path.display())));
                 if let Some(q) =
                     photos.iter().find(|q| q.width == p.width && q.height == p.height && q.gray == p.gray)
                 {
@@ -173,6 +174,14 @@ pub fn reconstruct(
     }
     if let Some(refine) = &options.refine {
         refine.validate()?;
+    }
+    if let Some(m) = options.marker_size_m
+        && !(m > 0.01 && m < 5.0)
+    {
+        return Err(Error::option(
+            "marker_size_m",
+            format!("{m}: a marker's side must be between 0.01 and 5 m"),
+        ));
     }
     let held;
     let options = if holds_focal(photos, options) {
@@ -585,6 +594,19 @@ mod tests {
         let path = dir.join(name);
         img.save(&path).unwrap();
         path
+    }
+
+    #[test]
+    fn a_marker_of_no_size_is_refused_before_any_work() {
+        let dir = tempfile::tempdir().unwrap();
+        png(dir.path(), "a.png", 64, 48, 1);
+        png(dir.path(), "b.png", 64, 48, 2);
+        let (photos, _) = read_photo_dir(dir.path()).unwrap();
+        for bad in [0.0, -1.0, f64::NAN, 50.0] {
+            let options = SfmOptions { marker_size_m: Some(bad), ..SfmOptions::default() };
+            let e = reconstruct(&photos, None, &options, &|_, _, _| {}).unwrap_err().to_string();
+            assert!(e.contains("marker_size_m"), "{bad}: {e}");
+        }
     }
 
     #[test]
