@@ -46,11 +46,19 @@ impl TriangleMesh {
         Self { vertices, faces }
     }
 
-    /// Checks that every face index refers to a vertex.
+    /// Checks that every vertex is finite and every face index refers to a vertex.
     ///
     /// # Errors
-    /// [`Error::Inconsistent`] naming the first bad face.
+    /// [`Error::Inconsistent`] naming the first bad vertex or face.
     pub fn validate(&self) -> Result<()> {
+        if let Some(i) =
+            self.vertices.iter().position(|v| !(v.x.is_finite() && v.y.is_finite() && v.z.is_finite()))
+        {
+            return Err(Error::inconsistent(
+                "mesh",
+                format!("vertex {i} {:?} is not finite", self.vertices[i].coords.as_slice()),
+            ));
+        }
         let n = self.vertices.len() as u32;
         match self.faces.iter().position(|f| f.iter().any(|&i| i >= n)) {
             Some(k) => Err(Error::inconsistent(
@@ -200,6 +208,11 @@ mod tests {
         let p = dir.path().join("cloud.ply");
         std::fs::write(&p, "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n").expect("write");
         assert!(TriangleMesh::read_ply(&p).expect_err("no faces").to_string().contains("no face element"));
+        // A NaN vertex would make every measure NaN: refused, named.
+        let p = dir.path().join("nan.ply");
+        std::fs::write(&p, "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\nnan 0 0\n1 1 0\n3 0 1 2\n").expect("write");
+        let err = TriangleMesh::read_ply(&p).expect_err("nan").to_string();
+        assert!(err.contains("nan.ply") && err.contains("vertex 1") && err.contains("not finite"), "{err}");
         Ok(())
     }
 }

@@ -43,10 +43,8 @@ pub fn read_mesh(path: &Path) -> Result<TriangleMesh> {
         other => Err(format!("no mesh reader for .{other} (use .ply, .obj, .stl or .off)")),
     }
     .map_err(|r| malformed(path, r))?;
+    // Indices in range, every vertex finite (PLY's reader checks the same).
     mesh.validate().map_err(|e| malformed(path, e.to_string()))?;
-    if mesh.vertices.iter().any(|v| !(v.x.is_finite() && v.y.is_finite() && v.z.is_finite())) {
-        return Err(malformed(path, "a vertex coordinate is not finite"));
-    }
     Ok(mesh)
 }
 
