@@ -74,8 +74,10 @@ fn photos_become_a_metric_volume_and_a_batch_goes_on_past_bad_heaps() {
     let json: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
     assert_eq!(json["scale_source"], "marker");
-    assert_eq!(json["seconds"]["total"].as_f64(), Some(s.total));
-    assert_eq!(json["uncertainty"]["interval_m3"]["low"].as_f64(), Some(i.low));
+    // serde_json's default float parsing may miss the last bit: compare to a few ULPs.
+    let near = |v: &serde_json::Value, x: f64| v.as_f64().is_some_and(|v| (v - x).abs() <= 1e-12 * x.abs());
+    assert!(near(&json["seconds"]["total"], s.total), "{}", json["seconds"]);
+    assert!(near(&json["uncertainty"]["interval_m3"]["low"], i.low), "{}", json["uncertainty"]);
 
     // A batch: the good heap, a missing folder, an empty one. The good one is measured to the same volume,
     // the others fail with their reasons, and the database lists every heap.
