@@ -47,6 +47,28 @@ pub fn list_images(path: &Path) -> Result<Vec<PathBuf>> {
     Ok(files)
 }
 
+/// The class names of `detector` loaded from `model`: `given` when not empty, else those the checkpoint carries
+/// (mmdetection's `meta.CLASSES`, a heapscan model's metadata) when they match its classes, else none.
+///
+/// # Errors
+/// [`Error::InvalidOption`] when `given` names another number of classes than the model has.
+pub fn class_names(detector: &Detector, model: &Path, given: Vec<String>) -> Result<Vec<String>> {
+    let names = if given.is_empty() {
+        heapscan_segnet::checkpoint::class_names(model)
+            .filter(|n| n.len() == detector.classes())
+            .unwrap_or_default()
+    } else {
+        given
+    };
+    if !names.is_empty() && names.len() != detector.classes() {
+        return Err(Error::option(
+            "class_names",
+            format!("{} names given, the model has {} classes", names.len(), detector.classes()),
+        ));
+    }
+    Ok(names)
+}
+
 /// Median of a list (0 when empty).
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -186,18 +208,7 @@ pub fn run_detect(options: &DetectOptions, progress: &dyn Progress) -> Result<De
             ));
         }
     }
-    if names.is_empty() {
-        // mmdetection checkpoints name their classes in `meta.CLASSES`.
-        names = heapscan_segnet::checkpoint::class_names(model)
-            .filter(|n| n.len() == detector.classes())
-            .unwrap_or_default();
-    }
-    if !names.is_empty() && names.len() != detector.classes() {
-        return Err(Error::option(
-            "class_names",
-            format!("{} names given, the model has {} classes", names.len(), detector.classes()),
-        ));
-    }
+    let names = class_names(&detector, model, names)?;
     let out = &options.out;
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
     let mask_threshold = options.detector.mask_threshold;

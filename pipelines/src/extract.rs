@@ -18,6 +18,7 @@ use heapscan_segnet::{Detection, Detector, DetectorOptions};
 use serde::Serialize;
 
 use crate::clouds::{InstanceRecord, write_clouds};
+use crate::detect::class_names;
 use crate::progress::Progress;
 use crate::{Error, Result};
 
@@ -269,18 +270,7 @@ fn load_detector(options: &ExtractOptions, first: &Path) -> Result<(Detector, Ve
     if !detector.has_masks() {
         return Err(Error::bad_input(&options.model, "the model has no mask head; extract needs masks"));
     }
-    let mut names = options.class_names.clone();
-    if names.is_empty() {
-        names = heapscan_segnet::checkpoint::class_names(&options.model)
-            .filter(|n| n.len() == detector.classes())
-            .unwrap_or_default();
-    }
-    if !names.is_empty() && names.len() != detector.classes() {
-        return Err(Error::option(
-            "class_names",
-            format!("{} names given, the model has {} classes", names.len(), detector.classes()),
-        ));
-    }
+    let names = class_names(&detector, &options.model, options.class_names.clone())?;
     Ok((detector, names))
 }
 

@@ -11,6 +11,7 @@ use std::path::{Path, PathBuf};
 use exif::{In, Tag, Value};
 use heapscan_pointcloud::geo::GeoPoint;
 use image::DynamicImage;
+use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 
@@ -221,6 +222,51 @@ fn orient(img: DynamicImage, orientation: u16) -> DynamicImage {
         8 => img.rotate270(),
         _ => img,
     }
+}
+
+/// Reads the photos of a folder (JPEG, PNG, TIFF by extension) in name order, which is capture order for
+/// phone file names; unreadable photos are skipped with a warning.
+///
+/// # Errors
+/// [`Error::Io`] when the folder cannot be listed.
+pub fn read_photo_dir(dir: &Path) -> Result<(Vec<Photo>, Vec<String>)> {
+    let entries = std::fs::read_dir(dir).map_err(|source| Error::Io { path: dir.to_path_buf(), source })?;
+    let mut paths: Vec<PathBuf> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+                matches!(e.to_ascii_lowercase().as_str(), "jpg" | "jpeg" | "png" | "tif" | "tiff")
+            })
+        })
+        .collect();
+    paths.sort();
+    read_photos(&paths)
+}
+
+/// Reads photos in the given order, skipping unreadable ones and exact duplicates with a warning.
+///
+/// # Errors
+/// Never for a single bad photo; the `Result` is for symmetry with [`read_photo_dir`].
+pub fn read_photos(paths: &[PathBuf]) -> Result<(Vec<Photo>, Vec<String>)> {
+    let decoded: Vec<Result<Photo>> = paths.par_iter().map(|p| Photo::read(p)).collect();
+    let mut photos: Vec<Photo> = Vec::new();
+    let mut warnings = Vec::new();
+    for r in decoded {
+        match r {
+            Ok(p) => {
+                warnings.extend(p.metadata.ignored.iter().map(|w| format!("{}: {w}", p.path.display())));
+                if let Some(q) =
+                    photos.iter().find(|q| q.width == p.width && q.height == p.height && q.gray == p.gray)
+                {
+                    warnings.push(format!("{}: same pixels as {}, skipped", p.path.display(), q.name));
+                } else {
+                    photos.push(p);
+                }
+            }
+            Err(e) => warnings.push(format!("{e}; skipped")),
+        }
+    }
+    Ok((photos, warnings))
 }
 
 /// Feature masks of `photos` from `dir`: `<stem>.png` per photo (non-zero = detect features there, as

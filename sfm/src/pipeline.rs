@@ -1,7 +1,7 @@
 //! The whole reconstruction from photos: cameras from EXIF, features, matching, verification, tracks,
 //! incremental mapping, colours, metric scale from GPS.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
 use heapscan_pointcloud::geo::{GeoPoint, geo_to_enu};
@@ -18,6 +18,7 @@ use crate::matching::{
     MatchOptions, NearestTables, PairSelection, guided_match, nearest_tables, select_matches,
 };
 use crate::photo::{FocalSource, Photo};
+pub use crate::photo::{read_photo_dir, read_photos};
 use crate::reconstruction::{Image, Observation, Reconstruction};
 use crate::refine::{RefineOptions, refine_and_prune};
 pub use crate::report::{
@@ -105,51 +106,6 @@ pub enum Stage {
     Matching,
     /// Registration, per image.
     Mapping,
-}
-
-/// Reads the photos of a folder (JPEG, PNG, TIFF by extension) in name order, which is capture order for
-/// phone file names; unreadable photos are skipped with a warning.
-///
-/// # Errors
-/// [`Error::Io`] when the folder cannot be listed.
-pub fn read_photo_dir(dir: &Path) -> Result<(Vec<Photo>, Vec<String>)> {
-    let entries = std::fs::read_dir(dir).map_err(|source| Error::Io { path: dir.to_path_buf(), source })?;
-    let mut paths: Vec<PathBuf> = entries
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
-                matches!(e.to_ascii_lowercase().as_str(), "jpg" | "jpeg" | "png" | "tif" | "tiff")
-            })
-        })
-        .collect();
-    paths.sort();
-    read_photos(&paths)
-}
-
-/// Reads photos in the given order, skipping unreadable ones and exact duplicates with a warning.
-///
-/// # Errors
-/// Never for a single bad photo; the `Result` is for symmetry with [`read_photo_dir`].
-pub fn read_photos(paths: &[PathBuf]) -> Result<(Vec<Photo>, Vec<String>)> {
-    let decoded: Vec<Result<Photo>> = paths.par_iter().map(|p| Photo::read(p)).collect();
-    let mut photos: Vec<Photo> = Vec::new();
-    let mut warnings = Vec::new();
-    for r in decoded {
-        match r {
-            Ok(p) => {
-                warnings.extend(p.metadata.ignored.iter().map(|w| format!("{}: {w}", p.path.display())));
-                if let Some(q) =
-                    photos.iter().find(|q| q.width == p.width && q.height == p.height && q.gray == p.gray)
-                {
-                    warnings.push(format!("{}: same pixels as {}, skipped", p.path.display(), q.name));
-                } else {
-                    photos.push(p);
-                }
-            }
-            Err(e) => warnings.push(format!("{e}; skipped")),
-        }
-    }
-    Ok((photos, warnings))
 }
 
 /// Reconstructs cameras and points from photos in capture order; `masks` (one per photo, optional each)
@@ -586,7 +542,7 @@ pub fn write_model(rec: &Reconstruction, dir: &Path) -> Result<()> {
 mod tests {
     use super::*;
 
-    fn png(dir: &Path, name: &str, w: u32, h: u32, seed: u32) -> PathBuf {
+    fn png(dir: &Path, name: &str, w: u32, h: u32, seed: u32) -> std::path::PathBuf {
         let img = image::RgbImage::from_fn(w, h, |x, y| {
             let v = (x.wrapping_mul(31) ^ y.wrapping_mul(17) ^ seed).wrapping_mul(2_654_435_761) >> 24;
             image::Rgb([v as u8, (v / 2) as u8, 255 - v as u8])

@@ -173,7 +173,7 @@ fn find(args: &FindArgs, json_out: bool) -> Result<()> {
 
 fn train(args: &TrainArgs, json_out: bool) -> Result<()> {
     let photos = read_sets(&args.sets)?;
-    let pb = bar(args.epochs.unwrap_or(0) as u64, "train");
+    let pb = bar(args.epochs.unwrap_or(FinderKind::from(args.method).default_epochs()) as u64, "train");
     let t = train_finder(args.method.into(), &photos, args.epochs, args.seed, &args.out, &|e, loss| {
         pb.set_position(e as u64);
         pb.set_message(format!("loss {loss:.4}"));

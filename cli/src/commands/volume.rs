@@ -7,9 +7,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use heapscan_meshvol::heap_completion::Fill;
 use heapscan_pipelines::batch::{BatchOptions, HeapOutcome, run_batch};
-use heapscan_pipelines::volume::{
-    HeapReport, RegionOptions, VolumeOptions, heap_id, measure_heap, read_true_volume,
-};
+use heapscan_pipelines::volume::{HeapReport, RegionOptions, VolumeOptions, measure_heap, read_true_volume};
 
 use super::dense::DenseSettings;
 use super::heap_region::FinderArg;
@@ -181,7 +179,6 @@ pub fn run(args: &VolumeArgs, json_out: bool) -> Result<()> {
     let truth = args.truth.as_deref().map(read_true_volume).transpose()?;
     let bars = Bars::default();
     let mut m = measure_heap(images, &options, &bars)?;
-    m.report.id = heap_id(images);
     if let Some(t) = truth {
         m.report.compare_with_truth(t);
     }

@@ -36,6 +36,17 @@ impl FinderKind {
         }
     }
 
+    /// Epochs (MLP, CNN) or steps (detector) a training runs by default; 0 for edge density, which learns
+    /// nothing.
+    pub fn default_epochs(self) -> usize {
+        match self {
+            FinderKind::Edges => 0,
+            FinderKind::Mlp => 8,
+            FinderKind::Cnn => 150,
+            FinderKind::Detector => 1500,
+        }
+    }
+
     /// Whether the finder needs a trained model file.
     pub fn needs_model(self) -> bool {
         self != FinderKind::Edges
@@ -181,8 +192,8 @@ pub struct FinderTraining {
     pub model: PathBuf,
 }
 
-/// Trains the learned finder `kind` on `photos` and writes its model to `out`: `epochs` epochs (default 8 for
-/// the MLP, 150 for the CNN) or steps for the detector (default 1500); `progress(epoch or step, loss)`.
+/// Trains the learned finder `kind` on `photos` and writes its model to `out`: `epochs` epochs or steps for the
+/// detector ([`FinderKind::default_epochs`] when `None`); `progress(epoch or step, loss)`.
 ///
 /// # Errors
 /// [`Error::InvalidOption`] for edge density, which learns nothing; training and writing errors.
@@ -200,6 +211,7 @@ pub fn train_finder(
         last.set(loss);
         progress(e, loss);
     };
+    let epochs = epochs.unwrap_or(kind.default_epochs());
     let (epochs, final_loss) = match kind {
         FinderKind::Edges => {
             return Err(Error::InvalidOption {
@@ -208,17 +220,17 @@ pub fn train_finder(
             });
         }
         FinderKind::Mlp => {
-            let o = MlpOptions { epochs: epochs.unwrap_or(8), seed, ..Default::default() };
+            let o = MlpOptions { epochs, seed, ..Default::default() };
             PatchMlp::train(photos, &o, &track)?.save(out)?;
             (o.epochs, last.get())
         }
         FinderKind::Cnn => {
-            let o = CnnOptions { epochs: epochs.unwrap_or(150), seed, ..Default::default() };
+            let o = CnnOptions { epochs, seed, ..Default::default() };
             BoxCnn::train(photos, &o, &track)?.save(out)?;
             (o.epochs, last.get())
         }
         FinderKind::Detector => {
-            let o = DetectorFinderOptions { iterations: epochs.unwrap_or(1500), seed, ..Default::default() };
+            let o = DetectorFinderOptions { iterations: epochs, seed, ..Default::default() };
             let summary = HeapDetector::train(photos, &o, out, &track)?;
             (o.iterations, summary.final_losses.total)
         }
