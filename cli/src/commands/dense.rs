@@ -20,9 +20,15 @@ pub struct DenseSettings {
     /// Longer side (px) of the images stereo works on; photos are downscaled to it.
     #[arg(long, default_value_t = DenseOptions::default().max_image_size)]
     pub dense_size: u32,
-    /// PatchMatch iterations (each a red and a black pass).
+    /// PatchMatch iterations (each a red and a black pass) at the coarsest level.
     #[arg(long, default_value_t = DenseOptions::default().patch_match.iterations)]
     pub dense_iterations: usize,
+    /// Times the images are halved for coarse-to-fine PatchMatch (0: full resolution only, 5× slower).
+    #[arg(long, default_value_t = DenseOptions::default().patch_match.coarse_levels)]
+    pub coarse_levels: usize,
+    /// PatchMatch iterations at each finer level, starting from the coarser level's planes.
+    #[arg(long, default_value_t = DenseOptions::default().patch_match.fine_iterations)]
+    pub fine_iterations: usize,
     /// Source views per reference view.
     #[arg(long, default_value_t = DenseOptions::default().max_sources)]
     pub dense_sources: usize,
@@ -49,6 +55,8 @@ impl DenseSettings {
             ..DenseOptions::default()
         };
         o.patch_match.iterations = self.dense_iterations;
+        o.patch_match.coarse_levels = self.coarse_levels;
+        o.patch_match.fine_iterations = self.fine_iterations;
         o.patch_match.set_window_radius(self.window_radius);
         o.patch_match.seed = self.dense_seed;
         o.fusion.min_views = self.min_views;

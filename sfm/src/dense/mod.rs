@@ -7,7 +7,9 @@
 //! (metres once the model is metric).
 
 pub mod fusion;
+mod ncc;
 pub mod patch_match;
+mod propagation;
 pub mod select;
 pub mod view;
 
@@ -76,6 +78,12 @@ impl DenseOptions {
         }
         if !(pm.sigma_color > 0.0 && pm.sigma_spatial > 0.0) {
             return Err(Error::option("sigma_color/sigma_spatial", "must be positive"));
+        }
+        if !(1..=20).contains(&pm.iterations) || pm.fine_iterations > 20 {
+            return Err(Error::option("iterations/fine_iterations", "must be in 1..=20 and 0..=20"));
+        }
+        if pm.coarse_levels > 4 {
+            return Err(Error::option("coarse_levels", "must be at most 4"));
         }
         if pm.best_sources == 0 {
             return Err(Error::option("best_sources", "must be at least 1"));

@@ -4,21 +4,30 @@
 //! bilaterally weighted normalised cross-correlation of the pixel's window with its homography-warped image in
 //! each source view, aggregated over the best sources (robust to occlusion).
 //!
+//! Coarse to fine: the search runs first on images halved `coarse_levels` times, where a pixel's window sees
+//! as much of the scene for a quarter of the work per level, and each finer level starts from the planes of
+//! the level above and only refines them for `fine_iterations` (the schedule's local steps: near neighbours
+//! and small perturbations).
+//!
 //! Pixels of one colour of a checkerboard only read pixels of the other, so half the image updates in parallel
-//! while the other half stays fixed; randomness is seeded per row and pass, so results do not depend on the
-//! number of threads.
+//! while the other half stays fixed; randomness is seeded per row, level and pass, so results do not depend on
+//! the number of threads.
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::Vector3;
+use rand::SeedableRng;
 use rand::rngs::StdRng;
-use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 
+use super::ncc::Grid;
+use super::propagation::{Hypothesis, Problem, Step};
 use super::view::DenseView;
 
 /// Largest window side in samples (`2·(radius/step) + 1`).
 pub const MAX_WINDOW_SAMPLES: usize = 15;
 /// The cost of a hypothesis no source supports (1 − NCC lies in [0, 2]).
 pub const INVALID_COST: f32 = 2.0;
+/// A pyramid level is only made while the level above it has at least this many pixels on its shorter side.
+const MIN_LEVEL_SIDE: usize = 64;
 
 /// Options of [`patch_match`].
 #[derive(Debug, Clone)]
@@ -31,8 +40,13 @@ pub struct PatchMatchOptions {
     pub sigma_spatial: f32,
     /// Grey-level spread of the bilateral weights (grey levels in [0, 1]).
     pub sigma_color: f32,
-    /// Iterations (each one red and one black pass).
+    /// Iterations (each one red and one black pass) at the coarsest level.
     pub iterations: usize,
+    /// Times the images are halved for the coarse-to-fine schedule (0: full resolution only).
+    pub coarse_levels: usize,
+    /// Iterations at each finer level, starting from the planes of the level above: the schedule's steps from
+    /// its first without far neighbours and random planes on (perturbations of ⅛, then 1/16, …).
+    pub fine_iterations: usize,
     /// The cost of a hypothesis is the mean over this many best source views.
     pub best_sources: usize,
     /// Grey-level variance below which a window is textureless (no cost).
@@ -58,6 +72,8 @@ impl Default for PatchMatchOptions {
             sigma_spatial: 4.0,
             sigma_color: 0.2,
             iterations: 5,
+            coarse_levels: 1,
+            fine_iterations: 2,
             best_sources: 2,
             min_variance: 1e-5,
             seed: 0,
@@ -80,289 +96,107 @@ pub struct DepthMap {
     pub cost: Vec<f32>,
 }
 
-#[derive(Debug, Clone, Copy)]
-struct Hypothesis {
-    depth: f32,
-    normal: Vector3<f32>,
-    cost: f32,
-}
-
-/// A source view seen from the reference camera: `x_src = r·x_ref + t`.
-struct Source<'a> {
-    view: &'a DenseView,
-    k: Matrix3<f32>,
-    r: Matrix3<f32>,
-    t: Vector3<f32>,
-}
-
-/// The reference pixel's window: sample offsets, bilateral weights and grey levels.
-struct Window {
-    offsets: Vec<(f32, f32)>,
-    spatial: Vec<f32>,
-    weight: Vec<f32>,
-    gray: Vec<f32>,
-}
-
-struct Problem<'a> {
-    reference: &'a DenseView,
-    sources: Vec<Source<'a>>,
-    k_inv: Matrix3<f32>,
-    inv_depth_range: (f32, f32),
-    options: &'a PatchMatchOptions,
-}
-
-fn bilinear(img: &[f32], w: usize, h: usize, x: f32, y: f32) -> Option<f32> {
-    if !(x >= 0.0 && y >= 0.0 && x <= (w - 1) as f32 && y <= (h - 1) as f32) {
-        return None;
-    }
-    let (x0, y0) = (x as usize, y as usize);
-    let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
-    let (fx, fy) = (x - x0 as f32, y - y0 as f32);
-    let top = img[y0 * w + x0] + (img[y0 * w + x1] - img[y0 * w + x0]) * fx;
-    let bottom = img[y1 * w + x0] + (img[y1 * w + x1] - img[y1 * w + x0]) * fx;
-    Some(top + (bottom - top) * fy)
-}
-
-impl<'a> Problem<'a> {
-    fn ray(&self, x: usize, y: usize) -> Vector3<f32> {
-        self.k_inv * Vector3::new(x as f32, y as f32, 1.0)
-    }
-
-    /// Fills `win` with the bilateral weights and grey levels of the window around (x, y); false when the
-    /// window is textureless (weighted grey-level variance under `min_variance`: sky, flat paint), where no
-    /// hypothesis can score.
-    fn window(&self, x: usize, y: usize, win: &mut Window) -> bool {
-        let r = self.reference;
-        let centre = r.gray[y * r.width + x];
-        let inv2c = 1.0 / (2.0 * self.options.sigma_color * self.options.sigma_color);
-        win.weight.clear();
-        win.gray.clear();
-        for (&(dx, dy), &s) in win.offsets.iter().zip(&win.spatial) {
-            let (xx, yy) = (x as f32 + dx, y as f32 + dy);
-            let g = if xx >= 0.0 && yy >= 0.0 && (xx as usize) < r.width && (yy as usize) < r.height {
-                r.gray[yy as usize * r.width + xx as usize]
-            } else {
-                f32::NAN
-            };
-            let d = g - centre;
-            win.weight.push(if g.is_nan() { 0.0 } else { s * (-d * d * inv2c).exp() });
-            win.gray.push(g);
-        }
-        let (mut sw, mut sg, mut sgg) = (0.0f32, 0.0f32, 0.0f32);
-        for (&w, &g) in win.weight.iter().zip(&win.gray) {
-            if w > 0.0 {
-                sw += w;
-                sg += w * g;
-                sgg += w * g * g;
-            }
-        }
-        sw > 0.0 && sgg / sw - (sg / sw).powi(2) >= self.options.min_variance
-    }
-
-    /// 1 − weighted NCC of the window against one source under the plane (depth, normal) at (x, y).
-    fn source_cost(
-        &self,
-        src: &Source,
-        x: usize,
-        y: usize,
-        plane: (f32, &Vector3<f32>),
-        win: &Window,
-    ) -> f32 {
-        let (depth, normal) = plane;
-        let ray = self.ray(x, y);
-        // Plane n·X = q through the point at `depth` on the ray; the homography maps reference pixels on it.
-        let q = depth * normal.dot(&ray);
-        if q >= -1e-9 {
-            return INVALID_COST;
-        }
-        let h = src.k * (src.r + src.t * (normal.transpose() / q)) * self.k_inv;
-        let base = h * Vector3::new(x as f32, y as f32, 1.0);
-        let (c0, c1) = (h.column(0).into_owned(), h.column(1).into_owned());
-        let (sw, sh) = (src.view.width, src.view.height);
-        let (mut w_sum, mut total_w) = (0.0f32, 0.0f32);
-        let (mut sr, mut ss, mut srr, mut sss, mut srs) = (0.0f32, 0.0f32, 0.0f32, 0.0f32, 0.0f32);
-        for ((&(dx, dy), &w), &r) in win.offsets.iter().zip(&win.weight).zip(&win.gray) {
-            if w == 0.0 {
-                continue;
-            }
-            total_w += w;
-            let p = base + c0 * dx + c1 * dy;
-            if p.z <= 0.0 {
-                continue;
-            }
-            let inv = 1.0 / p.z;
-            let Some(s) = bilinear(&src.view.gray, sw, sh, p.x * inv, p.y * inv) else { continue };
-            w_sum += w;
-            sr += w * r;
-            ss += w * s;
-            srr += w * r * r;
-            sss += w * s * s;
-            srs += w * r * s;
-        }
-        if w_sum < 0.5 * total_w || w_sum <= 0.0 {
-            return INVALID_COST;
-        }
-        let (mr, ms) = (sr / w_sum, ss / w_sum);
-        let (vr, vs) = (srr / w_sum - mr * mr, sss / w_sum - ms * ms);
-        let min_var = self.options.min_variance;
-        if vr < min_var || vs < min_var {
-            return INVALID_COST;
-        }
-        let ncc = (srs / w_sum - mr * ms) / (vr * vs).sqrt();
-        (1.0 - ncc).clamp(0.0, INVALID_COST)
-    }
-
-    /// The aggregated cost: the mean of the best `best_sources` source costs.
-    fn cost(&self, x: usize, y: usize, depth: f32, normal: &Vector3<f32>, win: &Window) -> f32 {
-        let (lo, hi) = self.inv_depth_range;
-        let inv = 1.0 / depth;
-        if depth.is_nan() || depth <= 0.0 || inv < lo * 0.999 || inv > hi * 1.001 {
-            return INVALID_COST;
-        }
-        let mut costs = [INVALID_COST; 16];
-        let n = self.sources.len().min(costs.len());
-        for (c, src) in costs.iter_mut().zip(&self.sources) {
-            *c = self.source_cost(src, x, y, (depth, normal), win);
-        }
-        let costs = &mut costs[..n];
-        costs.sort_by(f32::total_cmp);
-        let k = self.options.best_sources.clamp(1, n.max(1));
-        costs[..k.min(n)].iter().sum::<f32>() / k as f32
-    }
-
-    fn random_normal(&self, ray: &Vector3<f32>, rng: &mut StdRng) -> Vector3<f32> {
-        let view = ray.normalize();
-        for _ in 0..16 {
-            let v =
-                Vector3::new(rng.random::<f32>() - 0.5, rng.random::<f32>() - 0.5, rng.random::<f32>() - 0.5);
-            let n = v.norm();
-            if !(0.05..=0.5).contains(&n) {
-                continue;
-            }
-            let mut v = v / n;
-            if v.dot(&view) > 0.0 {
-                v = -v;
-            }
-            if v.dot(&view) < -0.1 {
-                return v;
-            }
-        }
-        -view
-    }
-
-    fn random_depth(&self, rng: &mut StdRng) -> f32 {
-        let (lo, hi) = self.inv_depth_range;
-        1.0 / (lo + (hi - lo) * rng.random::<f32>())
-    }
-
-    /// The depth at pixel (x, y) of the plane with `normal` through the point at `depth` on pixel (nx, ny).
-    fn transfer(&self, from: (usize, usize), depth: f32, normal: &Vector3<f32>, to: (usize, usize)) -> f32 {
-        let q = depth * normal.dot(&self.ray(from.0, from.1));
-        let d = normal.dot(&self.ray(to.0, to.1));
-        if d.abs() < 1e-9 { -1.0 } else { q / d }
-    }
-
-    fn perturb_normal(
-        &self,
-        n: &Vector3<f32>,
-        ray: &Vector3<f32>,
-        amount: f32,
-        rng: &mut StdRng,
-    ) -> Vector3<f32> {
-        let view = ray.normalize();
-        let v =
-            n + Vector3::new(rng.random::<f32>() - 0.5, rng.random::<f32>() - 0.5, rng.random::<f32>() - 0.5)
-                * (2.0 * amount);
-        let v = v.normalize();
-        if v.dot(&view) < -0.1 { v } else { *n }
-    }
-
-    /// The best of the pixel's plane, its neighbours' planes and random refinements.
-    fn update(
-        &self,
-        x: usize,
-        y: usize,
-        state: &[Hypothesis],
-        iteration: usize,
-        rng: &mut StdRng,
-        win: &mut Window,
-    ) -> Hypothesis {
-        let (w, h) = (self.reference.width, self.reference.height);
-        let mut best = state[y * w + x];
-        if !self.window(x, y, win) {
-            return best;
-        }
-        let ray = self.ray(x, y);
-        let consider = |depth: f32, normal: Vector3<f32>, best: &mut Hypothesis| {
-            let cost = self.cost(x, y, depth, &normal, win);
-            if cost < best.cost {
-                *best = Hypothesis { depth, normal, cost };
-            }
-        };
-        // Propagation from the other colour: the four neighbours and four pixels five away.
-        // The far pixels spread planes quickly over the first iterations; later the near ones suffice.
-        let reach = if iteration < 2 { 8 } else { 4 };
-        for &(dx, dy) in &[(-1i64, 0i64), (1, 0), (0, -1), (0, 1), (-5, 0), (5, 0), (0, -5), (0, 5)][..reach]
-        {
-            let (nx, ny) = (x as i64 + dx, y as i64 + dy);
-            if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
-                continue;
-            }
-            let (nx, ny) = (nx as usize, ny as usize);
-            let n = state[ny * w + nx];
-            if n.cost >= INVALID_COST {
-                continue;
-            }
-            let d = self.transfer((nx, ny), n.depth, &n.normal, (x, y));
-            if d > 0.0 {
-                consider(d, n.normal, &mut best);
-            }
-        }
-        // Refinement: a fresh random plane, then perturbations of the best with steps halving per iteration.
-        let amount = 0.5f32.powi(iteration as i32 + 1);
-        let (lo, hi) = self.inv_depth_range;
-        if iteration < 2 {
-            consider(self.random_depth(rng), self.random_normal(&ray, rng), &mut best);
-        }
-        for k in 0..3 {
-            let inv = 1.0 / best.depth + (rng.random::<f32>() - 0.5) * (hi - lo) * amount * 0.5;
-            let depth = if k == 1 { best.depth } else { 1.0 / inv.clamp(lo, hi) };
-            let normal =
-                if k == 0 { best.normal } else { self.perturb_normal(&best.normal, &ray, amount, rng) };
-            consider(depth, normal, &mut best);
-        }
-        best
-    }
-}
-
-fn new_window(options: &PatchMatchOptions) -> Window {
-    let n = (options.window_radius / options.window_step.max(1)) as i64;
-    let step = options.window_step as f32;
-    let mut offsets = Vec::new();
-    let mut spatial = Vec::new();
-    let inv2s = 1.0 / (2.0 * options.sigma_spatial * options.sigma_spatial);
-    for dy in -n..=n {
-        for dx in -n..=n {
-            let (fx, fy) = (dx as f32 * step, dy as f32 * step);
-            offsets.push((fx, fy));
-            spatial.push((-(fx * fx + fy * fy) * inv2s).exp());
-        }
-    }
-    let len = offsets.len();
-    Window { offsets, spatial, weight: Vec::with_capacity(len), gray: Vec::with_capacity(len) }
-}
-
-fn row_rng(seed: u64, view: usize, pass: usize, row: usize) -> StdRng {
+fn row_rng(seed: u64, view: usize, level: usize, pass: usize, row: usize) -> StdRng {
     let mut h = seed ^ 0x9e37_79b9_7f4a_7c15;
-    for v in [view as u64, pass as u64, row as u64] {
+    for v in [view as u64, level as u64, pass as u64, row as u64] {
         h = (h ^ v).wrapping_mul(0xbf58_476d_1ce4_e5b9);
         h ^= h >> 31;
     }
     StdRng::seed_from_u64(h)
 }
 
+/// The window of pyramid `level`: radius, step and spatial spread halved per level (at least one pixel), so
+/// that it covers about the same part of the scene.
+fn level_grid(options: &PatchMatchOptions, level: usize) -> Grid {
+    let radius = (options.window_radius >> level).max(1);
+    let step = (options.window_step >> level).clamp(1, radius);
+    Grid::new(radius, step, options.sigma_spatial / (1u32 << level) as f32)
+}
+
+/// A scored plane for every pixel of `problem`: `plane(x, y, rng)` gives its depth and normal.
+fn scored_state(
+    problem: &Problem,
+    seed: (u64, usize, usize),
+    plane: impl Fn(usize, usize, &mut StdRng) -> (f32, Vector3<f32>) + Sync,
+) -> Vec<Hypothesis> {
+    let (w, h) = problem.size();
+    let mut state = vec![Hypothesis { depth: 1.0, normal: -Vector3::z(), cost: INVALID_COST }; w * h];
+    state.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        let mut rng = row_rng(seed.0, seed.1, seed.2, 0, y);
+        let mut win = problem.new_window();
+        for (x, hyp) in row.iter_mut().enumerate() {
+            let (depth, normal) = plane(x, y, &mut rng);
+            let cost = if problem.window(x, y, &mut win) {
+                problem.cost((x, y), depth, &normal, &win)
+            } else {
+                INVALID_COST
+            };
+            *hyp = Hypothesis { depth, normal, cost };
+        }
+    });
+    state
+}
+
+/// A random plane for every pixel, scored.
+fn random_state(problem: &Problem, seed: (u64, usize, usize)) -> Vec<Hypothesis> {
+    scored_state(problem, seed, |x, y, rng| {
+        (problem.random_depth(rng), problem.random_normal(&problem.ray(x, y), rng))
+    })
+}
+
+/// Every pixel of `fine` takes the plane of the coarse pixel over it (a random one where that had none),
+/// scored at the fine level.
+fn upsampled_state(
+    coarse: &Problem,
+    coarse_state: &[Hypothesis],
+    fine: &Problem,
+    seed: (u64, usize, usize),
+) -> Vec<Hypothesis> {
+    let (cw, ch) = coarse.size();
+    scored_state(fine, seed, |x, y, rng| {
+        let (xc, yc) = ((x / 2).min(cw - 1), (y / 2).min(ch - 1));
+        let c = coarse_state[yc * cw + xc];
+        if c.cost < INVALID_COST {
+            // The same plane (normal and offset), met by the fine pixel's ray.
+            let q = c.depth * c.normal.dot(&coarse.ray(xc, yc));
+            let along = c.normal.dot(&fine.ray(x, y));
+            let d = if along.abs() < 1e-9 { -1.0 } else { q / along };
+            (if d > 0.0 { d } else { c.depth }, c.normal)
+        } else {
+            (fine.random_depth(rng), fine.random_normal(&fine.ray(x, y), rng))
+        }
+    })
+}
+
+/// Red–black passes of `iterations` (indices into the schedule) over `state`.
+fn iterate(
+    problem: &Problem,
+    state: &mut [Hypothesis],
+    iterations: std::ops::Range<usize>,
+    seed: (u64, usize, usize),
+) {
+    if !problem.has_sources() {
+        return;
+    }
+    let (w, _) = problem.size();
+    for iteration in iterations {
+        let step = Step::of_iteration(iteration);
+        for colour in 0..2 {
+            let pass = 1 + 2 * iteration + colour;
+            let previous = state.to_vec();
+            state.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+                let mut rng = row_rng(seed.0, seed.1, seed.2, pass, y);
+                let mut win = problem.new_window();
+                for x in ((y + colour) % 2..w).step_by(2) {
+                    row[x] = problem.update(x, y, &previous, &step, &mut rng, &mut win);
+                }
+            });
+        }
+    }
+}
+
 /// PatchMatch depth and normals of `views[reference]` against `sources` within the depth range
-/// `[depth_min, depth_max]`; `view_index` seeds it.
+/// `[depth_min, depth_max]`; the reference's index seeds it.
 pub fn patch_match(
     views: &[DenseView],
     reference: usize,
@@ -370,68 +204,107 @@ pub fn patch_match(
     depth_range: (f64, f64),
     options: &PatchMatchOptions,
 ) -> DepthMap {
-    let r = &views[reference];
-    let to_f32 = |m: &Matrix3<f64>| m.map(|v| v as f32);
-    let ref_from_world = r.cam_from_world;
-    let sources: Vec<Source> = sources
-        .iter()
-        .map(|&s| {
-            let v = &views[s];
-            let src_from_ref = v.cam_from_world * ref_from_world.inverse();
-            Source {
-                view: v,
-                k: to_f32(&v.k_matrix()),
-                r: to_f32(src_from_ref.rotation.to_rotation_matrix().matrix()),
-                t: src_from_ref.translation.vector.map(|x| x as f32),
-            }
-        })
-        .collect();
-    let k_inv = to_f32(&r.k_matrix().try_inverse().unwrap_or_else(Matrix3::identity));
-    let (dmin, dmax) = depth_range;
-    let problem = Problem {
-        reference: r,
-        sources,
-        k_inv,
-        inv_depth_range: ((1.0 / dmax) as f32, (1.0 / dmin) as f32),
-        options,
-    };
-    let (w, h) = (r.width, r.height);
-    let mut state: Vec<Hypothesis> =
-        vec![Hypothesis { depth: 1.0, normal: -Vector3::z(), cost: INVALID_COST }; w * h];
-    state.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-        let mut rng = row_rng(options.seed, reference, 0, y);
-        let mut win = new_window(options);
-        for (x, hyp) in row.iter_mut().enumerate() {
-            let depth = problem.random_depth(&mut rng);
-            let normal = problem.random_normal(&problem.ray(x, y), &mut rng);
-            let cost = if problem.window(x, y, &mut win) {
-                problem.cost(x, y, depth, &normal, &win)
-            } else {
-                INVALID_COST
-            };
-            *hyp = Hypothesis { depth, normal, cost };
+    // The pyramid of the reference (first) and its sources: level 0 the views themselves.
+    let full: Vec<&DenseView> =
+        std::iter::once(&views[reference]).chain(sources.iter().map(|&s| &views[s])).collect();
+    let mut coarse: Vec<Vec<DenseView>> = Vec::new();
+    for _ in 0..options.coarse_levels {
+        let above: Vec<&DenseView> = coarse.last().map_or_else(|| full.clone(), |l| l.iter().collect());
+        if above[0].width.min(above[0].height) < MIN_LEVEL_SIDE {
+            break;
         }
-    });
-    if !problem.sources.is_empty() {
-        for iteration in 0..options.iterations {
-            for colour in 0..2 {
-                let pass = 1 + 2 * iteration + colour;
-                let previous = state.clone();
-                state.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-                    let mut rng = row_rng(options.seed, reference, pass, y);
-                    let mut win = new_window(options);
-                    for x in ((y + colour) % 2..w).step_by(2) {
-                        row[x] = problem.update(x, y, &previous, iteration, &mut rng, &mut win);
-                    }
-                });
-            }
-        }
+        coarse.push(above.iter().map(|v| v.halved()).collect());
     }
+    let level_views = |level: usize| -> Vec<&DenseView> {
+        if level == 0 { full.clone() } else { coarse[level - 1].iter().collect() }
+    };
+    let top = coarse.len();
+    let problem_at = |level: usize| {
+        let v = level_views(level);
+        Problem::new(v[0], &v[1..], depth_range, level_grid(options, level), options)
+    };
+    let seed = |level: usize| (options.seed, reference, level);
+    let mut problem = problem_at(top);
+    let mut state = random_state(&problem, seed(top));
+    iterate(&problem, &mut state, 0..options.iterations, seed(top));
+    for level in (0..top).rev() {
+        let fine = problem_at(level);
+        state = upsampled_state(&problem, &state, &fine, seed(level));
+        let first = Step::FIRST_LOCAL;
+        iterate(&fine, &mut state, first..first + options.fine_iterations, seed(level));
+        problem = fine;
+    }
+    let (w, h) = problem.size();
     DepthMap {
         width: w,
         height: h,
         depth: state.iter().map(|s| if s.cost < INVALID_COST { s.depth } else { 0.0 }).collect(),
         normal: state.iter().map(|s| [s.normal.x, s.normal.y, s.normal.z]).collect(),
         cost: state.iter().map(|s| s.cost).collect(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::{Isometry3, Point2, Translation3, UnitQuaternion};
+
+    use super::*;
+
+    /// Depth error (m) the median pixel of the plane must stay under: a hundredth of its 5 m distance.
+    const MEDIAN_DEPTH_ERROR_M: f32 = 0.05;
+    /// Share of pixels whose depth must lie within `CLOSE_DEPTH_M` of the truth.
+    const CLOSE_SHARE: f64 = 0.9;
+    /// Depth error (m) that counts as close.
+    const CLOSE_DEPTH_M: f32 = 0.1;
+
+    /// A view of the textured plane z = 5 (world), from a camera at `centre_x` on the x axis looking along +z
+    /// with a slight turn about y.
+    fn plane_view(name: &str, centre_x: f64, yaw: f64) -> DenseView {
+        let (w, h) = (160usize, 120usize);
+        let rotation = UnitQuaternion::from_euler_angles(0.0, yaw, 0.0);
+        // cam_from_world = R (X − c), so t = −R c.
+        let centre = nalgebra::Vector3::new(centre_x, 0.0, 0.0);
+        let cam_from_world = Isometry3::from_parts(Translation3::from(-(rotation * centre)), rotation);
+        let world_from_cam = cam_from_world.inverse();
+        let (focal_px, principal) = (150.0, Point2::new(79.5, 59.5));
+        let gray: Vec<f32> = (0..w * h)
+            .map(|i| {
+                let (u, v) = ((i % w) as f64, (i / w) as f64);
+                let dir = world_from_cam.rotation
+                    * nalgebra::Vector3::new((u - principal.x) / focal_px, (v - principal.y) / focal_px, 1.0);
+                let origin = world_from_cam.translation.vector;
+                let t = (5.0 - origin.z) / dir.z;
+                let (x, y) = (origin.x + t * dir.x, origin.y + t * dir.y);
+                (0.5 + 0.2 * (7.0 * x).sin() * (5.0 * y).cos() + 0.15 * (13.0 * x + 11.0 * y).sin()) as f32
+            })
+            .collect();
+        let rgb = gray.iter().flat_map(|&g| [(g * 255.0) as u8; 3]).collect();
+        DenseView { name: name.into(), width: w, height: h, focal_px, principal, cam_from_world, gray, rgb }
+    }
+
+    /// Depth of the plane z = 5 at pixel (u, v) of `view`.
+    fn true_depth(view: &DenseView, u: usize, v: usize) -> f32 {
+        let world_from_cam = view.cam_from_world.inverse();
+        let ray = view.ray(u as f64, v as f64);
+        let origin = world_from_cam.translation.vector;
+        let dir = world_from_cam.rotation * ray;
+        ((5.0 - origin.z) / dir.z) as f32
+    }
+
+    #[test]
+    fn a_textured_plane_is_recovered_at_full_resolution_and_coarse_to_fine() {
+        let views = [plane_view("a", 0.0, 0.0), plane_view("b", 0.6, -0.05), plane_view("c", -0.6, 0.05)];
+        for coarse_levels in [0, 1] {
+            let options = PatchMatchOptions { coarse_levels, ..PatchMatchOptions::default() };
+            let map = patch_match(&views, 0, &[1, 2], (3.0, 8.0), &options);
+            let mut errors: Vec<f32> = (0..map.depth.len())
+                .map(|i| (map.depth[i] - true_depth(&views[0], i % map.width, i / map.width)).abs())
+                .collect();
+            let close = errors.iter().filter(|&&e| e < CLOSE_DEPTH_M).count() as f64 / errors.len() as f64;
+            errors.sort_by(f32::total_cmp);
+            let median = errors[errors.len() / 2];
+            assert!(median < MEDIAN_DEPTH_ERROR_M, "coarse levels {coarse_levels}: median error {median} m");
+            assert!(close >= CLOSE_SHARE, "coarse levels {coarse_levels}: {close} close");
+        }
     }
 }

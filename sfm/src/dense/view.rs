@@ -88,6 +88,38 @@ impl DenseView {
         Vector3::new((u - self.principal.x) / self.focal_px, (v - self.principal.y) / self.focal_px, 1.0)
     }
 
+    /// The view at half the size: each pixel the mean of a 2×2 block (an odd last row or column is dropped);
+    /// pixel centres map as `(x + 0.5)/2 − 0.5`.
+    pub fn halved(&self) -> Self {
+        let (w, h) = (self.width / 2, self.height / 2);
+        let mut gray = Vec::with_capacity(w * h);
+        let mut rgb = Vec::with_capacity(3 * w * h);
+        for y in 0..h {
+            let (r0, r1) = (2 * y * self.width, (2 * y + 1) * self.width);
+            for x in 0..w {
+                let at = [r0 + 2 * x, r0 + 2 * x + 1, r1 + 2 * x, r1 + 2 * x + 1];
+                gray.push(at.iter().map(|&i| self.gray[i]).sum::<f32>() * 0.25);
+                for c in 0..3 {
+                    let sum: u32 = at.iter().map(|&i| u32::from(self.rgb[3 * i + c])).sum();
+                    rgb.push(((sum + 2) / 4) as u8);
+                }
+            }
+        }
+        Self {
+            name: self.name.clone(),
+            width: w,
+            height: h,
+            focal_px: self.focal_px / 2.0,
+            principal: Point2::new(
+                (self.principal.x + 0.5) / 2.0 - 0.5,
+                (self.principal.y + 0.5) / 2.0 - 0.5,
+            ),
+            cam_from_world: self.cam_from_world,
+            gray,
+            rgb,
+        }
+    }
+
     /// Downscales `rgb` (`width`×`height`, packed) so that its longer side is at most `max_size` (never
     /// upscales) and undistorts it through `camera`.
     ///
@@ -353,5 +385,29 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("b.jpg"), "{e}");
+    }
+
+    #[test]
+    fn halving_keeps_the_projection_and_averages_blocks() {
+        // A 6×4 view whose grey level is x + 10·y: the halved pixel (1, 1) averages (2..4, 2..4).
+        let (w, h) = (6, 4);
+        let gray: Vec<f32> = (0..w * h).map(|i| (i % w) as f32 + 10.0 * (i / w) as f32).collect();
+        let v = DenseView {
+            name: "a".into(),
+            width: w,
+            height: h,
+            focal_px: 40.0,
+            principal: Point2::new(2.7, 1.6),
+            cam_from_world: Isometry3::identity(),
+            gray,
+            rgb: (0..3 * w * h).map(|i| (i % 251) as u8).collect(),
+        };
+        let half = v.halved();
+        assert_eq!((half.width, half.height, half.gray.len(), half.rgb.len()), (3, 2, 6, 18));
+        assert!((half.gray[4] - (2.5 + 25.0)).abs() < 1e-5, "{}", half.gray[4]);
+        let p = Point3::new(0.03, -0.02, 2.0);
+        let (full_px, half_px) = (v.project(&p).unwrap(), half.project(&p).unwrap());
+        assert!(((full_px.x + 0.5) / 2.0 - 0.5 - half_px.x).abs() < 1e-12);
+        assert!(((full_px.y + 0.5) / 2.0 - 0.5 - half_px.y).abs() < 1e-12);
     }
 }
