@@ -30,6 +30,9 @@ pub struct HeapCropOptions {
     pub ring: f64,
     /// Fewest points in a footprint cell for it to count (isolated outliers do not make a heap).
     pub min_cell_points: usize,
+    /// Fewest points above the ground in a connected region for it to be a heap: a few stray points that dense
+    /// stereo matched wrongly, even in one cell, are not one.
+    pub min_heap_points: usize,
 }
 
 impl Default for HeapCropOptions {
@@ -40,6 +43,7 @@ impl Default for HeapCropOptions {
             cell_rel: 0.01,
             ring: 0.3,
             min_cell_points: 2,
+            min_heap_points: 20,
         }
     }
 }
@@ -166,18 +170,27 @@ pub fn crop_heap(
         }
         sizes.push(size);
     }
-    if sizes.is_empty() {
+    let largest = (0..sizes.len()).max_by_key(|&r| sizes[r]);
+    let Some(largest) = largest.filter(|&r| sizes[r] >= options.min_heap_points) else {
+        let stray = largest.map_or(0, |r| sizes[r]);
         return Err(Error::Input {
-            reason: "nothing stands above the ground plane: no heap in the cloud".into(),
+            reason: format!(
+                "nothing stands above the ground plane: no heap in the cloud (at most {stray} stray points \
+                 together, under the {} a heap needs)",
+                options.min_heap_points
+            ),
         });
-    }
-    let largest = (0..sizes.len()).max_by_key(|&r| sizes[r]).unwrap_or(0);
+    };
     let chosen = hint
         .and_then(|h| {
             let (ha, hb) = (h.coords.dot(&e1), h.coords.dot(&e2));
             // The region nearest the hint, among those at least a tenth of the largest.
             (0..occupied.len())
-                .filter(|&c| region[c] != usize::MAX && sizes[region[c]] * 10 >= sizes[largest])
+                .filter(|&c| {
+                    region[c] != usize::MAX
+                        && sizes[region[c]] >= options.min_heap_points
+                        && sizes[region[c]] * 10 >= sizes[largest]
+                })
                 .min_by(|&x, &y| {
                     let d = |c: usize| {
                         let (ca, cb) = cell_centre(&grid, c);
@@ -436,8 +449,14 @@ mod tests {
         let other = crop_heap(&pts, Some(Point3::new(2.2, 2.2, 2.0)), &HeapCropOptions::default()).unwrap();
         assert!(other.centre[0] > 1.9 && other.max_height < 0.35, "{:?}", other.centre);
         // Flat ground only: no heap.
-        let flat: Vec<Point3<f64>> = pts.iter().map(|p| Point3::new(p.x, p.y, 2.0)).collect();
+        let mut flat: Vec<Point3<f64>> = pts.iter().map(|p| Point3::new(p.x, p.y, 2.0)).collect();
         assert!(crop_heap(&flat, None, &HeapCropOptions::default()).is_err());
+        // Two stray points high above it, in one cell: still no heap, and the error says why.
+        flat.extend([Point3::new(1.0, 1.0, 3.4), Point3::new(1.001, 1.0, 3.4)]);
+        let e = crop_heap(&flat, None, &HeapCropOptions::default()).unwrap_err().to_string();
+        assert!(e.contains("2 stray points"), "{e}");
+        let one_cell = HeapCropOptions { min_heap_points: 2, ..HeapCropOptions::default() };
+        assert!(crop_heap(&flat, None, &one_cell).is_ok(), "two points make a heap when allowed to");
     }
 
     #[test]

@@ -17,8 +17,10 @@ use heapscan_sfm::ScaleSource;
 
 /// Relative volume error allowed at this small size.
 const VOLUME_REL: f64 = 0.2;
-/// Two runs on the same photos agree to this (parallel sums add in a different order: 1e-8 seen).
-const SAME_RUN_REL: f64 = 1e-6;
+/// Two runs on the same photos agree to this: the dense cloud is bit-identical, but faer's parallel and
+/// alignment-dependent sums in the surface's solve differ in the last bits, which the Poisson surface amplifies
+/// (1e-8 and 5e-6 seen).
+const SAME_RUN_REL: f64 = 1e-4;
 
 fn heap(dir: &Path, seed: u64, width: u32, height: u32) -> PathBuf {
     let o = HeapOptions { width, height, ..HeapOptions::default() };
