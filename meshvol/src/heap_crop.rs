@@ -173,12 +173,16 @@ pub fn crop_heap(
     let largest = (0..sizes.len()).max_by_key(|&r| sizes[r]);
     let Some(largest) = largest.filter(|&r| sizes[r] >= options.min_heap_points) else {
         let stray = largest.map_or(0, |r| sizes[r]);
-        return Err(Error::Input {
-            reason: format!(
-                "nothing stands above the ground plane: no heap in the cloud (at most {stray} stray points \
-                 together, under the {} a heap needs)",
+        let why = if stray == 0 {
+            String::new()
+        } else {
+            format!(
+                " (at most {stray} stray points together, under the {} a heap needs)",
                 options.min_heap_points
-            ),
+            )
+        };
+        return Err(Error::Input {
+            reason: format!("nothing stands above the ground plane: no heap in the cloud{why}"),
         });
     };
     let chosen = hint

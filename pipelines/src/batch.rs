@@ -328,8 +328,10 @@ pub struct BatchReport {
     /// Every row of the database, by id.
     pub heaps: Vec<Row>,
     /// The database.
+    #[serde(serialize_with = "heapscan_pointcloud::io::path_json::lossy")]
     pub database: PathBuf,
     /// Its CSV export.
+    #[serde(serialize_with = "heapscan_pointcloud::io::path_json::lossy")]
     pub csv: PathBuf,
 }
 

@@ -213,6 +213,7 @@ pub struct CloudFrameReport {
 #[derive(Debug, Clone, Serialize)]
 pub struct McapReport {
     /// The file.
+    #[serde(serialize_with = "heapscan_pointcloud::io::path_json::lossy")]
     pub file: PathBuf,
     /// Frames recorded.
     pub frames: u64,
@@ -222,6 +223,7 @@ pub struct McapReport {
 #[derive(Debug, Clone, Serialize)]
 pub struct CloudsReport {
     /// Output folder.
+    #[serde(serialize_with = "heapscan_pointcloud::io::path_json::lossy")]
     pub out: PathBuf,
     /// Per frame.
     pub frames: Vec<CloudFrameReport>,

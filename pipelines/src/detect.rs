@@ -109,6 +109,7 @@ pub struct DetectOptions {
 #[derive(Debug, Clone, Serialize)]
 pub struct ImageDetections {
     /// The file.
+    #[serde(serialize_with = "heapscan_pointcloud::io::path_json::lossy")]
     pub file: PathBuf,
     /// Its COCO image id.
     pub image_id: u64,
@@ -124,6 +125,7 @@ pub struct ImageDetections {
 #[derive(Debug, Clone, Serialize)]
 pub struct DetectReport {
     /// The checkpoint.
+    #[serde(serialize_with = "heapscan_pointcloud::io::path_json::lossy")]
     pub model: PathBuf,
     /// Its layout (torchvision or mmdetection).
     pub layout: String,
@@ -144,6 +146,7 @@ pub struct DetectReport {
     /// Detections over all images.
     pub detections: usize,
     /// The COCO results file.
+    #[serde(serialize_with = "heapscan_pointcloud::io::path_json::lossy")]
     pub results: PathBuf,
 }
 

@@ -148,6 +148,7 @@ pub struct ExtractedFrameReport {
 #[derive(Debug, Clone, Serialize)]
 pub struct ExtractReport {
     /// The model.
+    #[serde(serialize_with = "heapscan_pointcloud::io::path_json::lossy")]
     pub model: PathBuf,
     /// Frames extracted.
     pub frames: usize,
@@ -158,6 +159,7 @@ pub struct ExtractReport {
     /// Per frame.
     pub per_frame: Vec<ExtractedFrameReport>,
     /// The MCAP recording, when one was asked for.
+    #[serde(serialize_with = "heapscan_pointcloud::io::path_json::lossy_option")]
     pub mcap: Option<PathBuf>,
 }
 

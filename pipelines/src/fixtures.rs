@@ -23,6 +23,7 @@ fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
 #[derive(Debug, Clone, Serialize)]
 pub struct BinSummary {
     /// Folder.
+    #[serde(serialize_with = "heapscan_pointcloud::io::path_json::lossy")]
     pub out: PathBuf,
     /// Scenes.
     pub scenes: u64,
@@ -36,6 +37,7 @@ pub struct BinSummary {
 #[derive(Debug, Clone, Serialize)]
 pub struct HeapFixtureSummary {
     /// Folder.
+    #[serde(serialize_with = "heapscan_pointcloud::io::path_json::lossy")]
     pub out: PathBuf,
     /// Photos.
     pub photos: u32,
@@ -60,6 +62,7 @@ pub struct ShapeSummary {
 #[derive(Debug, Clone, Serialize)]
 pub struct ShapesSummary {
     /// Folder.
+    #[serde(serialize_with = "heapscan_pointcloud::io::path_json::lossy")]
     pub out: PathBuf,
     /// Each shape.
     pub shapes: Vec<ShapeSummary>,

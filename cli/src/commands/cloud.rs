@@ -2,6 +2,7 @@
 //! a JSON summary per frame, and an MCAP recording of ROS 2 PointCloud2 and MarkerArray messages (the library
 //! call is `heapscan_pipelines::clouds::run_clouds`).
 
+use heapscan_pointcloud::io::path_json::shown;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
@@ -248,7 +249,7 @@ fn full_frame(args: &CloudArgs, json_out: bool) -> Result<()> {
         files.push(path);
     }
     let report = json!({
-        "out": args.out, "full_frame": { "points": cloud.dense().len(), "files": files, "is_dense": cloud.is_dense() },
+        "out": shown(&args.out), "full_frame": { "points": cloud.dense().len(), "files": files.iter().map(|f| shown(f)).collect::<Vec<_>>(), "is_dense": cloud.is_dense() },
         "extract_ms_per_frame": ms,
     });
     if json_out {

@@ -1,5 +1,6 @@
 //! `heapscan normals` and `heapscan downsample`: the cloud operations the meshing stage needs, on files.
 
+use heapscan_pointcloud::io::path_json::shown;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -58,19 +59,12 @@ pub(crate) fn read_dense(path: &Path) -> Result<PointCloud> {
     Ok(dense)
 }
 
-fn report(
-    json_out: bool,
-    what: &str,
-    input: usize,
-    output: usize,
-    seconds: f64,
-    path: &PathBuf,
-) -> Result<()> {
+fn report(json_out: bool, what: &str, input: usize, output: usize, seconds: f64, path: &Path) -> Result<()> {
     if json_out {
         outln!(
             "{}",
             serde_json::to_string_pretty(
-                &json!({"op": what, "input_points": input, "output_points": output, "seconds": seconds, "output": path})
+                &json!({"op": what, "input_points": input, "output_points": output, "seconds": seconds, "output": shown(path)})
             )?
         );
     } else {

@@ -1,5 +1,6 @@
 //! `heapscan convert`: point clouds between PLY and PCD, ASCII and binary.
 
+use heapscan_pointcloud::io::path_json::shown;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
@@ -29,8 +30,8 @@ pub fn run(args: &ConvertArgs, json_out: bool) -> Result<()> {
     };
     cloud.write(&args.output, format).with_context(|| "writing the output cloud".to_string())?;
     let summary = json!({
-        "input": args.input,
-        "output": args.output,
+        "input": shown(&args.input),
+        "output": shown(&args.output),
         "format": format!("{format:?}"),
         "points": cloud.len(),
         "colors": cloud.colors.is_some(),

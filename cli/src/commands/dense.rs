@@ -1,6 +1,7 @@
 //! `heapscan dense`: a dense coloured cloud with normals from a sparse model and its photos (PatchMatch stereo
 //! and fusion, on the CPU).
 
+use heapscan_pointcloud::io::path_json::shown;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
@@ -105,7 +106,7 @@ pub fn run(args: &DenseArgs, json_out: bool) -> Result<()> {
         eprintln!("warning: {w}");
     }
     let report = json!({
-        "model": args.model, "images": args.images, "out": args.out, "points": result.cloud.len(),
+        "model": shown(&args.model), "images": shown(&args.images), "out": shown(&args.out), "points": result.cloud.len(),
         "voxel": result.voxel, "seconds": result.seconds,
         "views": result.views, "warnings": result.warnings,
     });

@@ -1,6 +1,7 @@
 //! `heapscan detect train`: trains the compact Cascade Mask R-CNN on a COCO data set, with checkpoints that an
 //! interrupted run resumes from, and writes a model that `heapscan detect` and `heapscan extract` load.
 
+use heapscan_pointcloud::io::path_json::shown;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
@@ -153,7 +154,7 @@ pub fn run(args: &TrainArgs, json_out: bool) -> Result<()> {
     let summary = summary.with_context(|| format!("training on {}", args.coco.display()))?;
     trainer.export(&args.out, min_size, max_size)?;
     let report = serde_json::json!({
-        "model": args.out,
+        "model": shown(&args.out),
         "checkpoint": checkpoint,
         "classes": data.class_names,
         "images": data.samples.len(),

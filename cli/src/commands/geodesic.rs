@@ -1,5 +1,6 @@
 //! `heapscan geodesic train|segment|eval`: few-shot instance segmentation of convex items in depth images.
 
+use heapscan_pointcloud::io::path_json::shown;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -299,7 +300,7 @@ fn run_train(a: &TrainArgs, json_out: bool) -> Result<()> {
         outln!(
             "{}",
             serde_json::to_string_pretty(
-                &json!({ "model": a.out, "images": images.len(), "seconds": seconds, "report": report })
+                &json!({ "model": shown(&a.out), "images": images.len(), "seconds": seconds, "report": report })
             )?
         );
     } else {
@@ -344,7 +345,7 @@ fn run_segment(a: &SegmentArgs, json_out: bool) -> Result<()> {
     LabelImage::from_ids(seg.width, seg.height, seg.labels.clone())?.write_png(&a.out.join("labels.png"))?;
     let rgb = heapscan_geodesic::overlay::overlay(&depth, &seg);
     write_rgb8(&a.out.join("overlay.png"), seg.width, seg.height, &rgb)?;
-    let report = json!({ "depth": a.depth, "seconds": seconds, "instances": seg.instances });
+    let report = json!({ "depth": shown(&a.depth), "seconds": seconds, "instances": seg.instances });
     let text = serde_json::to_string_pretty(&report)?;
     write_atomic(&a.out.join("instances.json"), |w| w.write_all(text.as_bytes()))?;
     if json_out {

@@ -1,5 +1,6 @@
 //! `heapscan info`: what a file in one of heapscan's formats holds, checked by the same readers the stages use.
 
+use heapscan_pointcloud::io::path_json::shown;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
@@ -41,7 +42,7 @@ fn describe(path: &Path, args: &InfoArgs) -> Result<Value> {
         let m = ColmapModel::read_text(path)?;
         let obs: usize = m.points.values().map(|p| p.track.len()).sum();
         return Ok(json!({
-            "file": path, "kind": "colmap model", "cameras": m.cameras.len(), "images": m.images.len(),
+            "file": shown(path), "kind": "colmap model", "cameras": m.cameras.len(), "images": m.images.len(),
             "points": m.points.len(), "mean_track_length": obs as f64 / m.points.len().max(1) as f64,
         }));
     }
@@ -50,7 +51,7 @@ fn describe(path: &Path, args: &InfoArgs) -> Result<Value> {
             let l = LabelImage::read_png(path)?;
             let ids = l.instance_ids();
             Ok(
-                json!({ "file": path, "kind": "label image", "width": l.width(), "height": l.height(), "instances": ids.len(), "ids": ids }),
+                json!({ "file": shown(path), "kind": "label image", "width": l.width(), "height": l.height(), "instances": ids.len(), "ids": ids }),
             )
         }
         "png" | "pgm" => {
@@ -65,7 +66,7 @@ fn describe(path: &Path, args: &InfoArgs) -> Result<Value> {
                 valid.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
             let n = d.as_slice().len();
             Ok(json!({
-                "file": path, "kind": "depth image", "width": d.width(), "height": d.height(),
+                "file": shown(path), "kind": "depth image", "width": d.width(), "height": d.height(),
                 "valid_fraction": valid.len() as f64 / n.max(1) as f64,
                 "min_m": if valid.is_empty() { Value::Null } else { json!(lo) },
                 "max_m": if valid.is_empty() { Value::Null } else { json!(hi) },
@@ -78,7 +79,7 @@ fn describe(path: &Path, args: &InfoArgs) -> Result<Value> {
             if text.contains("\"annotations\"") {
                 let c = CocoDataset::read(path)?;
                 Ok(
-                    json!({ "file": path, "kind": "coco", "images": c.images.len(), "annotations": c.annotations.len(), "categories": c.categories.iter().map(|c| c.name.clone()).collect::<Vec<_>>() }),
+                    json!({ "file": shown(path), "kind": "coco", "images": c.images.len(), "annotations": c.annotations.len(), "categories": c.categories.iter().map(|c| c.name.clone()).collect::<Vec<_>>() }),
                 )
             } else {
                 intrinsics(path)
@@ -89,13 +90,13 @@ fn describe(path: &Path, args: &InfoArgs) -> Result<Value> {
                 && let Ok(mesh) = TriangleMesh::read_ply(path)
             {
                 return Ok(json!({
-                    "file": path, "kind": "mesh", "vertices": mesh.vertices.len(), "faces": mesh.faces.len(),
+                    "file": shown(path), "kind": "mesh", "vertices": mesh.vertices.len(), "faces": mesh.faces.len(),
                     "area_m2": mesh.area(), "signed_volume_m3": mesh.signed_volume(),
                 }));
             }
             let c = PointCloud::read(path)?;
             Ok(json!({
-                "file": path, "kind": "point cloud", "points": c.len(), "colors": c.colors.is_some(),
+                "file": shown(path), "kind": "point cloud", "points": c.len(), "colors": c.colors.is_some(),
                 "normals": c.normals.is_some(), "labels": c.labels.is_some(), "organized": c.organized, "is_dense": c.is_dense(),
             }))
         }
@@ -103,7 +104,7 @@ fn describe(path: &Path, args: &InfoArgs) -> Result<Value> {
             let mesh = heapscan_meshvol::io::read_mesh(path)?;
             let r = heapscan_meshvol::measure(&mesh);
             Ok(json!({
-                "file": path, "kind": "mesh", "vertices": mesh.vertices.len(), "faces": mesh.faces.len(),
+                "file": shown(path), "kind": "mesh", "vertices": mesh.vertices.len(), "faces": mesh.faces.len(),
                 "area_m2": r.area_m2, "watertight": r.topology.watertight, "volume_m3": r.volume_m3,
             }))
         }
@@ -114,7 +115,7 @@ fn describe(path: &Path, args: &InfoArgs) -> Result<Value> {
 fn intrinsics(path: &Path) -> Result<Value> {
     let k = CameraIntrinsics::read(path)?;
     Ok(json!({
-        "file": path, "kind": "intrinsics", "width": k.width, "height": k.height, "fx": k.fx, "fy": k.fy,
+        "file": shown(path), "kind": "intrinsics", "width": k.width, "height": k.height, "fx": k.fx, "fy": k.fy,
         "cx": k.cx, "cy": k.cy, "distortion": k.distortion.map(|d| d.to_array().to_vec()),
     }))
 }

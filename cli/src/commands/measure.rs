@@ -1,5 +1,6 @@
 //! `heapscan measure`: volume, area and topology of a mesh (PLY, OBJ, STL, OFF), optionally after repair.
 
+use heapscan_pointcloud::io::path_json::shown;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
@@ -129,7 +130,7 @@ pub fn run(args: &MeasureArgs, json_out: bool) -> Result<()> {
             }
         }
         reports.push(json!({
-            "file": path, "report": r, "repair": repaired, "self_intersections": crossings, "heap": heap, "distance": distance,
+            "file": shown(path), "report": r, "repair": repaired, "self_intersections": crossings, "heap": heap, "distance": distance,
         }));
     }
     if json_out {

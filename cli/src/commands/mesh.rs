@@ -1,5 +1,6 @@
 //! `heapscan mesh`: a surface from an oriented point cloud, by screened Poisson or ball pivoting.
 
+use heapscan_pointcloud::io::path_json::shown;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -158,7 +159,7 @@ pub fn run(args: &MeshArgs, json_out: bool) -> Result<()> {
         outln!(
             "{}",
             serde_json::to_string_pretty(&json!({
-                "cloud": args.cloud, "points": cloud.len(), "mesh": args.out, "seconds": seconds,
+                "cloud": shown(&args.cloud), "points": cloud.len(), "mesh": shown(&args.out), "seconds": seconds,
                 "report": report, "details": details,
             }))?
         );

@@ -1,6 +1,7 @@
 //! `heapscan sfm`: cameras and sparse points from overlapping photos (incremental SfM with our own bundle
 //! adjustment), written as a COLMAP text model.
 
+use heapscan_pointcloud::io::path_json::shown;
 use std::path::PathBuf;
 use std::sync::Mutex;
 
@@ -228,7 +229,7 @@ pub fn run(args: &SfmArgs, json_out: bool) -> Result<()> {
         None => None,
     };
     let report = json!({
-        "images": args.images, "out": args.out,
+        "images": shown(&args.images), "out": shown(&args.out),
         "summary": result.summary, "scale": result.scale, "mapper": result.mapper,
         "photos": result.photos, "pairs": result.pairs, "comparison": comparison, "warnings": warnings,
     });

@@ -66,6 +66,7 @@ pub struct GeodesicSummary {
     /// The accurate preset, the paper's procedure, then the baselines.
     pub methods: Vec<MethodScore>,
     /// The overlay of the first held-out scene.
+    #[serde(serialize_with = "heapscan_pointcloud::io::path_json::lossy")]
     pub overlay: PathBuf,
 }
 
@@ -114,6 +115,7 @@ pub struct SfmStepSummary {
     /// What GPS alone would have given (per cent).
     pub gps_scale_error_percent: Option<f64>,
     /// The COLMAP model.
+    #[serde(serialize_with = "heapscan_pointcloud::io::path_json::lossy")]
     pub model: PathBuf,
     /// The stages' warnings.
     pub warnings: Vec<String>,
@@ -139,6 +141,7 @@ pub struct VolumeStepSummary {
     /// Wall time (s).
     pub seconds: f64,
     /// The sheet.
+    #[serde(serialize_with = "heapscan_pointcloud::io::path_json::lossy")]
     pub sheet: PathBuf,
     /// The advice.
     pub advice: Vec<String>,
@@ -179,6 +182,7 @@ pub struct DetectorSummary {
     /// `extract` over the held-out frames (frames per second).
     pub extract_fps: f64,
     /// The model.
+    #[serde(serialize_with = "heapscan_pointcloud::io::path_json::lossy")]
     pub model: PathBuf,
 }
 
@@ -235,6 +239,7 @@ pub struct DemoStep {
 #[derive(Debug, Clone, Serialize)]
 pub struct DemoReport {
     /// Where its files are.
+    #[serde(serialize_with = "heapscan_pointcloud::io::path_json::lossy")]
     pub out: PathBuf,
     /// Each step, in order.
     pub steps: Vec<DemoStep>,

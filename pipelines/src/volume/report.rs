@@ -147,6 +147,7 @@ pub struct HeapReport {
     /// The heap's id (folder name or manifest entry).
     pub id: String,
     /// Folder of photos.
+    #[serde(serialize_with = "heapscan_pointcloud::io::path_json::lossy")]
     pub images: PathBuf,
     /// Volume above the ground (m³, or cubed model units without a scale).
     pub volume_m3: f64,

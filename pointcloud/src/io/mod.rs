@@ -4,5 +4,6 @@ mod atomic;
 pub mod png;
 
 pub use atomic::{read_bytes, temp_beside, write_atomic};
+pub mod path_json;
 pub mod pcd;
 pub mod ply;

@@ -124,6 +124,7 @@ pub struct FinderEvaluation {
     /// Photos scored (those with a true heap mask).
     pub photos: usize,
     /// Photos without a true heap mask, left out.
+    #[serde(serialize_with = "heapscan_pointcloud::io::path_json::lossy_seq")]
     pub skipped: Vec<PathBuf>,
     /// Mean box IoU (a photo where nothing is found scores 0).
     pub mean_iou: f64,
@@ -189,6 +190,7 @@ pub struct FinderTraining {
     /// Wall time (s).
     pub seconds: f64,
     /// The model written.
+    #[serde(serialize_with = "heapscan_pointcloud::io::path_json::lossy")]
     pub model: PathBuf,
 }
 
