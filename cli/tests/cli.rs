@@ -575,3 +575,26 @@ fn paths_that_are_not_utf8_work_and_errors_name_the_os_fault_once() {
     assert!(!err.contains("panicked"), "{err}");
     assert_eq!(err.matches("os error 2").count(), 1, "{err}");
 }
+
+#[test]
+fn sizes_and_numbers_that_would_exhaust_memory_or_mean_nothing_are_refused_before_work() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let shapes = tmp.path().join("s");
+    let s = shapes.to_str().expect("utf-8");
+    assert!(heapscan(&["fixtures", "shapes", "--out", s, "--points", "500"]).status.success());
+    let (mesh, cloud) = (format!("{s}/box.ply"), format!("{s}/box_cloud.ply"));
+    let out = tmp.path().join("out");
+    let o = out.to_str().expect("utf-8");
+    for (args, needle) in [
+        (vec!["fixtures", "bin", "--out", o, "--width", "100000", "--height", "100000"], "8192"),
+        (vec!["fixtures", "heap", "--out", o, "--width", "100000"], "8192"),
+        (vec!["measure", "--mesh", &mesh, "--reference", &mesh, "--samples", "4000000000"], "--samples"),
+        (vec!["mesh", "--cloud", &cloud, "--out", o, "--depth", "10", "--full-depth", "10"], "full_depth"),
+        (vec!["normals", &cloud, o, "--viewpoint", "nan", "0", "0"], "finite"),
+    ] {
+        let r = heapscan(&args);
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert!(!r.status.success() && err.contains(needle) && !err.contains("panicked"), "{args:?}: {err}");
+        assert!(!out.exists(), "{args:?} wrote {}", out.display());
+    }
+}

@@ -265,11 +265,24 @@ pub fn write_csv(rows: &[Row], path: &Path) -> Result<()> {
     write_atomic(path, |w| {
         let mut csv = csv::Writer::from_writer(w);
         for r in rows {
-            csv.serialize(r).map_err(std::io::Error::other)?;
+            let safe = Row {
+                id: spreadsheet_text(&r.id),
+                images: spreadsheet_text(&r.images),
+                error: r.error.as_deref().map(spreadsheet_text),
+                ..r.clone()
+            };
+            csv.serialize(safe).map_err(std::io::Error::other)?;
         }
         csv.flush()
     })
     .map_err(Error::from)
+}
+
+/// A text cell that a spreadsheet will not run: one starting with `=`, `+`, `-`, `@`, a tab or a carriage
+/// return (a formula to Excel, LibreOffice and Google Sheets) gets a leading `'`, as OWASP advises against CSV
+/// injection; other text is unchanged.
+pub fn spreadsheet_text(text: &str) -> String {
+    if text.starts_with(['=', '+', '-', '@', '\t', '\r']) { format!("'{text}") } else { text.to_string() }
 }
 
 /// How a batch runs.
@@ -439,6 +452,14 @@ mod tests {
         let csv = std::fs::read_to_string(dir.path().join("h.csv")).unwrap();
         assert!(csv.starts_with("id,images,status,error,"), "{csv}");
         assert!(csv.contains("x,/nowhere,failed,no photos"), "{csv}");
+        // An id, folder or error a spreadsheet would run as a formula is written as text.
+        let e = Entry { id: "=cmd|' /C calc'!A0".into(), images: "@SUM(1)".into(), marker_size_m: None };
+        db.record_failure(&e, "-2+3").unwrap();
+        write_csv(&db.rows().unwrap(), &dir.path().join("h.csv")).unwrap();
+        let csv = std::fs::read_to_string(dir.path().join("h.csv")).unwrap();
+        let line = csv.lines().find(|l| l.contains("cmd")).unwrap();
+        assert!(line.starts_with("'=cmd|' /C calc'!A0,'@SUM(1),failed,'-2+3,"), "{line}");
+        assert_eq!(spreadsheet_text("heap 7"), "heap 7");
         // Not a database: a clear error.
         std::fs::write(dir.path().join("bad.sqlite"), b"this is not sqlite at all, just text....").unwrap();
         let err =

@@ -75,6 +75,11 @@ fn report(json_out: bool, what: &str, input: usize, output: usize, seconds: f64,
 
 /// Runs `heapscan normals`.
 pub fn normals(args: &NormalsArgs, json_out: bool) -> Result<()> {
+    if let Some(v) = &args.viewpoint
+        && !v.iter().all(|c| c.is_finite())
+    {
+        bail!("--viewpoint {v:?} must be three finite coordinates");
+    }
     let mut cloud = read_dense(&args.input)?;
     let orientation = if args.tree {
         NormalOrientation::SpanningTree

@@ -10,6 +10,9 @@ use heapscan_meshvol::{GroundOptions, Plane, RepairOptions, fit_ground, measure,
 use serde_json::json;
 
 /// Arguments of `heapscan measure`.
+/// Most points `--samples` may ask for (10 million points are 120 MB per mesh).
+const MAX_SAMPLES: usize = 10_000_000;
+
 #[derive(Args)]
 pub struct MeasureArgs {
     /// Mesh files (.ply, .obj, .stl, .off).
@@ -33,7 +36,7 @@ pub struct MeasureArgs {
     /// Chamfer and Hausdorff distances to this reference surface (mesh: .ply/.obj/.stl/.off; or cloud: .ply/.pcd).
     #[arg(long)]
     reference: Option<PathBuf>,
-    /// Points sampled on each mesh for the distances.
+    /// Points sampled on each mesh for the distances (at most `MAX_SAMPLES`).
     #[arg(long, default_value_t = 100_000)]
     samples: usize,
     /// Heap volume above a ground plane: `auto` (RANSAC on the vertices) or `nx,ny,nz,d` (normal · p = d).
@@ -60,6 +63,9 @@ fn ground_plane(spec: &str, mesh: &heapscan_pointcloud::TriangleMesh) -> Result<
 
 /// Runs `heapscan measure`.
 pub fn run(args: &MeasureArgs, json_out: bool) -> Result<()> {
+    if !(1..=MAX_SAMPLES).contains(&args.samples) {
+        anyhow::bail!("--samples {} is outside 1..={MAX_SAMPLES}", args.samples);
+    }
     let mut reports = Vec::new();
     for path in &args.meshes {
         let mut mesh = read_mesh(path)?;

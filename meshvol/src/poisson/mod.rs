@@ -48,6 +48,10 @@ pub enum Boundary {
     Dirichlet,
 }
 
+/// Deepest level that [`PoissonOptions::full_depth`] may make a complete grid (256³ cells; 1024³ would need
+/// tens of gigabytes).
+pub const MAX_FULL_DEPTH: u32 = 8;
+
 /// Options of [`poisson`], named after PoissonRecon's.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct PoissonOptions {
@@ -120,6 +124,15 @@ impl PoissonOptions {
         let bad = |option: &'static str, reason: String| Err(Error::InvalidOption { option, reason });
         if !(1..=12).contains(&self.depth) {
             return bad("depth", format!("{} is outside 1..=12", self.depth));
+        }
+        if self.full_depth > MAX_FULL_DEPTH {
+            return bad(
+                "full_depth",
+                format!(
+                    "{} is over {MAX_FULL_DEPTH} (a complete grid of 2^depth cells a side)",
+                    self.full_depth
+                ),
+            );
         }
         if self.full_depth > self.depth || self.base_depth > self.full_depth {
             return bad(

@@ -156,7 +156,25 @@ fn pcd_reader_rejects_malformed_files() -> Result<()> {
     let bytes = std::fs::read(&good).expect("read");
     expect_malformed(dir.path(), "cut.pcd", &bytes[..bytes.len() - 3], "truncated");
     let head = "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\n";
-    let cases: [(&str, String, &str); 7] = [
+    let huge = "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\n";
+    let cases: [(&str, String, &str); 10] = [
+        // Sizes from the header that no allocation may follow: a COUNT of four billion on a 24-byte body,
+        // a COUNT within the limit that the body cannot hold, WIDTH × HEIGHT that overflows.
+        (
+            "count.pcd",
+            format!("{huge}COUNT 1 1 4000000000\nWIDTH 2\nPOINTS 2\nDATA binary\n{}", "\0".repeat(24)),
+            "COUNT 4000000000",
+        ),
+        (
+            "values.pcd",
+            format!("{huge}COUNT 1 1 60000\nWIDTH 2\nPOINTS 2\nDATA binary\n{}", "\0".repeat(24)),
+            "cannot fit",
+        ),
+        (
+            "overflow.pcd",
+            format!("{head}WIDTH 18446744073709551615\nHEIGHT 2\nDATA ascii\n1 2 3\n"),
+            "overflows",
+        ),
         ("points.pcd", format!("{head}WIDTH 3\nHEIGHT 1\nPOINTS 4\nDATA ascii\n1 2 3\n"), "POINTS 4"),
         ("ascii.pcd", format!("{head}WIDTH 2\nHEIGHT 1\nPOINTS 2\nDATA ascii\n1 2 3\n4 5\n"), "too few"),
         ("word.pcd", format!("{head}WIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA ascii\n1 b 3\n"), "bad number"),

@@ -79,6 +79,9 @@ fn decode(kind: char, size: usize, b: &[u8]) -> f64 {
 /// Parses a PCD file's bytes; the error is a sentence that the caller prefixes with the file name.
 ///
 /// # Errors
+/// Largest `COUNT` of one field (PCL's largest descriptor, VFH, has 308).
+pub const MAX_FIELD_COUNT: usize = 65_536;
+
 /// A description of the first fault: unknown header line, inconsistent counts, truncated body, bad numbers.
 pub fn parse(bytes: &[u8]) -> Result<PcdData, String> {
     let mut pos = 0usize;
@@ -158,6 +161,22 @@ pub fn parse(bytes: &[u8]) -> Result<PcdData, String> {
     }
     let encoding = encoding.ok_or("header has no DATA line")?;
     let body = &bytes[pos..];
+    // Sizes from the header are bounded before anything is allocated from them: each field's COUNT by a
+    // documented limit, and all values together by what the body can hold (a byte per value at least).
+    if let Some((i, &c)) = counts.iter().enumerate().find(|&(_, &c)| c > MAX_FIELD_COUNT) {
+        return Err(format!(
+            "field {}: COUNT {c} is over the {MAX_FIELD_COUNT} this reader accepts",
+            names[i]
+        ));
+    }
+    let values = counts.iter().sum::<usize>().checked_mul(n);
+    if values.is_none_or(|v| v > body.len()) {
+        return Err(format!(
+            "truncated: {n} points of {} values each cannot fit in a body of {} bytes",
+            counts.iter().sum::<usize>(),
+            body.len()
+        ));
+    }
     let mut fields = Vec::with_capacity(names.len());
     for (i, name) in names.into_iter().enumerate() {
         let (size, kind) = (sizes[i], kinds[i]);
