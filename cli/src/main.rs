@@ -92,25 +92,8 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {}", error_chain(&e));
+            eprintln!("error: {}", commands::error_chain(&e));
             ExitCode::FAILURE
         }
     }
-}
-
-/// The error and its causes joined by ": ", each cause left out when the message before it already says it
-/// (the stage crates' errors print their source, "file: No such file or directory", and also expose it as
-/// the source, which `{:#}` would print a second time).
-fn error_chain(e: &anyhow::Error) -> String {
-    let mut out = e.to_string();
-    let mut last = out.clone();
-    for cause in e.chain().skip(1) {
-        let text = cause.to_string();
-        if !last.contains(&text) {
-            out.push_str(": ");
-            out.push_str(&text);
-        }
-        last = text;
-    }
-    out
 }

@@ -574,6 +574,10 @@ fn paths_that_are_not_utf8_work_and_errors_name_the_os_fault_once() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!err.contains("panicked"), "{err}");
     assert_eq!(err.matches("os error 2").count(), 1, "{err}");
+    let o = run(&[OsStr::new("info"), missing.as_os_str()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("intrinsics.json"), "{err}");
+    assert_eq!(err.matches("os error 2").count(), 1, "{err}");
 }
 
 #[test]

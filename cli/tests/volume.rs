@@ -77,6 +77,15 @@ fn bad_volume_input_is_refused_with_the_reason() {
     assert!(!o.status.success() && e.contains("m.json") && e.contains("twice"), "{e}");
     let o = heapscan(&["volume", "--out", &out]);
     assert!(!o.status.success(), "--images or --batch is required");
+    // An output that is a file, or lies under one, is refused before any photo is read (the photos here
+    // are missing, so an error about them would mean the check came too late).
+    let file = tmp.path().join("a-file");
+    std::fs::write(&file, b"x").unwrap();
+    for bad in [file.clone(), file.join("sub")] {
+        let o = heapscan(&["volume", "--images", &s(&tmp.path().join("missing")), "--out", &s(&bad)]);
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && e.contains("a-file") && !e.contains("missing"), "{e}");
+    }
 }
 
 #[test]

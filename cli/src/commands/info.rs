@@ -127,7 +127,7 @@ pub fn run(args: &InfoArgs, json_out: bool) -> Result<()> {
     for f in &args.files {
         match describe(f, args) {
             Ok(v) => reports.push(v),
-            Err(e) => failures.push(format!("{e:#}")),
+            Err(e) => failures.push(super::error_chain(&e)),
         }
     }
     if json_out {

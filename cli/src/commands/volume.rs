@@ -172,6 +172,7 @@ fn print_heap(r: &HeapReport, out: &std::path::Path) {
 pub fn run(args: &VolumeArgs, json_out: bool) -> Result<()> {
     let options = args.options();
     options.validate()?;
+    super::check_output_folder(&args.out)?;
     if let Some(manifest) = &args.batch {
         return run_many(args, manifest, options, json_out);
     }
