@@ -172,10 +172,20 @@ impl CocoDataset {
     /// # Errors
     /// [`Error::Inconsistent`] describing the first bad annotation.
     pub fn validate(&self) -> Result<()> {
-        let images: BTreeMap<u64, &CocoImage> = self.images.iter().map(|i| (i.id, i)).collect();
-        if images.len() != self.images.len() {
-            return Err(Error::inconsistent("COCO images", "duplicate image id"));
+        let lists = [
+            ("images", self.images.iter().map(|i| i.id).collect::<Vec<_>>()),
+            ("categories", self.categories.iter().map(|c| c.id).collect()),
+            ("annotations", self.annotations.iter().map(|a| a.id).collect()),
+        ];
+        for (list, ids) in lists {
+            if let Some((id, first, second)) = first_duplicate(&ids) {
+                return Err(Error::inconsistent(
+                    format!("COCO {list}"),
+                    format!("id {id} appears twice, {list}[{first}] and {list}[{second}]"),
+                ));
+            }
         }
+        let images: BTreeMap<u64, &CocoImage> = self.images.iter().map(|i| (i.id, i)).collect();
         for a in &self.annotations {
             let what = || format!("annotation {}", a.id);
             let Some(img) = images.get(&a.image_id) else {
@@ -203,6 +213,12 @@ impl CocoDataset {
     pub fn annotations_of(&self, image_id: u64) -> impl Iterator<Item = &CocoAnnotation> {
         self.annotations.iter().filter(move |a| a.image_id == image_id)
     }
+}
+
+/// The first id that appears twice, with the positions of its first two appearances.
+fn first_duplicate(ids: &[u64]) -> Option<(u64, usize, usize)> {
+    let mut seen = BTreeMap::new();
+    ids.iter().enumerate().find_map(|(k, &id)| seen.insert(id, k).map(|first| (id, first, k)))
 }
 
 /// One detection of a COCO results file.
@@ -298,6 +314,25 @@ mod tests {
         assert!(CocoDataset::read(&p).is_err());
         std::fs::write(&p, r#"{"images": 5, "annotations": [], "categories": []}"#).expect("write");
         assert!(CocoDataset::read(&p).is_err());
+        // Ids that appear twice are refused with both places, for annotations, images and categories.
+        let mut ds = sample()?;
+        let mut again = ds.annotations[0].clone();
+        again.category_id = 1;
+        ds.annotations.push(again);
+        ds.write(&p)?;
+        let err = CocoDataset::read(&p).expect_err("duplicate annotation").to_string();
+        assert!(err.contains("bad.json") && err.contains("annotations[0] and annotations[1]"), "{err}");
+        let mut ds = sample()?;
+        ds.categories[1].id = 1;
+        ds.annotations[0].category_id = 1;
+        ds.write(&p)?;
+        let err = CocoDataset::read(&p).expect_err("duplicate category").to_string();
+        assert!(err.contains("id 1 appears twice, categories[0] and categories[1]"), "{err}");
+        let mut ds = sample()?;
+        ds.images.push(ds.images[0].clone());
+        ds.write(&p)?;
+        let err = CocoDataset::read(&p).expect_err("duplicate image").to_string();
+        assert!(err.contains("images[0] and images[1]"), "{err}");
         Ok(())
     }
 }
