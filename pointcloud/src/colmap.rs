@@ -184,10 +184,20 @@ impl ColmapModel {
     /// counts, images that refer to missing cameras, tracks that refer to missing images or keypoints.
     pub fn read_text(dir: &Path) -> Result<Self> {
         let mut model = Self::default();
+        // The line each id was first given on, so that a second one names both.
+        let mut first_line: BTreeMap<(u8, u64), usize> = BTreeMap::new();
+        let mut once =
+            |path: &Path, kind: u8, id: u64, ln: usize, what: &str| match first_line.insert((kind, id), ln) {
+                Some(first) => {
+                    Err(Error::malformed(path, format!("line {ln}: {what} {id} is already on line {first}")))
+                }
+                None => Ok(()),
+            };
         let path = dir.join("cameras.txt");
         for (ln, line) in data_lines(&read_text(&path)?).filter(|(_, l)| !l.is_empty()) {
             let mut t = line.split_whitespace();
             let id: u32 = num(&path, ln, t.next(), "camera id")?;
+            once(&path, 0, u64::from(id), ln, "camera id")?;
             let m = t.next().ok_or_else(|| Error::malformed(&path, format!("line {ln}: missing model")))?;
             let n = param_count(m)
                 .ok_or_else(|| Error::malformed(&path, format!("line {ln}: unknown model {m:?}")))?;
@@ -211,6 +221,7 @@ impl ColmapModel {
             }
             let mut t = line.split_whitespace();
             let id: u32 = num(&path, ln, t.next(), "image id")?;
+            once(&path, 1, u64::from(id), ln, "image id")?;
             let q: Vec<f64> =
                 (0..4).map(|_| num(&path, ln, t.next(), "quaternion")).collect::<Result<_>>()?;
             let tr: Vec<f64> =
@@ -252,6 +263,7 @@ impl ColmapModel {
         for (ln, line) in data_lines(&read_text(&path)?).filter(|(_, l)| !l.is_empty()) {
             let mut t = line.split_whitespace();
             let id: u64 = num(&path, ln, t.next(), "point id")?;
+            once(&path, 2, id, ln, "point id")?;
             let xyz: Vec<f64> =
                 (0..3).map(|_| num(&path, ln, t.next(), "coordinate")).collect::<Result<_>>()?;
             let rgb: Vec<u8> = (0..3).map(|_| num(&path, ln, t.next(), "colour")).collect::<Result<_>>()?;
@@ -428,6 +440,22 @@ mod tests {
         assert!(ColmapModel::read_text(dir.path()).expect_err("track").to_string().contains("no keypoint"));
         std::fs::write(dir.path().join("points3D.txt"), "7 0.1 0.2\n").expect("write");
         assert!(ColmapModel::read_text(dir.path()).expect_err("short").to_string().contains("missing"));
+        // An id given twice is refused with both lines, not the last one silently kept.
+        sample().write_text(dir.path())?;
+        std::fs::write(&cams, "1 PINHOLE 1600 1200 1 1 800 600\n\n1 PINHOLE 1600 1200 2 2 800 600\n")
+            .expect("write");
+        let err = ColmapModel::read_text(dir.path()).expect_err("camera twice").to_string();
+        assert!(
+            err.contains("cameras.txt") && err.contains("line 3: camera id 1 is already on line 1"),
+            "{err}"
+        );
+        sample().write_text(dir.path())?;
+        let points = dir.path().join("points3D.txt");
+        let text = std::fs::read_to_string(&points).expect("read");
+        let line = text.lines().find(|l| !l.starts_with('#')).expect("a point").to_string();
+        std::fs::write(&points, format!("{text}{line}\n")).expect("write");
+        let err = ColmapModel::read_text(dir.path()).expect_err("point twice").to_string();
+        assert!(err.contains("points3D.txt") && err.contains("is already on line"), "{err}");
         Ok(())
     }
 }
