@@ -118,6 +118,15 @@ impl CameraIntrinsics {
     }
 
     fn from_ros_yaml(path: &Path, text: &str) -> Result<Self> {
+        // A camera_info nests two deep; the YAML parser's time grows with the square of the nesting, so a file
+        // of deeply nested brackets is refused before it is parsed.
+        let depth = flow_nesting(text);
+        if depth > MAX_YAML_NESTING {
+            return Err(Error::malformed(
+                path,
+                format!("brackets nest {depth} deep, over the {MAX_YAML_NESTING} a camera_info could need"),
+            ));
+        }
         let info: RosCameraInfo = serde_yaml_ng::from_str(text)
             .map_err(|e| Error::malformed(path, format!("ROS camera_info: {e}")))?;
         check_matrix(path, "camera_matrix", &info.camera_matrix, 3, 3)?;
@@ -235,6 +244,26 @@ impl CameraIntrinsics {
     }
 }
 
+/// Deepest nesting of YAML flow brackets (`[`, `{`) accepted in a camera_info file.
+const MAX_YAML_NESTING: usize = 16;
+
+/// The deepest nesting of `[`/`{` in `text` (quotes are not special: a bracket inside a string counts too,
+/// which a camera_info never has).
+fn flow_nesting(text: &str) -> usize {
+    let (mut depth, mut deepest) = (0usize, 0usize);
+    for b in text.bytes() {
+        match b {
+            b'[' | b'{' => {
+                depth += 1;
+                deepest = deepest.max(depth);
+            }
+            b']' | b'}' => depth = depth.saturating_sub(1),
+            _ => {}
+        }
+    }
+    deepest
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -305,6 +334,9 @@ mod tests {
             ),
             ("cam.txt", "fx 500", "must be .yaml"),
         ];
+        let nested = format!("image_width: {}{}", "[".repeat(200_000), "]".repeat(200_000));
+        let err = CameraIntrinsics::read(&write_text(dir.path(), "deep.yaml", &nested)).expect_err("deep");
+        assert!(err.to_string().contains("200000 deep"), "refused before parsing: {err}");
         for (name, text, needle) in cases {
             let p = write_text(dir.path(), name, text);
             let err = CameraIntrinsics::read(&p).expect_err(name).to_string();
