@@ -69,9 +69,33 @@ enum Command {
     Info(commands::info::InfoArgs),
 }
 
+impl Command {
+    /// What the command writes, checked before it starts.
+    fn outputs(&self) -> commands::Outputs<'_> {
+        match self {
+            Command::Fixtures(a) => a.outputs(),
+            Command::Cloud(a) => a.outputs(),
+            Command::Geodesic(a) => a.outputs(),
+            Command::Demo(a) => a.outputs(),
+            Command::Convert(a) => a.outputs(),
+            Command::Mesh(a) => a.outputs(),
+            Command::Sfm(a) => a.outputs(),
+            Command::Dense(a) => a.outputs(),
+            Command::Volume(a) => a.outputs(),
+            Command::Detect(a) => a.outputs(),
+            Command::Extract(a) => a.outputs(),
+            Command::HeapRegion(a) => a.outputs(),
+            Command::Measure(a) => a.outputs(),
+            Command::Normals(a) => a.outputs(),
+            Command::Downsample(a) => a.outputs(),
+            Command::Info(_) => commands::Outputs::default(),
+        }
+    }
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let result = match &cli.command {
+    let result = cli.command.outputs().run(|| match &cli.command {
         Command::Fixtures(args) => commands::fixtures::run(args, cli.json),
         Command::Cloud(args) => commands::cloud::run(args, cli.json),
         Command::Geodesic(args) => commands::geodesic::run(args, cli.json),
@@ -88,7 +112,7 @@ fn main() -> ExitCode {
         Command::Normals(args) => commands::cloud_ops::normals(args, cli.json),
         Command::Downsample(args) => commands::cloud_ops::downsample(args, cli.json),
         Command::Info(args) => commands::info::run(args, cli.json),
-    };
+    });
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -85,3 +85,70 @@ fn sizes_and_numbers_that_would_exhaust_memory_or_mean_nothing_are_refused_befor
         assert!(!out.exists(), "{args:?} wrote {}", out.display());
     }
 }
+
+#[test]
+fn outputs_of_the_wrong_kind_are_refused_before_any_work() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let shapes = tmp.path().join("s");
+    let s = shapes.to_str().expect("utf-8");
+    assert!(heapscan(&["fixtures", "shapes", "--out", s, "--points", "500"]).status.success());
+    let cloud = format!("{s}/box_cloud.ply");
+    let mesh = tmp.path().join("m.ply");
+    let m = mesh.to_str().expect("utf-8");
+    let folder = tmp.path().to_str().expect("utf-8");
+    let missing = tmp.path().join("missing");
+    let gone = missing.to_str().expect("utf-8");
+    for (args, needle) in [
+        // A picture asked for in a folder's place: the mesh is not made (it used to be, then the render failed).
+        (vec!["mesh", "--cloud", &cloud, "--out", m, "--render", folder], "--render"),
+        (vec!["mesh", "--cloud", &cloud, "--out", &format!("{gone}/m.ply")], "does not exist"),
+        // The recording's path is checked before the model or the frames are read.
+        (vec!["extract", "--model", gone, "--frames", gone, "--out", gone, "--mcap", folder], "--mcap"),
+        (vec!["dense", "--model", gone, "--images", gone, "--out", folder], "is a folder"),
+    ] {
+        let r = heapscan(&args);
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert!(!r.status.success() && err.contains(needle) && !err.contains("panicked"), "{args:?}: {err}");
+        assert!(!mesh.exists() && !missing.exists(), "{args:?} wrote something");
+    }
+}
+
+#[test]
+fn a_rerun_into_the_same_folder_leaves_no_stale_outputs_and_a_failure_says_what_it_left() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let bins = tmp.path().join("bins");
+    let b = bins.to_str().expect("utf-8");
+    let scenes = |dir: &std::path::Path| {
+        let mut v: Vec<String> = std::fs::read_dir(dir)
+            .expect("listing")
+            .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+            .filter(|n| n.starts_with("scene_"))
+            .collect();
+        v.sort();
+        v
+    };
+    let small = ["--width", "160", "--height", "120"];
+    let run =
+        |count: &str| heapscan(&[&["fixtures", "bin", "--out", b, "--count", count][..], &small].concat());
+    assert!(run("3").status.success());
+    assert_eq!(scenes(&bins).len(), 3);
+    std::fs::write(bins.join("notes.txt"), b"mine").expect("write");
+    assert!(run("1").status.success());
+    // The two scenes only the first run wrote are gone; the user's file stays.
+    assert_eq!(scenes(&bins).len(), 1, "{:?}", scenes(&bins));
+    assert_eq!(std::fs::read(bins.join("notes.txt")).expect("kept"), b"mine");
+
+    // Clouds of two frames, the second one broken: the first frame's clouds are left and the error says so.
+    assert!(run("2").status.success());
+    let second = &scenes(&bins)[1];
+    std::fs::write(bins.join(second).join("depth.png"), b"not a png").expect("corrupt");
+    let out = tmp.path().join("clouds");
+    let o = out.to_str().expect("utf-8");
+    let r = heapscan(&["cloud", "--frames", b, "--out", o]);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(!r.status.success() && err.contains("depth.png") && !err.contains("panicked"), "{err}");
+    assert!(err.contains("written before the failure are listed in"), "{err}");
+    let manifest = std::fs::read_to_string(out.join(".heapscan-outputs")).expect("a manifest");
+    let first = &scenes(&bins)[0];
+    assert!(manifest.lines().all(|l| l.starts_with("cloud\t") && l.contains(first.as_str())), "{manifest}");
+}

@@ -259,10 +259,19 @@ fn read_class_file(path: &Path) -> Result<Vec<ClassEntry>> {
 /// The class of each label id, from a class file.
 ///
 /// # Errors
-/// A file that is not such a list, an id past 16 bits or given twice.
+/// A file that is not such a list, an id past 16 bits or given twice, a category id given two class names.
 pub fn read_classes(path: &Path) -> Result<BTreeMap<u16, (u32, String)>> {
     let mut map = BTreeMap::new();
+    let mut class_of_category: BTreeMap<u64, String> = BTreeMap::new();
     for e in read_class_file(path)? {
+        if let Some(other) = class_of_category.insert(e.category_id, e.class.clone())
+            && other != e.class
+        {
+            return Err(Error::bad_input(
+                path,
+                format!("category id {} is given as both {other:?} and {:?}", e.category_id, e.class),
+            ));
+        }
         let id = u16::try_from(e.id)
             .map_err(|_| Error::bad_input(path, format!("instance id {} exceeds 16 bits", e.id)))?;
         let category = u32::try_from(e.category_id)

@@ -51,7 +51,7 @@ pub fn list_images(path: &Path) -> Result<Vec<PathBuf>> {
 /// (mmdetection's `meta.CLASSES`, a heapscan model's metadata) when they match its classes, else none.
 ///
 /// # Errors
-/// [`Error::InvalidOption`] when `given` names another number of classes than the model has.
+/// [`Error::InvalidOption`] when `given` names another number of classes than the model has, or one name twice.
 pub fn class_names(detector: &Detector, model: &Path, given: Vec<String>) -> Result<Vec<String>> {
     let names = if given.is_empty() {
         heapscan_segnet::checkpoint::class_names(model)
@@ -64,6 +64,12 @@ pub fn class_names(detector: &Detector, model: &Path, given: Vec<String>) -> Res
         return Err(Error::option(
             "class_names",
             format!("{} names given, the model has {} classes", names.len(), detector.classes()),
+        ));
+    }
+    if let Some((i, j)) = heapscan_pointcloud::io::first_duplicate(&names) {
+        return Err(Error::option(
+            "class_names",
+            format!("class {i} and class {j} are both named {:?}: each class needs its own name", names[j]),
         ));
     }
     Ok(names)
@@ -167,7 +173,7 @@ fn image_id(coco: &CocoDataset, path: &Path) -> Option<u64> {
 /// written.
 pub fn run_detect(options: &DetectOptions, progress: &dyn Progress) -> Result<DetectReport> {
     let model = &options.model;
-    let trained = heapscan_segnet::checkpoint::detector_metadata(model);
+    let trained = heapscan_segnet::checkpoint::detector_metadata(model)?;
     let min_size = options.min_size.or(trained.as_ref().map(|m| m.min_size)).unwrap_or(800);
     let max_size = options.max_size.or(trained.as_ref().map(|m| m.max_size)).unwrap_or(1333);
     let detector_options = DetectorOptions {

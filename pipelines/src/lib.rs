@@ -37,6 +37,7 @@ pub mod detect;
 mod error;
 pub mod extract;
 pub mod fixtures;
+pub mod outputs;
 pub mod progress;
 pub mod scenes;
 pub mod volume;

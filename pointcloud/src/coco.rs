@@ -178,10 +178,10 @@ impl CocoDataset {
             ("annotations", self.annotations.iter().map(|a| a.id).collect()),
         ];
         for (list, ids) in lists {
-            if let Some((id, first, second)) = first_duplicate(&ids) {
+            if let Some((first, second)) = crate::io::first_duplicate(&ids) {
                 return Err(Error::inconsistent(
                     format!("COCO {list}"),
-                    format!("id {id} appears twice, {list}[{first}] and {list}[{second}]"),
+                    format!("id {} appears twice, {list}[{first}] and {list}[{second}]", ids[first]),
                 ));
             }
         }
@@ -213,12 +213,6 @@ impl CocoDataset {
     pub fn annotations_of(&self, image_id: u64) -> impl Iterator<Item = &CocoAnnotation> {
         self.annotations.iter().filter(move |a| a.image_id == image_id)
     }
-}
-
-/// The first id that appears twice, with the positions of its first two appearances.
-fn first_duplicate(ids: &[u64]) -> Option<(u64, usize, usize)> {
-    let mut seen = BTreeMap::new();
-    ids.iter().enumerate().find_map(|(k, &id)| seen.insert(id, k).map(|first| (id, first, k)))
 }
 
 /// One detection of a COCO results file.

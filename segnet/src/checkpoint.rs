@@ -30,6 +30,59 @@ impl std::fmt::Display for Layout {
     }
 }
 
+/// Checks every pickle of a PyTorch zip checkpoint against [`crate::pth_guard::check_pickle`] before candle's
+/// reader builds it.
+fn check_pth(path: &Path) -> std::result::Result<(), String> {
+    use std::io::Read;
+    let file = std::fs::File::open(path).map_err(|e| e.to_string())?;
+    let mut zip =
+        zip::ZipArchive::new(std::io::BufReader::new(file)).map_err(|e| format!("not a zip: {e}"))?;
+    for k in 0..zip.len() {
+        let mut entry = zip.by_index(k).map_err(|e| e.to_string())?;
+        let name = entry.name().map_err(|e| e.to_string())?.into_owned();
+        if !name.ends_with("data.pkl") {
+            continue;
+        }
+        let limit = crate::pth_guard::MAX_PICKLE_BYTES;
+        let mut bytes = Vec::new();
+        (&mut entry).take(limit + 1).read_to_end(&mut bytes).map_err(|e| format!("{name}: {e}"))?;
+        if bytes.len() as u64 > limit {
+            return Err(format!("{name} is over {limit} bytes"));
+        }
+        crate::pth_guard::check_pickle(&bytes).map_err(|e| format!("{name}: {e}"))?;
+    }
+    Ok(())
+}
+
+/// candle's `read_all_with_key`, with each tensor's size checked against the zip entry that holds it before it
+/// is allocated.
+fn read_pth_tensors(path: &Path, key: Option<&str>) -> candle_core::Result<Vec<(String, Tensor)>> {
+    let pth = candle_core::pickle::PthTensors::new(path, key)?;
+    let file = std::fs::File::open(path)?;
+    let mut zip = zip::ZipArchive::new(std::io::BufReader::new(file)).map_err(candle_core::Error::wrap)?;
+    let mut names: Vec<&String> = pth.tensor_infos().keys().collect();
+    names.sort();
+    let mut tensors = Vec::with_capacity(names.len());
+    for name in names {
+        let info = &pth.tensor_infos()[name];
+        let entry = zip.by_name(&info.path).map_err(candle_core::Error::wrap)?;
+        let elements = info.layout.dims().iter().try_fold(1u64, |n, &d| n.checked_mul(d as u64));
+        let bytes = elements.map_or(u64::MAX, |n| n.saturating_mul(info.dtype.size_in_bytes() as u64));
+        crate::pth_guard::check_tensor_bytes(
+            bytes,
+            info.layout.start_offset() as u64,
+            entry.size(),
+            entry.compressed_size(),
+        )
+        .map_err(|e| candle_core::Error::Msg(format!("tensor {name} ({}): {e}", info.path)))?;
+        drop(entry);
+        if let Some(t) = pth.get(name)? {
+            tensors.push((name.clone(), t));
+        }
+    }
+    Ok(tensors)
+}
+
 /// The tensors of a checkpoint under internal names, with bookkeeping of what the architecture used.
 #[derive(Debug)]
 pub struct Weights {
@@ -65,8 +118,9 @@ impl Weights {
                 .into_iter()
                 .collect()
         } else {
+            check_pth(path).map_err(|e| fail(format!("not a readable PyTorch checkpoint: {e}")))?;
             let read = |key| {
-                std::panic::catch_unwind(|| candle_core::pickle::read_all_with_key(path, key))
+                std::panic::catch_unwind(|| read_pth_tensors(path, key))
                     .map_err(|_| fail("the PyTorch reader failed on this file".into()))
             };
             match read(Some("state_dict"))? {
@@ -276,13 +330,14 @@ pub fn external_name(layout: Layout, internal: &str) -> String {
 /// and anything unreadable.
 pub fn class_names(path: &Path) -> Option<Vec<String>> {
     use candle_core::pickle::{Object, Stack};
-    if let Some(meta) = detector_metadata(path) {
+    if let Ok(Some(meta)) = detector_metadata(path) {
         return Some(meta.class_names);
     }
     let file = std::fs::File::open(path).ok()?;
     let mut zip = zip::ZipArchive::new(std::io::BufReader::new(file)).ok()?;
     let name =
         zip.file_names().filter_map(|n| n.ok().map(|n| n.into_owned())).find(|n| n.ends_with("data.pkl"))?;
+    check_pth(path).ok()?;
     let entry = zip.by_name(&name).ok()?;
     let mut reader = std::io::BufReader::new(entry);
     let mut stack = Stack::empty();
@@ -363,25 +418,70 @@ pub struct DetectorMetadata {
     pub anchor_sizes: Option<Vec<f32>>,
 }
 
-/// The metadata of a heapscan-trained detector (`None` for other files).
-pub fn detector_metadata(path: &Path) -> Option<DetectorMetadata> {
-    if !path.extension().is_some_and(|e| e.eq_ignore_ascii_case("safetensors")) {
-        return None;
+/// The largest input side (pixels) a detector's metadata may ask images to be resized to: past it the feature maps of
+/// one image no longer fit in memory.
+pub const MAX_INPUT_SIDE: usize = 4096;
+
+/// The largest safetensors header read for metadata (bytes); safetensors itself refuses headers past 100 MiB.
+const MAX_HEADER_BYTES: usize = 100 << 20;
+
+impl DetectorMetadata {
+    /// Rejects metadata that cannot describe a detector: no classes, a class named twice, input sizes that are
+    /// zero, inverted or past [`MAX_INPUT_SIDE`].
+    ///
+    /// # Errors
+    /// The reason, as text.
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        if self.class_names.is_empty() {
+            return Err("no class names".into());
+        }
+        if let Some((i, j)) = heapscan_pointcloud::io::first_duplicate(&self.class_names) {
+            return Err(format!("class {i} and class {j} are both named {:?}", self.class_names[j]));
+        }
+        if self.min_size == 0 || self.min_size > self.max_size || self.max_size > MAX_INPUT_SIDE {
+            return Err(format!(
+                "input size min_size {} / max_size {}: both must lie in 1..={MAX_INPUT_SIDE} with min_size ≤ max_size",
+                self.min_size, self.max_size
+            ));
+        }
+        Ok(())
     }
+}
+
+/// The metadata of a heapscan-trained detector: `Ok(None)` for a file that is not safetensors, or a safetensors
+/// file from elsewhere (no `heapscan.detector` key).
+///
+/// # Errors
+/// [`Error::Checkpoint`] naming the file: a safetensors file whose header cannot be read, or whose
+/// `heapscan.detector` metadata is not valid JSON of [`DetectorMetadata`] or fails [`DetectorMetadata::validate`].
+pub fn detector_metadata(path: &Path) -> Result<Option<DetectorMetadata>> {
+    if !path.extension().is_some_and(|e| e.eq_ignore_ascii_case("safetensors")) {
+        return Ok(None);
+    }
+    let bad = |reason: String| Error::Checkpoint { path: path.to_path_buf(), reason };
     // Only the header is needed: its length is the first 8 bytes.
     use std::io::Read;
-    let mut file = std::fs::File::open(path).ok()?;
+    let mut file =
+        std::fs::File::open(path).map_err(|e| Error::Io { path: path.to_path_buf(), source: e })?;
+    let file_len = file.metadata().map(|m| m.len()).unwrap_or(0);
     let mut len = [0u8; 8];
-    file.read_exact(&mut len).ok()?;
-    let n = usize::try_from(u64::from_le_bytes(len)).ok()?;
-    if n > 100 << 20 {
-        return None;
+    file.read_exact(&mut len).map_err(|_| bad("shorter than a safetensors header".into()))?;
+    let n = u64::from_le_bytes(len);
+    if n > file_len.saturating_sub(8) || n > MAX_HEADER_BYTES as u64 {
+        return Err(bad(format!("its header claims {n} bytes, the file has {file_len}")));
     }
-    let mut header = vec![0u8; n];
-    file.read_exact(&mut header).ok()?;
-    let header: serde_json::Value = serde_json::from_slice(&header).ok()?;
-    let json = header.get("__metadata__")?.get(DETECTOR_KEY)?.as_str()?;
-    serde_json::from_str(json).ok()
+    let mut header = vec![0u8; n as usize];
+    file.read_exact(&mut header).map_err(|e| bad(format!("header unreadable: {e}")))?;
+    let header: serde_json::Value =
+        serde_json::from_slice(&header).map_err(|e| bad(format!("header is not JSON: {e}")))?;
+    let Some(entry) = header.get("__metadata__").and_then(|m| m.get(DETECTOR_KEY)) else {
+        return Ok(None);
+    };
+    let json = entry.as_str().ok_or_else(|| bad(format!("{DETECTOR_KEY} metadata is not a string")))?;
+    let meta: DetectorMetadata =
+        serde_json::from_str(json).map_err(|e| bad(format!("{DETECTOR_KEY} metadata: {e}")))?;
+    meta.validate().map_err(|e| bad(format!("{DETECTOR_KEY} metadata: {e}")))?;
+    Ok(Some(meta))
 }
 
 /// Replaces a key's leading `from` segments (`*` matches one index segment, kept) by `to` (`*` inserts it).

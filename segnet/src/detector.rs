@@ -154,7 +154,7 @@ impl Detector {
     /// Unreadable files, unknown layouts, and missing, unexpected or mis-shaped weights, naming the file.
     pub fn load(path: &Path, options: DetectorOptions) -> Result<Self> {
         let mut detector = Self::from_weights(&Weights::read(path)?, options)?;
-        if let Some(sizes) = crate::checkpoint::detector_metadata(path).and_then(|m| m.anchor_sizes) {
+        if let Some(sizes) = crate::checkpoint::detector_metadata(path)?.and_then(|m| m.anchor_sizes) {
             detector.set_anchor_sizes(sizes).map_err(|e| Error::Checkpoint {
                 path: path.to_path_buf(),
                 reason: format!("anchor sizes in its metadata: {e}"),

@@ -40,6 +40,7 @@ pub mod nms;
 pub mod overlay;
 pub mod paste;
 pub mod proposals;
+pub mod pth_guard;
 pub mod resize;
 pub mod roi_align;
 pub mod training;

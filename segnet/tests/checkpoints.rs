@@ -183,3 +183,93 @@ fn anchor_sizes_in_a_models_metadata_are_applied_and_checked() {
         assert!(e.contains(name) && e.contains("anchor"), "{e}");
     }
 }
+
+/// A PyTorch zip checkpoint holding `pickle` as its `data.pkl` and `storage` as tensor storage `0`.
+fn write_pth(path: &Path, pickle: &[u8], storage: &[u8]) {
+    use std::io::Write;
+    let mut zip = zip::ZipWriter::new(std::fs::File::create(path).unwrap());
+    let stored = zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Stored);
+    zip.start_file("archive/data.pkl", stored).unwrap();
+    zip.write_all(pickle).unwrap();
+    zip.start_file("archive/data/0", stored).unwrap();
+    zip.write_all(storage).unwrap();
+    zip.finish().unwrap();
+}
+
+/// The pickle of `{"w": tensor}` whose shape is `rows × cols` over a float storage `0` of `numel` elements.
+fn one_tensor_pickle(rows: u32, cols: u32, numel: u8) -> Vec<u8> {
+    let mut p = vec![0x80, 2, b'}', b'(', b'X', 1, 0, 0, 0, b'w'];
+    p.extend(b"ctorch._utils\n_rebuild_tensor_v2\n(");
+    p.extend(b"(X\x07\x00\x00\x00storagectorch\nFloatStorage\nX\x01\x00\x00\x000X\x03\x00\x00\x00cpuK");
+    p.extend([numel, b't', b'Q', b'K', 0, b'J']);
+    p.extend(rows.to_le_bytes());
+    p.push(b'J');
+    p.extend(cols.to_le_bytes());
+    p.extend([0x86, b'J']);
+    p.extend(cols.to_le_bytes());
+    p.extend([b'K', 1, 0x86, 0x89]);
+    p.extend(b"ccollections\nOrderedDict\n)R");
+    p.extend([b't', b'R', b'u', b'.']);
+    p
+}
+
+#[test]
+fn hostile_pytorch_pickles_are_refused_before_they_are_built() {
+    let dir = tempfile::tempdir().unwrap();
+    // Lists nested 200,000 deep: candle's recursive reader used to overflow the stack.
+    let mut deep = vec![0x80, 2];
+    deep.extend(std::iter::repeat_n(b']', 200_000));
+    deep.extend(std::iter::repeat_n(b'a', 199_999));
+    deep.push(b'.');
+    let path = dir.path().join("deep.pth");
+    write_pth(&path, &deep, &[]);
+    let e = Detector::load(&path, options()).unwrap_err().to_string();
+    assert!(e.contains("deep.pth") && e.contains("256 deep"), "{e}");
+    assert_eq!(heapscan_segnet::checkpoint::class_names(&path), None);
+
+    // A tensor whose shape claims 10^10 floats over a storage of 4: refused before the allocation.
+    let path = dir.path().join("huge.pth");
+    write_pth(&path, &one_tensor_pickle(100_000, 100_000, 4), &[0; 16]);
+    let e = heapscan_segnet::Weights::read(&path).unwrap_err().to_string();
+    assert!(e.contains("huge.pth") && e.contains("overruns"), "{e}");
+    // The same file with a 2 × 2 shape reads: the check does not refuse honest tensors.
+    let path = dir.path().join("fine.pth");
+    write_pth(&path, &one_tensor_pickle(2, 2, 4), &[0; 16]);
+    let e = heapscan_segnet::Weights::read(&path).unwrap_err().to_string();
+    assert!(e.contains("neither torchvision"), "read, then refused for its keys only: {e}");
+}
+
+#[test]
+fn a_models_metadata_that_cannot_be_read_or_asks_for_huge_inputs_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let tensors = torchvision_tensors();
+    let write = |name: &str, meta: &str| {
+        let meta = HashMap::from([(heapscan_segnet::checkpoint::DETECTOR_KEY.to_string(), meta.to_string())]);
+        let path = dir.path().join(name);
+        let bytes = safetensors::serialize(tensors.iter().map(|(n, t)| (n.as_str(), t)), Some(meta)).unwrap();
+        std::fs::write(&path, bytes).unwrap();
+        path
+    };
+    let good = r#"{"class_names": ["a", "b"], "min_size": 240, "max_size": 320}"#;
+    let meta = heapscan_segnet::checkpoint::detector_metadata(&write("good.safetensors", good)).unwrap();
+    assert_eq!(meta.map(|m| m.min_size), Some(240));
+    for (name, meta, needle) in [
+        ("huge.safetensors", r#"{"class_names": ["a"], "min_size": 100000, "max_size": 100000}"#, "4096"),
+        ("inverted.safetensors", r#"{"class_names": ["a"], "min_size": 400, "max_size": 300}"#, "min_size"),
+        (
+            "twice.safetensors",
+            r#"{"class_names": ["a", "a"], "min_size": 240, "max_size": 320}"#,
+            "both named",
+        ),
+        ("broken.safetensors", r#"{"class_names": ["a"], "min_size": 2"#, "heapscan.detector"),
+    ] {
+        let path = write(name, meta);
+        let e = heapscan_segnet::checkpoint::detector_metadata(&path).unwrap_err().to_string();
+        assert!(e.contains(name) && e.contains(needle), "{e}");
+        let e = Detector::load(&path, options()).unwrap_err().to_string();
+        assert!(e.contains(name) && e.contains(needle), "{e}");
+    }
+    // A safetensors file from elsewhere has no metadata, which is not an error.
+    let plain = save(dir.path(), "plain.safetensors", &tensors);
+    assert_eq!(heapscan_segnet::checkpoint::detector_metadata(&plain).unwrap(), None);
+}

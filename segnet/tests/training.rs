@@ -124,7 +124,7 @@ fn a_small_cascade_learns_a_scene_and_the_exported_model_finds_it() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("model.safetensors");
     trainer.export(&path, 96, 128).unwrap();
-    let meta = heapscan_segnet::checkpoint::detector_metadata(&path).unwrap();
+    let meta = heapscan_segnet::checkpoint::detector_metadata(&path).unwrap().unwrap();
     assert_eq!(meta.class_names, ["disc", "square"]);
     let options = DetectorOptions {
         transform: InputTransform { min_size: 96, max_size: 128, ..Default::default() },

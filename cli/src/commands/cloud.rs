@@ -299,3 +299,10 @@ pub fn run(args: &CloudArgs, json_out: bool) -> Result<()> {
     }
     Ok(())
 }
+
+impl CloudArgs {
+    /// What the command writes.
+    pub fn outputs(&self) -> super::Outputs<'_> {
+        super::Outputs::folder(&self.out, "cloud")
+    }
+}

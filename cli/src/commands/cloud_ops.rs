@@ -117,3 +117,17 @@ pub fn downsample(args: &DownsampleArgs, json_out: bool) -> Result<()> {
     cloud.write(&args.output, CloudFormat::binary_for(&args.output)?)?;
     report(json_out, "downsample", input.len(), cloud.len(), seconds, &args.output)
 }
+
+impl NormalsArgs {
+    /// What the command writes.
+    pub fn outputs(&self) -> super::Outputs<'_> {
+        super::Outputs::files(&[("OUTPUT", Some(&self.output))])
+    }
+}
+
+impl DownsampleArgs {
+    /// What the command writes.
+    pub fn outputs(&self) -> super::Outputs<'_> {
+        super::Outputs::files(&[("OUTPUT", Some(&self.output))])
+    }
+}

@@ -56,3 +56,10 @@ pub fn run(args: &ConvertArgs, json_out: bool) -> Result<()> {
     }
     Ok(())
 }
+
+impl ConvertArgs {
+    /// What the command writes.
+    pub fn outputs(&self) -> super::Outputs<'_> {
+        super::Outputs::files(&[("OUTPUT", Some(&self.output))])
+    }
+}

@@ -202,3 +202,10 @@ pub fn run(args: &DemoArgs, json_out: bool) -> Result<()> {
     }
     Ok(())
 }
+
+impl DemoArgs {
+    /// What the command writes.
+    pub fn outputs(&self) -> super::Outputs<'_> {
+        self.out.as_deref().map(|d| super::Outputs::folder(d, "demo")).unwrap_or_default()
+    }
+}

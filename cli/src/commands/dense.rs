@@ -141,3 +141,10 @@ pub fn run(args: &DenseArgs, json_out: bool) -> Result<()> {
     );
     Ok(())
 }
+
+impl DenseArgs {
+    /// What the command writes.
+    pub fn outputs(&self) -> super::Outputs<'_> {
+        super::Outputs::files(&[("--out", Some(&self.out)), ("--report", self.report.as_deref())])
+    }
+}

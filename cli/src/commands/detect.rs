@@ -203,3 +203,14 @@ fn detect(args: &RunArgs, json_out: bool) -> Result<()> {
     }
     Ok(())
 }
+
+impl DetectArgs {
+    /// What the command writes.
+    pub fn outputs(&self) -> super::Outputs<'_> {
+        match &self.command {
+            Some(DetectCommand::Eval(_)) => super::Outputs::default(),
+            Some(DetectCommand::Train(t)) => t.outputs(),
+            None => self.run.out.as_deref().map(|d| super::Outputs::folder(d, "detect")).unwrap_or_default(),
+        }
+    }
+}

@@ -186,3 +186,10 @@ pub fn run(args: &TrainArgs, json_out: bool) -> Result<()> {
     }
     Ok(())
 }
+
+impl TrainArgs {
+    /// What the command writes.
+    pub fn outputs(&self) -> super::Outputs<'_> {
+        super::Outputs::files(&[("--out", Some(&self.out)), ("--checkpoint", self.checkpoint.as_deref())])
+    }
+}

@@ -105,3 +105,13 @@ pub fn run(args: &ExtractArgs, json_out: bool) -> Result<()> {
     }
     Ok(())
 }
+
+impl ExtractArgs {
+    /// What the command writes.
+    pub fn outputs(&self) -> super::Outputs<'_> {
+        super::Outputs {
+            folder: Some((&self.out, "extract")),
+            files: self.mcap.as_deref().map(|m| ("--mcap", m)).into_iter().collect(),
+        }
+    }
+}

@@ -210,3 +210,16 @@ pub fn run(args: &FixturesArgs, json: bool) -> Result<()> {
         }
     }
 }
+
+impl FixturesArgs {
+    /// What the command writes.
+    pub fn outputs(&self) -> super::Outputs<'_> {
+        let (common, command) = match &self.kind {
+            Kind::Bin(a) => (&a.common, "fixtures bin"),
+            Kind::Rgbd(a) => (&a.common, "fixtures rgbd"),
+            Kind::Heap(a) => (&a.common, "fixtures heap"),
+            Kind::Shapes(a) => (&a.common, "fixtures shapes"),
+        };
+        super::Outputs::folder(&common.out, command)
+    }
+}

@@ -470,3 +470,14 @@ fn run_ablate(a: &AblateArgs, json_out: bool) -> Result<()> {
     }
     Ok(())
 }
+
+impl GeodesicArgs {
+    /// What the command writes.
+    pub fn outputs(&self) -> super::Outputs<'_> {
+        match &self.command {
+            GeodesicCommand::Train(a) => super::Outputs::files(&[("--out", Some(&a.out))]),
+            GeodesicCommand::Segment(a) => super::Outputs::folder(&a.out, "geodesic segment"),
+            GeodesicCommand::Eval(_) | GeodesicCommand::Ablate(_) => super::Outputs::default(),
+        }
+    }
+}

@@ -220,3 +220,14 @@ fn eval(args: &EvalArgs, json_out: bool) -> Result<()> {
     }
     Ok(())
 }
+
+impl HeapRegionArgs {
+    /// What the command writes.
+    pub fn outputs(&self) -> super::Outputs<'_> {
+        match &self.command {
+            HeapRegionCommand::Find(a) => super::Outputs::folder(&a.out, "heap-region find"),
+            HeapRegionCommand::Train(a) => super::Outputs::files(&[("--out", Some(&a.out))]),
+            HeapRegionCommand::Eval(_) => super::Outputs::default(),
+        }
+    }
+}

@@ -144,3 +144,10 @@ pub fn run(args: &MeasureArgs, json_out: bool) -> Result<()> {
     }
     Ok(())
 }
+
+impl MeasureArgs {
+    /// What the command writes.
+    pub fn outputs(&self) -> super::Outputs<'_> {
+        super::Outputs::files(&[("--out", self.out.as_deref())])
+    }
+}

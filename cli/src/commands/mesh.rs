@@ -179,3 +179,10 @@ pub fn run(args: &MeshArgs, json_out: bool) -> Result<()> {
     }
     Ok(())
 }
+
+impl MeshArgs {
+    /// What the command writes.
+    pub fn outputs(&self) -> super::Outputs<'_> {
+        super::Outputs::files(&[("--out", Some(&self.out)), ("--render", self.render.as_deref())])
+    }
+}

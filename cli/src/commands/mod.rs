@@ -19,26 +19,84 @@ pub mod volume;
 
 use std::path::Path;
 
-/// Checks, before any work, that `dir` can become an output folder: an existing folder, or a path whose
-/// nearest existing ancestor is a folder (not a file, as when `--out` names a file by mistake).
+/// Checks, before any work, that the folder `dir` given as `--out` can hold the outputs
+/// ([`heapscan_pipelines::outputs::check_output_folder`]).
 ///
 /// # Errors
 /// Naming `dir` and what is in the way.
 pub fn check_output_folder(dir: &Path) -> anyhow::Result<()> {
-    let mut at = Some(dir);
-    while let Some(p) = at {
-        if let Ok(meta) = std::fs::metadata(p) {
-            if meta.is_dir() {
-                return Ok(());
-            }
-            if p == dir {
-                anyhow::bail!("{}: exists and is not a folder; name a folder for the outputs", dir.display());
-            }
-            anyhow::bail!("{}: cannot be created, {} is a file", dir.display(), p.display());
-        }
-        at = p.parent().filter(|q| !q.as_os_str().is_empty());
+    Ok(heapscan_pipelines::outputs::check_output_folder("--out", dir)?)
+}
+
+/// What a subcommand writes: an output folder and output files, each file with the option that names it.
+#[derive(Default)]
+pub struct Outputs<'a> {
+    /// The output folder, kept to this run's files ([`in_output_folder`]), and the command as its manifest
+    /// names it.
+    pub folder: Option<(&'a Path, &'static str)>,
+    /// Output files.
+    pub files: Vec<(&'static str, &'a Path)>,
+}
+
+impl<'a> Outputs<'a> {
+    /// Outputs of `command` in `dir`.
+    pub fn folder(dir: &'a Path, command: &'static str) -> Self {
+        Outputs { folder: Some((dir, command)), files: Vec::new() }
     }
-    Ok(())
+
+    /// Output files, the absent ones left out.
+    pub fn files(files: &[(&'static str, Option<&'a Path>)]) -> Self {
+        Outputs { folder: None, files: files.iter().filter_map(|(o, f)| Some((*o, (*f)?))).collect() }
+    }
+
+    /// Runs `work` once every output path has been checked
+    /// ([`heapscan_pipelines::outputs::check_output_file`]), in the output folder when there is one.
+    ///
+    /// # Errors
+    /// An output path that cannot be written, before any work; the error of `work`.
+    pub fn run<T>(&self, work: impl FnOnce() -> anyhow::Result<T>) -> anyhow::Result<T> {
+        for (option, file) in &self.files {
+            heapscan_pipelines::outputs::check_output_file(option, file)?;
+        }
+        match self.folder {
+            Some((dir, command)) => in_output_folder(dir, command, work),
+            None => work(),
+        }
+    }
+}
+
+/// Runs `work` with `dir` as its output folder: stale files of an earlier run removed on success, and what a
+/// failed run left named in its error ([`heapscan_pipelines::outputs::OutputFolder`]).
+///
+/// # Errors
+/// The error of `work`; a folder that cannot be listed or cleaned.
+pub fn in_output_folder<T>(
+    dir: &Path,
+    command: &str,
+    work: impl FnOnce() -> anyhow::Result<T>,
+) -> anyhow::Result<T> {
+    check_output_folder(dir)?;
+    let folder = heapscan_pipelines::outputs::OutputFolder::open(dir, command)?;
+    let mut failure = None;
+    let outcome = folder.run(|| {
+        work().map_err(|e| {
+            let text = error_chain(&e);
+            failure = Some(e);
+            heapscan_pipelines::Error::bad_input(dir, text)
+        })
+    });
+    match (outcome, failure) {
+        (Ok((v, _)), _) => Ok(v),
+        (Err(heapscan_pipelines::Error::Partial { written, manifest, .. }), Some(e)) => {
+            Err(e.context(format!(
+                "{}: {written} file(s) written before the failure are listed in {}",
+                dir.display(),
+                manifest.display()
+            )))
+        }
+        (Err(_), Some(e)) => Err(e),
+        (Err(e), None) => Err(e.into()),
+    }
 }
 
 /// The error and its causes joined by ": ", each cause left out when the message before it already says it

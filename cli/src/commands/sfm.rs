@@ -301,3 +301,10 @@ pub fn run(args: &SfmArgs, json_out: bool) -> Result<()> {
     outln!("model written to {}", args.out.display());
     Ok(())
 }
+
+impl SfmArgs {
+    /// What the command writes.
+    pub fn outputs(&self) -> super::Outputs<'_> {
+        super::Outputs::folder(&self.out, "sfm")
+    }
+}

@@ -258,3 +258,15 @@ fn run_many(
     }
     Ok(())
 }
+
+impl VolumeArgs {
+    /// What the command writes: one heap's outputs in `--out`; a batch keeps its own record of what is done
+    /// (its database), so its folder is not cleaned of earlier heaps.
+    pub fn outputs(&self) -> super::Outputs<'_> {
+        if self.batch.is_some() {
+            super::Outputs::default()
+        } else {
+            super::Outputs::folder(&self.out, "volume")
+        }
+    }
+}

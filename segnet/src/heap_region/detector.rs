@@ -90,7 +90,7 @@ impl HeapDetector {
     /// # Errors
     /// A file that is not a one-class heapscan detector.
     pub fn load(path: &Path) -> Result<Self> {
-        let meta = crate::checkpoint::detector_metadata(path).ok_or_else(|| Error::Checkpoint {
+        let meta = crate::checkpoint::detector_metadata(path)?.ok_or_else(|| Error::Checkpoint {
             path: path.to_path_buf(),
             reason: "not a heapscan-trained detector (no heapscan.detector metadata)".into(),
         })?;

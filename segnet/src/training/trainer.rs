@@ -147,7 +147,7 @@ impl Trainer {
     ) -> Result<(Self, Vec<String>)> {
         let weights = crate::Weights::read(init)?;
         // The anchors the model was trained with, when it says.
-        let anchor_size = crate::checkpoint::detector_metadata(init)
+        let anchor_size = crate::checkpoint::detector_metadata(init)?
             .and_then(|m| m.anchor_sizes)
             .and_then(|s| s.first().copied());
         let mut config = ModelConfig { classes: class_names.len(), ..ModelConfig::from_weights(&weights)? };
