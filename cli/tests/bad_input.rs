@@ -78,6 +78,18 @@ fn sizes_and_numbers_that_would_exhaust_memory_or_mean_nothing_are_refused_befor
         (vec!["measure", "--mesh", &mesh, "--reference", &mesh, "--samples", "4000000000"], "--samples"),
         (vec!["mesh", "--cloud", &cloud, "--out", o, "--depth", "10", "--full-depth", "10"], "full_depth"),
         (vec!["normals", &cloud, o, "--viewpoint", "nan", "0", "0"], "finite"),
+        // Numbers that used to be accepted with a meaningless result (found by ci/bad_options.sh).
+        (vec!["mesh", "--cloud", &cloud, "--out", o, "--method", "bpa", "--radii", "nan"], "--radii"),
+        (vec!["mesh", "--cloud", &cloud, "--out", o, "--scale", "1e300"], "scale"),
+        (vec!["mesh", "--cloud", &cloud, "--out", o, "--trim", "1e20"], "trim"),
+        (vec!["downsample", &cloud, o, "--outliers", "inf"], "--outliers"),
+        (vec!["cloud", "--frames", s, "--out", o, "--flying", "nan"], "--flying"),
+        (vec!["cloud", "--frames", s, "--out", o, "--depth-scale", "1e20"], "--depth-scale"),
+        (vec!["geodesic", "eval", "--scenes", s, "--sampler", "systematic", "--zeta", "0"], "--zeta"),
+        (vec!["sfm", "--images", s, "--out", o, "--max-error", "1e300"], "--max-error"),
+        (vec!["volume", "--images", s, "--out", o, "--bootstrap", "0"], "bootstrap"),
+        (vec!["fixtures", "bin", "--out", o, "--count", "0"], "--count"),
+        (vec!["fixtures", "heap", "--out", o, "--gps-noise", "1e300"], "--gps-noise"),
     ] {
         let r = heapscan(&args);
         let err = String::from_utf8_lossy(&r.stderr);

@@ -89,19 +89,19 @@ pub struct CloudArgs {
     #[arg(long, default_value_t = 0)]
     erode: u32,
     /// Reject pixels whose depth jumps by more than this from a neighbour (m).
-    #[arg(long)]
+    #[arg(long, value_parser = super::f32_in(1e-6, 100.0))]
     flying: Option<f32>,
     /// Statistical outlier removal per instance with this std ratio (20 neighbours).
-    #[arg(long)]
+    #[arg(long, value_parser = super::f32_in(0.01, 100.0))]
     outliers: Option<f32>,
     /// Colour points by class instead of by the colour image.
     #[arg(long)]
     class_colours: bool,
     /// PNG units per metre.
-    #[arg(long, default_value_t = 1000.0)]
+    #[arg(long, default_value_t = 1000.0, value_parser = super::f32_in(1e-3, 1e6))]
     depth_scale: f32,
     /// Depth beyond this (m) is invalid.
-    #[arg(long)]
+    #[arg(long, value_parser = super::f32_in(1e-3, 1e4))]
     truncation: Option<f32>,
     /// How the depth image encodes depth.
     #[arg(long, value_enum, default_value = "linear")]

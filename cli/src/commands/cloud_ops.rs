@@ -43,10 +43,10 @@ pub struct DownsampleArgs {
     #[arg(long)]
     voxel: Option<f32>,
     /// Poisson-disk subsampling keeping one point in N (the garbage paper uses 6).
-    #[arg(long)]
-    poisson_ratio: Option<usize>,
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
+    poisson_ratio: Option<u32>,
     /// Remove statistical outliers first, with this std ratio (20 neighbours).
-    #[arg(long)]
+    #[arg(long, value_parser = super::f32_in(0.01, 100.0))]
     outliers: Option<f32>,
 }
 
@@ -111,7 +111,7 @@ pub fn downsample(args: &DownsampleArgs, json_out: bool) -> Result<()> {
         cloud = voxel_downsample(&cloud, v)?;
     }
     if let Some(r) = args.poisson_ratio {
-        cloud = poisson_disk_subsample(&cloud, &PoissonDiskOptions::ratio(cloud.len(), r))?;
+        cloud = poisson_disk_subsample(&cloud, &PoissonDiskOptions::ratio(cloud.len(), r as usize))?;
     }
     let seconds = t.elapsed().as_secs_f64();
     cloud.write(&args.output, CloudFormat::binary_for(&args.output)?)?;

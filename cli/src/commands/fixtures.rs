@@ -38,7 +38,7 @@ pub struct BinArgs {
     #[command(flatten)]
     pub common: Common,
     /// Number of scenes.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=100_000))]
     pub count: u64,
     /// Image width in pixels.
     #[arg(long, default_value_t = 640)]
@@ -103,7 +103,7 @@ pub struct HeapArgs {
     #[arg(long)]
     pub no_marker: bool,
     /// GPS error per horizontal axis in metres (vertical: 1.5 times this).
-    #[arg(long, default_value_t = 3.0)]
+    #[arg(long, default_value_t = 3.0, value_parser = super::f64_in(0.0, 1000.0))]
     pub gps_noise: f64,
     /// Scale the heap's heights by this (0: bare ground, a capture with no heap in it).
     #[arg(long, default_value_t = 1.0)]

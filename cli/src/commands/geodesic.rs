@@ -114,10 +114,10 @@ pub struct InferenceArgs {
     #[arg(long)]
     endpoints: Option<usize>,
     /// Systematic sampler: circles (β).
-    #[arg(long, default_value_t = 15)]
-    beta: usize,
+    #[arg(long, default_value_t = 15, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    beta: u32,
     /// Systematic sampler: angular step in degrees (ζ).
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, default_value_t = 2.0, value_parser = super::f32_in(0.01, 180.0))]
     zeta: f32,
     /// Most instances per image.
     #[arg(long, default_value_t = 5)]
@@ -140,7 +140,7 @@ impl InferenceArgs {
         };
         let sampler = match (self.sampler, preset.sampler) {
             (SamplerArg::Systematic, _) => {
-                EndpointSampler::Systematic { radii: self.beta, step_deg: self.zeta }
+                EndpointSampler::Systematic { radii: self.beta as usize, step_deg: self.zeta }
             }
             (SamplerArg::Random, EndpointSampler::Random { count }) => {
                 EndpointSampler::Random { count: self.endpoints.unwrap_or(count) }

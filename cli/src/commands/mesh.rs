@@ -90,7 +90,7 @@ pub struct MeshArgs {
     #[arg(long, default_value_t = 0.01)]
     min_piece: f64,
     /// Ball pivoting: ball radii in metres, comma-separated (default: 3 and 6 mean sample spacings).
-    #[arg(long, value_delimiter = ',')]
+    #[arg(long, value_delimiter = ',', value_parser = super::f64_in(1e-9, 1e3))]
     radii: Vec<f64>,
 }
 
@@ -148,6 +148,13 @@ pub fn run(args: &MeshArgs, json_out: bool) -> Result<()> {
         }
     };
     let seconds = t.elapsed().as_secs_f64();
+    if mesh.faces.is_empty() {
+        bail!(
+            "{}: the surface has no triangle left ({details}); nothing written to {}",
+            args.cloud.display(),
+            args.out.display()
+        );
+    }
     write_mesh(&args.out, &mesh).with_context(|| format!("writing {}", args.out.display()))?;
     if let Some(png) = &args.render {
         let picture = render(&mesh, &RenderOptions::default());

@@ -99,6 +99,23 @@ pub fn in_output_folder<T>(
     }
 }
 
+/// A clap value parser of a finite number in `lo..=hi` (`f64`).
+pub fn f64_in(lo: f64, hi: f64) -> impl Fn(&str) -> Result<f64, String> + Clone + Send + Sync + 'static {
+    move |s: &str| {
+        let v: f64 = s.trim().parse().map_err(|e| format!("{s:?}: {e}"))?;
+        if v.is_finite() && (lo..=hi).contains(&v) {
+            Ok(v)
+        } else {
+            Err(format!("{s}: must be in {lo}..={hi}"))
+        }
+    }
+}
+
+/// A clap value parser of a finite number in `lo..=hi` (`f32`).
+pub fn f32_in(lo: f32, hi: f32) -> impl Fn(&str) -> Result<f32, String> + Clone + Send + Sync + 'static {
+    move |s: &str| f64_in(f64::from(lo), f64::from(hi))(s).map(|v| v as f32)
+}
+
 /// The error and its causes joined by ": ", each cause left out when the message before it already says it
 /// (the stage crates' errors print their source, "file: No such file or directory", and also expose it as
 /// the source, which `{:#}` would print a second time).

@@ -98,7 +98,7 @@ pub struct SfmArgs {
     #[arg(long, default_value_t = 4096)]
     affine_view_features: usize,
     /// Match verified pairs again along their epipolar lines, in a band of this many pixels (off by default).
-    #[arg(long)]
+    #[arg(long, value_parser = super::f64_in(0.01, 1000.0))]
     guided: Option<f64>,
     /// Plain SIFT descriptors instead of RootSIFT.
     #[arg(long)]
@@ -110,7 +110,7 @@ pub struct SfmArgs {
     #[arg(long, value_enum, default_value = "soft-l1")]
     loss: LossArg,
     /// Scale of the robust loss (px).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, value_parser = super::f64_in(1e-3, 1000.0))]
     loss_scale: f64,
     /// Side (m) of the printed square marker (6 × 6 cells: a 4 × 4 pattern in a black border) placed in the
     /// scene; it sets the scale, GPS then only orients the model.
@@ -120,7 +120,7 @@ pub struct SfmArgs {
     #[arg(long)]
     intrinsics: Option<PathBuf>,
     /// Largest reprojection error (px) of an observation kept in the model.
-    #[arg(long, default_value_t = 4.0)]
+    #[arg(long, default_value_t = 4.0, value_parser = super::f64_in(0.01, 1000.0))]
     max_error: f64,
     /// Hold the focal length from EXIF.
     #[arg(long)]

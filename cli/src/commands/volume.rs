@@ -92,7 +92,7 @@ pub struct VolumeArgs {
     #[arg(long, requires = "region")]
     region_model: Option<PathBuf>,
     /// Context kept around the heap region, as a share of its size on every side.
-    #[arg(long, default_value_t = 0.25)]
+    #[arg(long, default_value_t = 0.25, value_parser = super::f64_in(0.0, 2.0))]
     region_margin: f64,
     /// With --batch: measure heaps again even when finished.
     #[arg(long)]

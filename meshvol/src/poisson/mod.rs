@@ -52,6 +52,16 @@ pub enum Boundary {
 /// tens of gigabytes).
 pub const MAX_FULL_DEPTH: u32 = 8;
 
+/// Largest [`PoissonOptions::scale`]: past it the cloud spans under 1 % of the cube's side, and every level of
+/// the octree is spent on empty space.
+pub const MAX_SCALE: f64 = 100.0;
+
+/// Largest [`PoissonOptions::samples_per_node`]: past it no cell of a cloud that fits in memory is ever split.
+pub const MAX_SAMPLES_PER_NODE: f64 = 1e6;
+
+/// Largest [`PoissonOptions::trim_min_density`] (samples near a vertex): past it every triangle is trimmed.
+pub const MAX_TRIM_DENSITY: f32 = 1e6;
+
 /// Options of [`poisson`], named after PoissonRecon's.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct PoissonOptions {
@@ -143,11 +153,14 @@ impl PoissonOptions {
                 ),
             );
         }
-        if !(self.scale >= 1.0 && self.scale.is_finite()) {
-            return bad("scale", format!("{} must be at least 1", self.scale));
+        if !(1.0..=MAX_SCALE).contains(&self.scale) {
+            return bad("scale", format!("{} must be in 1..={MAX_SCALE}", self.scale));
         }
-        if !(self.samples_per_node > 0.0 && self.samples_per_node.is_finite()) {
-            return bad("samples_per_node", format!("{} must be positive", self.samples_per_node));
+        if !(self.samples_per_node > 0.0 && self.samples_per_node <= MAX_SAMPLES_PER_NODE) {
+            return bad(
+                "samples_per_node",
+                format!("{} must be positive and at most {MAX_SAMPLES_PER_NODE}", self.samples_per_node),
+            );
         }
         if !(self.point_weight >= 0.0 && self.point_weight.is_finite()) {
             return bad("point_weight", format!("{} must be ≥ 0", self.point_weight));
@@ -165,9 +178,9 @@ impl PoissonOptions {
             );
         }
         if let Some(t) = self.trim_min_density
-            && !(t >= 0.0 && t.is_finite())
+            && !(0.0..=MAX_TRIM_DENSITY).contains(&t)
         {
-            return bad("trim_min_density", format!("{t} must be ≥ 0"));
+            return bad("trim_min_density", format!("{t} must be in 0..={MAX_TRIM_DENSITY}"));
         }
         Ok(())
     }

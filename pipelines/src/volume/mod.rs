@@ -117,8 +117,14 @@ impl VolumeOptions {
                 format!("{}: must be in 100..=10000000", self.surface_points),
             ));
         }
-        if self.bootstrap > 100_000 {
-            return Err(Error::option("bootstrap", format!("{}: at most 100000 rounds", self.bootstrap)));
+        if !(10..=100_000).contains(&self.bootstrap) {
+            return Err(Error::option(
+                "bootstrap",
+                format!(
+                    "{}: must be in 10..=100000 rounds (fewer cannot bound a 95 % interval)",
+                    self.bootstrap
+                ),
+            ));
         }
         if let Some(r) = &self.region {
             if !(r.margin.is_finite() && (0.0..=2.0).contains(&r.margin)) {
