@@ -157,7 +157,13 @@ fn pcd_reader_rejects_malformed_files() -> Result<()> {
     expect_malformed(dir.path(), "cut.pcd", &bytes[..bytes.len() - 3], "truncated");
     let head = "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\n";
     let huge = "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\n";
-    let cases: [(&str, String, &str); 10] = [
+    let cases: [(&str, String, &str); 11] = [
+        // Found by the pcd_cloud fuzz target: a field of COUNT 0 has no column to read x from.
+        (
+            "count0.pcd",
+            format!("{huge}COUNT 0 1 1\nWIDTH 2\nPOINTS 2\nDATA binary\n{}", "\0".repeat(16)),
+            "COUNT 0",
+        ),
         // Sizes from the header that no allocation may follow: a COUNT of four billion on a 24-byte body,
         // a COUNT within the limit that the body cannot hold, WIDTH × HEIGHT that overflows.
         (

@@ -163,9 +163,9 @@ pub fn parse(bytes: &[u8]) -> Result<PcdData, String> {
     let body = &bytes[pos..];
     // Sizes from the header are bounded before anything is allocated from them: each field's COUNT by a
     // documented limit, and all values together by what the body can hold (a byte per value at least).
-    if let Some((i, &c)) = counts.iter().enumerate().find(|&(_, &c)| c > MAX_FIELD_COUNT) {
+    if let Some((i, &c)) = counts.iter().enumerate().find(|&(_, &c)| c == 0 || c > MAX_FIELD_COUNT) {
         return Err(format!(
-            "field {}: COUNT {c} is over the {MAX_FIELD_COUNT} this reader accepts",
+            "field {}: COUNT {c} is outside the 1..={MAX_FIELD_COUNT} this reader accepts",
             names[i]
         ));
     }
