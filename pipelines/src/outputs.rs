@@ -101,12 +101,14 @@ fn files_under(dir: &Path) -> Result<Option<BTreeMap<PathBuf, Stamp>>> {
         let entries = match std::fs::read_dir(dir.join(&rel)) {
             Ok(e) => e,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => continue,
-            Err(e) => return Err(Error::io(dir.join(&rel), e)),
+            // The folder itself must be readable; a subfolder that is not is left out (never cleaned).
+            Err(e) if rel.as_os_str().is_empty() => return Err(Error::io(dir, e)),
+            Err(_) => continue,
         };
         for entry in entries {
-            let entry = entry.map_err(|e| Error::io(dir.join(&rel), e))?;
+            let Ok(entry) = entry else { continue };
             let path = rel.join(entry.file_name());
-            let meta = entry.metadata().map_err(|e| Error::io(dir.join(&path), e))?;
+            let Ok(meta) = entry.metadata() else { continue };
             if meta.is_dir() {
                 pending.push(path);
             } else if path != Path::new(MANIFEST) {
