@@ -61,18 +61,6 @@ pub enum Error {
         /// What SQLite said.
         source: rusqlite::Error,
     },
-    /// A run that failed after writing part of its outputs: the error, and where what it wrote is listed.
-    #[error("{source} (left in {}: {written} file(s) written before the failure, listed in {})", dir.display(), manifest.display())]
-    Partial {
-        /// Why the run stopped.
-        source: Box<Error>,
-        /// The output folder.
-        dir: PathBuf,
-        /// How many files the run had written there.
-        written: usize,
-        /// The folder's manifest, which lists them (see [`crate::outputs`]).
-        manifest: PathBuf,
-    },
     /// The data model (`heapscan-pointcloud`).
     #[error(transparent)]
     PointCloud(Box<heapscan_pointcloud::Error>),

@@ -261,27 +261,6 @@ impl OutputFolder {
         })?;
         Ok(Cleanup { written, stale })
     }
-
-    /// Runs `work` in this folder: on success removes the stale files; on failure adds to the error how many
-    /// files the run left and where they are listed.
-    ///
-    /// # Errors
-    /// The error of `work`, or of [`OutputFolder::finish`].
-    pub fn run<T>(self, work: impl FnOnce() -> Result<T>) -> Result<(T, Cleanup)> {
-        let dir = self.dir.clone();
-        match work() {
-            Ok(v) => Ok((v, self.finish(true)?)),
-            Err(e) => match self.finish(false) {
-                Ok(c) if !c.written.is_empty() => Err(Error::Partial {
-                    source: Box::new(e),
-                    dir: dir.clone(),
-                    written: c.written.len(),
-                    manifest: dir.join(MANIFEST),
-                }),
-                _ => Err(e),
-            },
-        }
-    }
 }
 
 /// Removes the folders between `dir` and the stale file `rel` that are now empty (never `dir` itself).
@@ -351,15 +330,11 @@ mod tests {
         run.finish(true).unwrap();
 
         let run = OutputFolder::open(&dir, "fixtures bin").unwrap();
-        let err = run
-            .run(|| -> Result<()> {
-                write(&dir, "a.ply");
-                Err(Error::bad_input(dir.join("frame.png"), "truncated"))
-            })
-            .unwrap_err();
-        let text = err.to_string();
-        assert!(text.contains("frame.png") && text.contains("1 file"), "{text}");
-        assert_eq!(listing(&dir), ["a.ply", "b.ply"]);
+        write(&dir, "a.ply");
+        let c = run.finish(false).unwrap();
+        assert_eq!(c.written, [PathBuf::from("a.ply")]);
+        assert_eq!(c.stale, [PathBuf::from("b.ply")]);
+        assert_eq!(listing(&dir), ["a.ply", "b.ply"], "a failed run removes nothing");
 
         // The next success clears b, which neither run since has written.
         let run = OutputFolder::open(&dir, "fixtures bin").unwrap();

@@ -30,59 +30,6 @@ impl std::fmt::Display for Layout {
     }
 }
 
-/// Checks every pickle of a PyTorch zip checkpoint against [`crate::pth_guard::check_pickle`] before candle's
-/// reader builds it.
-fn check_pth(path: &Path) -> std::result::Result<(), String> {
-    use std::io::Read;
-    let file = std::fs::File::open(path).map_err(|e| e.to_string())?;
-    let mut zip =
-        zip::ZipArchive::new(std::io::BufReader::new(file)).map_err(|e| format!("not a zip: {e}"))?;
-    for k in 0..zip.len() {
-        let mut entry = zip.by_index(k).map_err(|e| e.to_string())?;
-        let name = entry.name().map_err(|e| e.to_string())?.into_owned();
-        if !name.ends_with("data.pkl") {
-            continue;
-        }
-        let limit = crate::pth_guard::MAX_PICKLE_BYTES;
-        let mut bytes = Vec::new();
-        (&mut entry).take(limit + 1).read_to_end(&mut bytes).map_err(|e| format!("{name}: {e}"))?;
-        if bytes.len() as u64 > limit {
-            return Err(format!("{name} is over {limit} bytes"));
-        }
-        crate::pth_guard::check_pickle(&bytes).map_err(|e| format!("{name}: {e}"))?;
-    }
-    Ok(())
-}
-
-/// candle's `read_all_with_key`, with each tensor's size checked against the zip entry that holds it before it
-/// is allocated.
-fn read_pth_tensors(path: &Path, key: Option<&str>) -> candle_core::Result<Vec<(String, Tensor)>> {
-    let pth = candle_core::pickle::PthTensors::new(path, key)?;
-    let file = std::fs::File::open(path)?;
-    let mut zip = zip::ZipArchive::new(std::io::BufReader::new(file)).map_err(candle_core::Error::wrap)?;
-    let mut names: Vec<&String> = pth.tensor_infos().keys().collect();
-    names.sort();
-    let mut tensors = Vec::with_capacity(names.len());
-    for name in names {
-        let info = &pth.tensor_infos()[name];
-        let entry = zip.by_name(&info.path).map_err(candle_core::Error::wrap)?;
-        let elements = info.layout.dims().iter().try_fold(1u64, |n, &d| n.checked_mul(d as u64));
-        let bytes = elements.map_or(u64::MAX, |n| n.saturating_mul(info.dtype.size_in_bytes() as u64));
-        crate::pth_guard::check_tensor_bytes(
-            bytes,
-            info.layout.start_offset() as u64,
-            entry.size(),
-            entry.compressed_size(),
-        )
-        .map_err(|e| candle_core::Error::Msg(format!("tensor {name} ({}): {e}", info.path)))?;
-        drop(entry);
-        if let Some(t) = pth.get(name)? {
-            tensors.push((name.clone(), t));
-        }
-    }
-    Ok(tensors)
-}
-
 /// The tensors of a checkpoint under internal names, with bookkeeping of what the architecture used.
 #[derive(Debug)]
 pub struct Weights {
@@ -118,9 +65,10 @@ impl Weights {
                 .into_iter()
                 .collect()
         } else {
-            check_pth(path).map_err(|e| fail(format!("not a readable PyTorch checkpoint: {e}")))?;
+            crate::pth_guard::check_pth(path)
+                .map_err(|e| fail(format!("not a readable PyTorch checkpoint: {e}")))?;
             let read = |key| {
-                std::panic::catch_unwind(|| read_pth_tensors(path, key))
+                std::panic::catch_unwind(|| crate::pth_guard::read_pth_tensors(path, key))
                     .map_err(|_| fail("the PyTorch reader failed on this file".into()))
             };
             match read(Some("state_dict"))? {
@@ -337,7 +285,7 @@ pub fn class_names(path: &Path) -> Option<Vec<String>> {
     let mut zip = zip::ZipArchive::new(std::io::BufReader::new(file)).ok()?;
     let name =
         zip.file_names().filter_map(|n| n.ok().map(|n| n.into_owned())).find(|n| n.ends_with("data.pkl"))?;
-    check_pth(path).ok()?;
+    crate::pth_guard::check_pth(path).ok()?;
     let entry = zip.by_name(&name).ok()?;
     let mut reader = std::io::BufReader::new(entry);
     let mut stack = Stack::empty();

@@ -77,25 +77,20 @@ pub fn in_output_folder<T>(
 ) -> anyhow::Result<T> {
     check_output_folder(dir)?;
     let folder = heapscan_pipelines::outputs::OutputFolder::open(dir, command)?;
-    let mut failure = None;
-    let outcome = folder.run(|| {
-        work().map_err(|e| {
-            let text = error_chain(&e);
-            failure = Some(e);
-            heapscan_pipelines::Error::bad_input(dir, text)
-        })
-    });
-    match (outcome, failure) {
-        (Ok((v, _)), _) => Ok(v),
-        (Err(heapscan_pipelines::Error::Partial { written, manifest, .. }), Some(e)) => {
-            Err(e.context(format!(
-                "{}: {written} file(s) written before the failure are listed in {}",
-                dir.display(),
-                manifest.display()
-            )))
+    match work() {
+        Ok(v) => {
+            folder.finish(true)?;
+            Ok(v)
         }
-        (Err(_), Some(e)) => Err(e),
-        (Err(e), None) => Err(e.into()),
+        Err(e) => match folder.finish(false) {
+            Ok(c) if !c.written.is_empty() => Err(e.context(format!(
+                "{}: {} file(s) written before the failure are listed in {}",
+                dir.display(),
+                c.written.len(),
+                dir.join(heapscan_pipelines::outputs::MANIFEST).display()
+            ))),
+            _ => Err(e),
+        },
     }
 }
 
