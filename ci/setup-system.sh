@@ -12,6 +12,7 @@ packages=(
   libopencv-dev     # SIFT, robust two-view geometry, PnP, Canny and watershed baselines
   python3-venv      # ci/peers scripts make their own virtualenv
   python3-pip
+  postgresql        # the service's tests run on PostgreSQL as well as SQLite (ci/with-services.sh)
 )
 
 missing=()

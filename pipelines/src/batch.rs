@@ -2,16 +2,16 @@
 //! SQLite database (`heaps.sqlite`) and its CSV export (`heaps.csv`).
 //!
 //! The manifest: `{"heaps": [{"id": "dump-01", "images": "dump-01/photos", "marker_size_m": 0.25}, ...]}`
-//! (`marker_size_m` optional; `images` relative to the manifest's folder). A heap whose row says `ok` and whose
+//! (`marker_size_m` optional; `images` relative to the manifest's folder). A heap whose row says `done` and whose
 //! `report.json` exists is skipped on the next run; failed heaps are tried again.
 
 use std::path::{Path, PathBuf};
 
 use heapscan_pointcloud::io::write_atomic;
-use rusqlite::{Connection, params};
 use serde::{Deserialize, Serialize};
 
 use crate::progress::Progress;
+use crate::store::{HeapRow, HeapState, Store, export};
 use crate::volume::{HeapReport, VolumeOptions, measure_heap};
 use crate::{Error, Result};
 
@@ -79,107 +79,32 @@ pub fn read_manifest(path: &Path) -> Result<Vec<Entry>> {
     Ok(out)
 }
 
-/// The database of heaps.
+/// The batch's heap database: the [`Store`] that the service shares, driven from synchronous code.
 pub struct Database {
-    conn: Connection,
-    path: PathBuf,
-}
-
-/// A heap's state in the database.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum RowStatus {
-    /// Measured.
-    Ok,
-    /// Failed; the row's `error` says why.
-    Failed,
-}
-
-impl RowStatus {
-    /// `ok` or `failed`, as the database stores it.
-    pub fn name(self) -> &'static str {
-        match self {
-            RowStatus::Ok => "ok",
-            RowStatus::Failed => "failed",
-        }
-    }
-
-    fn parse(s: &str) -> Option<Self> {
-        match s {
-            "ok" => Some(RowStatus::Ok),
-            "failed" => Some(RowStatus::Failed),
-            _ => None,
-        }
-    }
-}
-
-/// One row.
-#[derive(Debug, Clone, Serialize)]
-pub struct Row {
-    /// Heap id.
-    pub id: String,
-    /// Photo folder.
-    pub images: String,
-    /// Measured or failed.
-    pub status: RowStatus,
-    /// The error of a failed heap.
-    pub error: Option<String>,
-    /// Latitude of the heap's centre (degrees).
-    pub lat_deg: Option<f64>,
-    /// Longitude (degrees).
-    pub lon_deg: Option<f64>,
-    /// Volume (m³).
-    pub volume_m3: Option<f64>,
-    /// 95 % interval, low end.
-    pub volume_low_m3: Option<f64>,
-    /// 95 % interval, high end.
-    pub volume_high_m3: Option<f64>,
-    /// Scale source.
-    pub scale_source: Option<String>,
-    /// Photos registered / given.
-    pub photos: Option<String>,
-    /// Wall time (s).
-    pub seconds: Option<f64>,
+    store: Store,
+    runtime: tokio::runtime::Runtime,
 }
 
 impl Database {
-    /// Opens (creating if needed) the database at `path`.
+    /// Opens (creating if needed) the SQLite database at `path`.
     ///
     /// # Errors
-    /// When the file is not an SQLite database or cannot be created.
+    /// When the file is not a heapscan database or cannot be created.
     pub fn open(path: &Path) -> Result<Self> {
-        let db_error = |source| Error::Database { path: path.to_path_buf(), source };
-        let conn = Connection::open(path).map_err(db_error)?;
-        conn.execute_batch(
-            "CREATE TABLE IF NOT EXISTS heaps (
-                id TEXT PRIMARY KEY, images TEXT NOT NULL, status TEXT NOT NULL, error TEXT,
-                lat_deg REAL, lon_deg REAL, volume_m3 REAL, volume_low_m3 REAL, volume_high_m3 REAL,
-                scale_source TEXT, photos TEXT, seconds REAL,
-                updated TEXT NOT NULL DEFAULT (datetime('now')))",
-        )
-        .map_err(|e| Error::bad_input(path, format!("not a heapscan heap database: {e}")))?;
-        Ok(Self { conn, path: path.to_path_buf() })
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .map_err(|e| Error::io(path, e))?;
+        let store = runtime.block_on(Store::open_sqlite(path))?;
+        Ok(Self { store, runtime })
     }
 
-    fn error(&self, source: rusqlite::Error) -> Error {
-        Error::Database { path: self.path.clone(), source }
-    }
-
-    /// The status of a heap, if it has a row.
+    /// The state of a heap, if it has a row.
     ///
     /// # Errors
     /// On a database error.
-    pub fn status(&self, id: &str) -> Result<Option<RowStatus>> {
-        let status: Option<String> = (|| {
-            let mut st = self.conn.prepare("SELECT status FROM heaps WHERE id = ?1")?;
-            let mut rows = st.query(params![id])?;
-            match rows.next()? {
-                Some(r) => r.get(0).map(Some),
-                None => Ok(None),
-            }
-        })()
-        .map_err(|e| self.error(e))?;
-        Ok(status.as_deref().and_then(RowStatus::parse))
+    pub fn state(&self, id: &str) -> Result<Option<HeapState>> {
+        Ok(self.runtime.block_on(self.store.get(id))?.map(|r| r.state))
     }
 
     /// Records a measured heap.
@@ -187,25 +112,7 @@ impl Database {
     /// # Errors
     /// On a database error.
     pub fn record_ok(&self, r: &HeapReport) -> Result<()> {
-        self.conn.execute(
-            "INSERT OR REPLACE INTO heaps (id, images, status, error, lat_deg, lon_deg, volume_m3, volume_low_m3,
-             volume_high_m3, scale_source, photos, seconds, updated)
-             VALUES (?1, ?2, 'ok', NULL, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, datetime('now'))",
-            params![
-                r.id,
-                r.images.display().to_string(),
-                r.gps_centre.as_ref().map(|g| g.lat_deg),
-                r.gps_centre.as_ref().map(|g| g.lon_deg),
-                r.volume_m3,
-                r.uncertainty.interval_m3.low,
-                r.uncertainty.interval_m3.high,
-                r.scale_source.name(),
-                format!("{}/{}", r.photos.registered, r.photos.given),
-                r.seconds.total,
-            ],
-        )
-        .map_err(|e| self.error(e))?;
-        Ok(())
+        self.runtime.block_on(self.store.record_batch_done(r))
     }
 
     /// Records a heap that failed, with why.
@@ -213,76 +120,30 @@ impl Database {
     /// # Errors
     /// On a database error.
     pub fn record_failure(&self, e: &Entry, error: &str) -> Result<()> {
-        self.conn
-            .execute(
-                "INSERT OR REPLACE INTO heaps (id, images, status, error, updated)
-             VALUES (?1, ?2, 'failed', ?3, datetime('now'))",
-                params![e.id, e.images.display().to_string(), error],
-            )
-            .map_err(|e| self.error(e))?;
-        Ok(())
+        self.runtime.block_on(self.store.record_batch_failure(&e.id, &e.images.display().to_string(), error))
     }
 
     /// Every row, by id.
     ///
     /// # Errors
     /// On a database error.
-    pub fn rows(&self) -> Result<Vec<Row>> {
-        self.read_rows().map_err(|e| self.error(e))
-    }
-
-    fn read_rows(&self) -> rusqlite::Result<Vec<Row>> {
-        let mut st = self.conn.prepare(
-            "SELECT id, images, status, error, lat_deg, lon_deg, volume_m3, volume_low_m3, volume_high_m3,
-             scale_source, photos, seconds FROM heaps ORDER BY id",
-        )?;
-        let rows = st.query_map([], |r| {
-            let status: String = r.get(2)?;
-            Ok(Row {
-                id: r.get(0)?,
-                images: r.get(1)?,
-                status: RowStatus::parse(&status).unwrap_or(RowStatus::Failed),
-                error: r.get(3)?,
-                lat_deg: r.get(4)?,
-                lon_deg: r.get(5)?,
-                volume_m3: r.get(6)?,
-                volume_low_m3: r.get(7)?,
-                volume_high_m3: r.get(8)?,
-                scale_source: r.get(9)?,
-                photos: r.get(10)?,
-                seconds: r.get(11)?,
-            })
-        })?;
-        rows.collect()
+    pub fn rows(&self) -> Result<Vec<HeapRow>> {
+        self.runtime.block_on(self.store.all_by_id())
     }
 }
 
-/// Writes the rows as CSV (atomically).
+impl Drop for Database {
+    fn drop(&mut self) {
+        self.runtime.block_on(self.store.close());
+    }
+}
+
+/// Writes the rows as CSV (atomically): [`export::write_csv`]'s columns.
 ///
 /// # Errors
 /// When the file cannot be written.
-pub fn write_csv(rows: &[Row], path: &Path) -> Result<()> {
-    write_atomic(path, |w| {
-        let mut csv = csv::Writer::from_writer(w);
-        for r in rows {
-            let safe = Row {
-                id: spreadsheet_text(&r.id),
-                images: spreadsheet_text(&r.images),
-                error: r.error.as_deref().map(spreadsheet_text),
-                ..r.clone()
-            };
-            csv.serialize(safe).map_err(std::io::Error::other)?;
-        }
-        csv.flush()
-    })
-    .map_err(Error::from)
-}
-
-/// A text cell that a spreadsheet will not run: one starting with `=`, `+`, `-`, `@`, a tab or a carriage
-/// return (a formula to Excel, LibreOffice and Google Sheets) gets a leading `'`, as OWASP advises against CSV
-/// injection; other text is unchanged.
-pub fn spreadsheet_text(text: &str) -> String {
-    if text.starts_with(['=', '+', '-', '@', '\t', '\r']) { format!("'{text}") } else { text.to_string() }
+pub fn write_csv(rows: &[HeapRow], path: &Path) -> Result<()> {
+    write_atomic(path, |w| export::write_csv(rows, w)).map_err(Error::from)
 }
 
 /// How a batch runs.
@@ -339,7 +200,7 @@ pub struct BatchReport {
     /// Heaps that failed in this run.
     pub failed: usize,
     /// Every row of the database, by id.
-    pub heaps: Vec<Row>,
+    pub heaps: Vec<HeapRow>,
     /// The database.
     #[serde(serialize_with = "heapscan_pointcloud::io::path_json::lossy")]
     pub database: PathBuf,
@@ -349,7 +210,7 @@ pub struct BatchReport {
 }
 
 /// Measures every heap of the manifest at `manifest` into `out/<id>/`, recording each in `out/heaps.sqlite`
-/// and `out/heaps.csv`; a heap whose row says `ok` and whose `report.json` exists is skipped unless
+/// and `out/heaps.csv`; a heap whose row says `done` and whose `report.json` exists is skipped unless
 /// `options.force`. A heap that fails is recorded with its reason and the batch goes on; `on_event` hears of each
 /// heap as it begins and ends.
 ///
@@ -372,7 +233,7 @@ pub fn run_batch(
     for (index, e) in entries.iter().enumerate() {
         let event = |outcome| BatchEvent { index, total: entries.len(), entry: e, outcome };
         let dir = out.join(&e.id);
-        if !options.force && db.status(&e.id)? == Some(RowStatus::Ok) && dir.join("report.json").exists() {
+        if !options.force && db.state(&e.id)? == Some(HeapState::Done) && dir.join("report.json").exists() {
             skipped += 1;
             on_event(event(Some(&HeapOutcome::Skipped)));
             continue;
@@ -445,21 +306,19 @@ mod tests {
         let db = Database::open(&dir.path().join("h.sqlite")).unwrap();
         let e = Entry { id: "x".into(), images: "/nowhere".into(), marker_size_m: None };
         db.record_failure(&e, "no photos").unwrap();
-        assert_eq!(db.status("x").unwrap(), Some(RowStatus::Failed));
-        assert_eq!(db.status("y").unwrap(), None);
+        assert_eq!(db.state("x").unwrap(), Some(HeapState::Failed));
+        assert_eq!(db.state("y").unwrap(), None);
+        // A second failure replaces the first, and counts the attempt.
+        db.record_failure(&e, "no photos at all").unwrap();
         let rows = db.rows().unwrap();
+        assert_eq!(
+            (rows.len(), rows[0].attempts, rows[0].error.as_deref()),
+            (1, 2, Some("no photos at all"))
+        );
         write_csv(&rows, &dir.path().join("h.csv")).unwrap();
         let csv = std::fs::read_to_string(dir.path().join("h.csv")).unwrap();
-        assert!(csv.starts_with("id,images,status,error,"), "{csv}");
-        assert!(csv.contains("x,/nowhere,failed,no photos"), "{csv}");
-        // An id, folder or error a spreadsheet would run as a formula is written as text.
-        let e = Entry { id: "=cmd|' /C calc'!A0".into(), images: "@SUM(1)".into(), marker_size_m: None };
-        db.record_failure(&e, "-2+3").unwrap();
-        write_csv(&db.rows().unwrap(), &dir.path().join("h.csv")).unwrap();
-        let csv = std::fs::read_to_string(dir.path().join("h.csv")).unwrap();
-        let line = csv.lines().find(|l| l.contains("cmd")).unwrap();
-        assert!(line.starts_with("'=cmd|' /C calc'!A0,'@SUM(1),failed,'-2+3,"), "{line}");
-        assert_eq!(spreadsheet_text("heap 7"), "heap 7");
+        assert!(csv.starts_with("id,state,created,"), "{csv}");
+        assert!(csv.contains("x,failed,") && csv.contains(",no photos at all,/nowhere"), "{csv}");
         // Not a database: a clear error.
         std::fs::write(dir.path().join("bad.sqlite"), b"this is not sqlite at all, just text....").unwrap();
         let err =

@@ -54,12 +54,12 @@ pub enum Error {
         source: std::io::Error,
     },
     /// The heap database.
-    #[error("{path}: {source}")]
+    #[error("database {location}: {source}")]
     Database {
-        /// The database file.
-        path: PathBuf,
-        /// What SQLite said.
-        source: rusqlite::Error,
+        /// The database's file or URL (without its password).
+        location: String,
+        /// What the database said.
+        source: sqlx::Error,
     },
     /// The data model (`heapscan-pointcloud`).
     #[error(transparent)]

@@ -8,6 +8,8 @@
 //!   structure from motion with a marker or GPS scale, dense stereo, the heap cropped above a fitted ground, its
 //!   unseen side completed, a surface, advice on what photo to add, a one-page sheet.
 //! - [`batch`]: many heaps from a manifest, resumable, in an SQLite database and a CSV export.
+//! - [`store`]: the heap database that the batch and the service share (SQLite or PostgreSQL, one schema), the
+//!   service's durable job queue on it, CSV and GeoJSON exports.
 //! - [`detect`]: a (Cascade) Mask R-CNN over images or a COCO data set → COCO results and overlays.
 //! - [`extract`]: the food paper's frame loop, detect → masks → per-class clouds with grasp data, PLY and MCAP.
 //! - [`clouds`]: instance masks (label images, COCO) → per-class clouds, without a detector.
@@ -40,6 +42,7 @@ pub mod fixtures;
 pub mod outputs;
 pub mod progress;
 pub mod scenes;
+pub mod store;
 pub mod volume;
 
 pub use error::{Error, Result};

@@ -10,8 +10,9 @@ use heapscan_fixtures::exif::{PhotoExif, jpeg_with_exif};
 use heapscan_fixtures::geo::GeoPoint;
 use heapscan_fixtures::heap::{HeapOptions, write_heap};
 use heapscan_pipelines::Error;
-use heapscan_pipelines::batch::{BatchOptions, HeapOutcome, RowStatus, run_batch};
+use heapscan_pipelines::batch::{BatchOptions, HeapOutcome, run_batch};
 use heapscan_pipelines::progress::Silent;
+use heapscan_pipelines::store::HeapState;
 use heapscan_pipelines::volume::{OUTPUT_FILES, Units, VolumeOptions, measure_heap, read_true_volume};
 use heapscan_sfm::ScaleSource;
 
@@ -118,7 +119,7 @@ fn photos_become_a_metric_volume_and_a_batch_goes_on_past_bad_heaps() {
     );
     assert!(matches!(&events[2], (_, HeapOutcome::Failed { reason }) if reason.contains("0 readable photo")));
     let good = report.heaps.iter().find(|h| h.id == "good").unwrap();
-    assert_eq!(good.status, RowStatus::Ok);
+    assert_eq!(good.state, HeapState::Done);
     assert!(good.volume_m3.is_some_and(|v| (v / r.volume_m3 - 1.0).abs() < SAME_RUN_REL), "{good:?}");
     let csv = std::fs::read_to_string(&report.csv).unwrap();
     assert_eq!(csv.lines().count(), 4, "{csv}");
