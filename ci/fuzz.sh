@@ -45,9 +45,11 @@ seeds="$work/seeds"
 rm -rf "$seeds"
 mkdir -p "$seeds"
 python3 ci/fuzz_seeds.py "$seeds"
-cargo build -q -p heapscan
+# The binary `cargo test --workspace` built (.ci/run runs this after the tests); built here only when missing:
+# `cargo build -p heapscan` resolves other features than the workspace's tests and would rebuild much of the tree.
 hs=target/debug/heapscan
 [ -n "${CARGO_TARGET_DIR:-}" ] && hs="$CARGO_TARGET_DIR/debug/heapscan"
+[ -x "$hs" ] || cargo build -q -p heapscan
 fx="$work/fixtures"
 rm -rf "$fx"
 "$hs" fixtures shapes --out "$fx/shapes" --points 200 >/dev/null

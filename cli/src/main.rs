@@ -67,6 +67,10 @@ enum Command {
     Convert(commands::convert::ConvertArgs),
     /// Describe files in heapscan's formats (depth, labels, intrinsics, clouds, meshes, COCO, COLMAP).
     Info(commands::info::InfoArgs),
+    /// The upload service: citizens' photos over HTTP, a durable queue, workers, the city's heap data.
+    Serve(Box<commands::serve::ServeArgs>),
+    /// A worker process for the service's queue, on a database and data folder shared with it.
+    Worker(Box<commands::serve::WorkerArgs>),
 }
 
 impl Command {
@@ -88,7 +92,7 @@ impl Command {
             Command::Measure(a) => a.outputs(),
             Command::Normals(a) => a.outputs(),
             Command::Downsample(a) => a.outputs(),
-            Command::Info(_) => commands::Outputs::default(),
+            Command::Info(_) | Command::Serve(_) | Command::Worker(_) => commands::Outputs::default(),
         }
     }
 }
@@ -112,6 +116,8 @@ fn main() -> ExitCode {
         Command::Normals(args) => commands::cloud_ops::normals(args, cli.json),
         Command::Downsample(args) => commands::cloud_ops::downsample(args, cli.json),
         Command::Info(args) => commands::info::run(args, cli.json),
+        Command::Serve(args) => commands::serve::run(args, cli.json),
+        Command::Worker(args) => commands::serve::worker(args, cli.json),
     });
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -114,7 +114,7 @@ fn demo_prints_every_step_with_its_figures() {
     let o = heapscan(&["demo", "--quick", "--out", out.to_str().expect("utf-8")]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let text = String::from_utf8_lossy(&o.stdout);
-    assert_eq!(text.matches("\n== ").count(), 14, "{text}");
+    assert_eq!(text.matches("\n== ").count(), 15, "{text}");
     for figure in [
         "1 scene(s) in",
         "err mm",
@@ -127,6 +127,8 @@ fn demo_prints_every_step_with_its_figures() {
         "box IoU with the true heap",
         "mask AP",
         "frames/s",
+        "measured in",
+        "GeoJSON export: 1 heap(s)",
     ] {
         assert!(text.contains(figure), "{figure}: {text}");
     }

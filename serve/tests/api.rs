@@ -1,5 +1,6 @@
 //! The service as a client sees it: a real server on a free loopback port, a real HTTP client, SQLite and
 //! (when `HEAPSCAN_TEST_POSTGRES` is set) PostgreSQL.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
 
@@ -168,11 +169,12 @@ async fn bad_uploads_are_refused_with_the_reason_and_leave_nothing() {
     o.limits.max_photo_bytes = 64 << 10;
     o.limits.max_photos = 10;
     o.limits.submission_burst = 12;
+    o.limits.request_timeout = Duration::from_secs(2);
     let server = Server::start(o).await.unwrap();
     let base = base(&server);
-    // A refused upload is answered before its body is read, and its connection closed: a fresh connection
-    // for each request, so that none is sent on one the server is closing.
-    let client = reqwest::Client::builder().pool_max_idle_per_host(0).build().unwrap();
+    // A refused upload is answered before its body is read with `Connection: close`: the pooled client then
+    // opens a new connection for the next request.
+    let client = reqwest::Client::new();
     let post =
         |form: reqwest::multipart::Form| client.post(format!("{base}/api/heaps")).multipart(form).send();
     let refused = |status: StatusCode, why: &'static str| {
@@ -212,7 +214,7 @@ async fn bad_uploads_are_refused_with_the_reason_and_leave_nothing() {
         .await;
     let big = tmp.path().join("big.png");
     image::RgbImage::from_fn(400, 400, |x, y| {
-        image::Rgb([(x * 7 ^ y * 13) as u8, (x * y) as u8, (x + y) as u8])
+        image::Rgb([((x * 7) ^ (y * 13)) as u8, (x * y) as u8, (x + y) as u8])
     })
     .save(&big)
     .unwrap();
@@ -233,11 +235,9 @@ async fn bad_uploads_are_refused_with_the_reason_and_leave_nothing() {
 
     // A body cut off mid-photo (the client goes away): no heap, no files.
     let mut stream = std::net::TcpStream::connect(server.addr()).unwrap();
-    let head = format!(
-        "POST /api/heaps HTTP/1.1\r\nHost: localhost\r\nContent-Type: multipart/form-data; boundary=XyZ\r\n\
+    let head = "POST /api/heaps HTTP/1.1\r\nHost: localhost\r\nContent-Type: multipart/form-data; boundary=XyZ\r\n\
          Content-Length: 100000\r\n\r\n--XyZ\r\nContent-Disposition: form-data; name=\"photos\"; filename=\"a.jpg\"\r\n\
-         Content-Type: image/jpeg\r\n\r\n"
-    );
+         Content-Type: image/jpeg\r\n\r\n";
     stream.write_all(head.as_bytes()).unwrap();
     stream.write_all(&bytes[..bytes.len().min(4000)]).unwrap();
     stream.shutdown(std::net::Shutdown::Write).unwrap();
@@ -245,6 +245,19 @@ async fn bad_uploads_are_refused_with_the_reason_and_leave_nothing() {
     let _ = stream.read_to_string(&mut answer);
     assert!(answer.starts_with("HTTP/1.1 400"), "{answer}");
     // The handler may still be unwinding when the socket closes.
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert_eq!(uploads(&data), 0);
+
+    // A client that sends part of its body and then nothing: cut off at the request time-out, nothing kept.
+    let mut stream = std::net::TcpStream::connect(server.addr()).unwrap();
+    stream.write_all(head.as_bytes()).unwrap();
+    stream.write_all(&bytes[..bytes.len().min(4000)]).unwrap();
+    stream.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    let start = std::time::Instant::now();
+    let mut answer = String::new();
+    let _ = stream.read_to_string(&mut answer);
+    assert!(answer.starts_with("HTTP/1.1 408"), "{answer}");
+    assert!(start.elapsed() < Duration::from_secs(10));
     tokio::time::sleep(Duration::from_millis(300)).await;
     assert_eq!(uploads(&data), 0);
 
@@ -292,13 +305,14 @@ async fn bad_uploads_are_refused_with_the_reason_and_leave_nothing() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_capture_that_cannot_be_measured_fails_with_its_reason_and_advice() {
+async fn a_capture_that_cannot_be_measured_fails_with_its_reason_and_advice_and_the_next_goes_on() {
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("data");
     let server = Server::start(options(&data, None, 1)).await.unwrap();
     let base = base(&server);
     let client = reqwest::Client::new();
-    // Photos of unrelated noise: they decode, but nothing registers.
+    // Three photos of the heap and five of unrelated noise: they decode, but too few register.
+    let (photos, _) = heap_photos(&tmp.path().join("fixture"), 5, 640, 480);
     let noise: Vec<_> = (0..5u32)
         .map(|k| {
             let p = tmp.path().join(format!("noise_{k}.jpg"));
@@ -312,14 +326,25 @@ async fn a_capture_that_cannot_be_measured_fails_with_its_reason_and_advice() {
             p
         })
         .collect();
-    let r = client.post(format!("{base}/api/heaps")).multipart(form(&noise, &[])).send().await.unwrap();
+    let weak: Vec<_> = photos[..3].iter().chain(noise.iter()).cloned().collect();
+    let r = client.post(format!("{base}/api/heaps")).multipart(form(&weak, &[])).send().await.unwrap();
     assert_eq!(r.status(), StatusCode::ACCEPTED);
     let id = r.json::<Value>().await.unwrap()["id"].as_str().unwrap().to_string();
+    // A good heap queued behind it is measured all the same.
+    let good = client
+        .post(format!("{base}/api/heaps"))
+        .multipart(form(&photos, &[("marker_size_m", "0.25")]))
+        .send()
+        .await
+        .unwrap();
+    let good = good.json::<Value>().await.unwrap()["id"].as_str().unwrap().to_string();
     let v = wait_finished(&client, &base, &id).await;
     assert_eq!(v["state"], "failed", "{v}");
     assert_eq!(v["attempts"], 1, "the input's fault is not retried: {v}");
     let e = v["error"].as_str().unwrap();
-    assert!(e.contains("registered") || e.contains("photo"), "{e}");
+    assert!(e.contains("only 3 of 8 photos registered"), "{e}");
     assert!(!e.contains(&data.display().to_string()), "the server's paths stay inside: {e}");
+    assert!(!v["advice"].as_array().unwrap().is_empty(), "what to retake: {v}");
+    assert_eq!(wait_finished(&client, &base, &good).await["state"], "done");
     server.stop().await;
 }

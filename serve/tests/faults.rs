@@ -1,5 +1,6 @@
 //! The service under load and with its database gone: many concurrent submissions with retried uploads, and
 //! PostgreSQL cut off behind a proxy and brought back. Loopback only, bounded counts.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
 

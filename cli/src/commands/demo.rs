@@ -195,8 +195,23 @@ pub fn run(args: &DemoArgs, json_out: bool) -> Result<()> {
             print_step(step);
         }
     })?;
+    let start = std::time::Instant::now();
+    let service = super::demo_service::run(&options.out, args.quick)?;
+    if !json_out {
+        outln!(
+            "\n== serve (the heap's photos uploaded over HTTP, measured by a worker) ({:.1} s)",
+            start.elapsed().as_secs_f64()
+        );
+        super::demo_service::print(&service);
+    }
     if json_out {
-        outln!("{}", serde_json::to_string_pretty(&report)?);
+        #[derive(serde::Serialize)]
+        struct Out<'a> {
+            #[serde(flatten)]
+            report: &'a heapscan_pipelines::demo::DemoReport,
+            service: &'a super::demo_service::ServiceSummary,
+        }
+        outln!("{}", serde_json::to_string_pretty(&Out { report: &report, service: &service })?);
     } else if args.out.is_none() {
         outln!("\n(files removed; pass --out DIR to keep them)");
     }

@@ -4,6 +4,7 @@ pub mod cloud;
 pub mod cloud_ops;
 pub mod convert;
 pub mod demo;
+pub mod demo_service;
 pub mod dense;
 pub mod detect;
 pub mod detect_train;
@@ -14,6 +15,7 @@ pub mod heap_region;
 pub mod info;
 pub mod measure;
 pub mod mesh;
+pub mod serve;
 pub mod sfm;
 pub mod volume;
 

@@ -232,7 +232,7 @@ fn run_many(
             outln!(
                 "{:<20} {:>8} {:>10} {:>10}–{:<10} {:>12} {:>12}",
                 r.id,
-                r.status.name(),
+                r.state.name(),
                 f(r.volume_m3, 3),
                 f(r.volume_low_m3, 3),
                 f(r.volume_high_m3, 3),

@@ -183,19 +183,40 @@ fn accepted(status: StatusCode, id: String, state: HeapState, repeated: bool) ->
 
 /// `POST /api/heaps` (multipart: `photos` files, optional `marker_size_m`; optional `Idempotency-Key`
 /// header): 202 with the new heap's id, or 200 with the earlier heap for a repeated key.
+///
+/// An answer given before the whole body was read (a refusal, a repeated key) says `Connection: close`: the
+/// server will not read the rest, so the client must not send its next request on this connection.
 pub async fn submit(
+    state: State<Arc<AppState>>,
+    connect: ConnectInfo<SocketAddr>,
+    headers: HeaderMap,
+    multipart: Multipart,
+) -> Response {
+    let (response, body_read) = match receive_submission(state, connect, headers, multipart).await {
+        Ok((response, body_read)) => (response, body_read),
+        Err(e) => (e.into_response(), false),
+    };
+    let mut response = response;
+    if !body_read {
+        response.headers_mut().insert(header::CONNECTION, header::HeaderValue::from_static("close"));
+    }
+    response
+}
+
+/// The submission; with whether its body was read to the end.
+async fn receive_submission(
     State(state): State<Arc<AppState>>,
     connect: ConnectInfo<SocketAddr>,
     headers: HeaderMap,
     multipart: Multipart,
-) -> Result<Response> {
+) -> Result<(Response, bool)> {
     let start = Instant::now();
     state.check_rate(client_ip(&connect))?;
     let key = idempotency_key(&headers)?;
     if let Some(k) = &key
         && let Some(existing) = state.store.find_by_key(k).await?
     {
-        return Ok(accepted(StatusCode::OK, existing.id, existing.state, true));
+        return Ok((accepted(StatusCode::OK, existing.id, existing.state, true), false));
     }
     let uploads = state.data.join("uploads");
     let incoming = Incoming::new(&uploads)?;
@@ -221,13 +242,13 @@ pub async fn submit(
             state.metrics.accept_seconds.observe(start.elapsed().as_secs_f64());
             state.wake.notify_waiters();
             tracing::info!(heap = %id, photos = received.photos, "queued");
-            Ok(accepted(StatusCode::ACCEPTED, id, HeapState::Queued, false))
+            Ok((accepted(StatusCode::ACCEPTED, id, HeapState::Queued, false), true))
         }
         Ok(Submitted::Existing(earlier)) => {
             // The same key raced in twice: the first one's heap stands.
             remove_photos();
             let state_now = state.store.get(&earlier).await?.map_or(HeapState::Queued, |r| r.state);
-            Ok(accepted(StatusCode::OK, earlier, state_now, true))
+            Ok((accepted(StatusCode::OK, earlier, state_now, true), true))
         }
         Err(e) => {
             remove_photos();

@@ -1,6 +1,6 @@
 //! Shared by the service's tests: a server on a free loopback port over a temporary data folder, fixture
 //! photos, and a real HTTP client.
-#![allow(dead_code)]
+#![allow(dead_code, clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
