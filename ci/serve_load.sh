@@ -39,7 +39,7 @@ start_server() { # DATA DATABASE WORKERS LOG
   local db=()
   [ -n "$2" ] && db=(--database "$2")
   "$hs" serve --data "$1" "${db[@]}" --listen 127.0.0.1:0 --workers "$3" \
-    --submissions-per-minute 1000000 >/dev/null 2>"$4" &
+    --submissions-per-minute 1000000 --submission-burst 100000 >/dev/null 2>"$4" &
   pids+=($!)
   for _ in $(seq 100); do
     base=$(grep -o 'listening on http://[0-9.:]*' "$4" | head -1 | sed 's/listening on //') && [ -n "$base" ] && return 0
@@ -86,7 +86,8 @@ for k in $(seq "$workers"); do
     >/dev/null 2>"$work/worker-$k.log" &
   pids+=($!)
 done
-"$load" drain "$base" "$heaps" "$work"/heap{1,2,3,4,5}/images | tee "$work/drain.txt" | head -1
+"$load" drain "$base" "$heaps" "$work"/heap{1,2,3,4,5}/images > "$work/drain.txt"
+head -1 "$work/drain.txt"
 measured=$(cat "$work"/worker-*.log | grep -c '"message":"measured"' || true)
 distinct=$(cat "$work"/worker-*.log | grep '"message":"measured"' | grep -o '"heap":"[0-9a-f]*"' | sort -u | wc -l)
 per_worker=$(for k in $(seq "$workers"); do grep -c '"message":"measured"' "$work/worker-$k.log" || true; done | paste -sd/)

@@ -78,9 +78,12 @@ pub struct ServeArgs {
     /// Most megabytes in one request.
     #[arg(long, default_value_t = 200.0, value_parser = super::f64_in(0.001, 4096.0))]
     max_request_mb: f64,
-    /// Submissions per minute from one client address (after a burst of 10).
+    /// Submissions per minute from one client address, once its burst is spent.
     #[arg(long, default_value_t = Limits::default().submissions_per_minute)]
     submissions_per_minute: u32,
+    /// Submissions one client address may send at once.
+    #[arg(long, default_value_t = Limits::default().submission_burst)]
+    submission_burst: u32,
     /// Seconds one request may take, its upload included.
     #[arg(long, default_value_t = 120.0, value_parser = super::f64_in(1.0, 86_400.0))]
     request_timeout: f64,
@@ -151,6 +154,7 @@ pub fn run(args: &ServeArgs, json: bool) -> Result<()> {
             max_photo_bytes: mb(args.max_photo_mb),
             max_request_bytes: mb(args.max_request_mb),
             submissions_per_minute: args.submissions_per_minute,
+            submission_burst: args.submission_burst,
             request_timeout: Duration::from_secs_f64(args.request_timeout),
             ..Limits::default()
         },
@@ -174,7 +178,12 @@ fn create_token(t: &TokenArgs, json: bool) -> Result<()> {
         token
     })?;
     if json {
-        outln!("{}", serde_json::json!({"token": token, "label": t.label}));
+        #[derive(serde::Serialize)]
+        struct Created<'a> {
+            token: &'a str,
+            label: &'a str,
+        }
+        outln!("{}", serde_json::to_string(&Created { token: &token, label: &t.label })?);
     } else {
         outln!("{token}");
         eprintln!("token for {:?} stored (hashed); it is not shown again", t.label);

@@ -113,10 +113,16 @@ pub(crate) fn client_ip(connect: &ConnectInfo<SocketAddr>) -> IpAddr {
     connect.0.ip()
 }
 
+/// The health answer.
+#[derive(serde::Serialize)]
+struct Health {
+    status: &'static str,
+}
+
 /// 200 when the database answers, 503 when it does not.
 async fn healthz(State(state): State<Arc<AppState>>) -> Response {
     match state.store.ping().await {
-        Ok(()) => (StatusCode::OK, axum::Json(serde_json::json!({"status": "ok"}))).into_response(),
+        Ok(()) => (StatusCode::OK, axum::Json(Health { status: "ok" })).into_response(),
         Err(e) => {
             tracing::warn!(error = %e, "health check: database unavailable");
             Error::from(e).into_response()
