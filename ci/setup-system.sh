@@ -13,6 +13,8 @@ packages=(
   python3-venv      # ci/peers scripts make their own virtualenv
   python3-pip
   postgresql        # the service's tests run on PostgreSQL as well as SQLite (ci/with-services.sh)
+  chromium          # the capture page and the dashboard are tested in a real browser
+  chromium-driver   # ... driven through WebDriver
 )
 
 missing=()

@@ -66,6 +66,9 @@ pub struct Received {
     pub options: SubmitOptions,
     /// Photos kept.
     pub photos: usize,
+    /// Where the submitting device was (latitude, longitude in degrees), sent when the photos carry no GPS: the
+    /// heap's place until its photos' own positions replace it.
+    pub device_position: Option<(f64, f64)>,
 }
 
 /// Reads a submission's fields: `photos` (repeated: JPEG or PNG files) and optionally `marker_size_m`,
@@ -77,6 +80,7 @@ pub struct Received {
 pub async fn receive(mut multipart: Multipart, limits: &Limits, into: &Incoming) -> Result<Received> {
     let mut options = SubmitOptions::default();
     let mut photos = 0;
+    let (mut device_lat, mut device_lon) = (None, None);
     while let Some(field) = multipart.next_field().await.map_err(multipart_error)? {
         let name = field.name().unwrap_or("").to_string();
         match name.as_str() {
@@ -110,13 +114,35 @@ pub async fn receive(mut multipart: Multipart, limits: &Limits, into: &Incoming)
                 }
                 options.marker_size_m = Some(m);
             }
+            "device_lat_deg" | "device_lon_deg" => {
+                let text = read_limited(field, 64, &name).await?;
+                let text = String::from_utf8_lossy(&text);
+                let v: f64 = text
+                    .trim()
+                    .parse()
+                    .map_err(|_| Error::bad_request(format!("{name} {text:?} is not a number")))?;
+                let (slot, limit) =
+                    if name == "device_lat_deg" { (&mut device_lat, 90.0) } else { (&mut device_lon, 180.0) };
+                if !v.is_finite() || v.abs() > limit {
+                    return Err(Error::bad_request(format!(
+                        "{name} {v} is not between -{limit} and {limit}"
+                    )));
+                }
+                *slot = Some(v);
+            }
             other => {
                 return Err(Error::bad_request(format!(
-                    "unknown field {other:?} (a submission has `photos` files and optionally `marker_size_m`)"
+                    "unknown field {other:?} (a submission has `photos` files and optionally `marker_size_m`, \
+                     `device_lat_deg`, `device_lon_deg`)"
                 )));
             }
         }
     }
+    let device_position = match (device_lat, device_lon) {
+        (Some(lat), Some(lon)) => Some((lat, lon)),
+        (None, None) => None,
+        _ => return Err(Error::bad_request("device_lat_deg and device_lon_deg come together")),
+    };
     if photos < limits.min_photos {
         return Err(Error::request(
             StatusCode::UNPROCESSABLE_ENTITY,
@@ -129,7 +155,7 @@ pub async fn receive(mut multipart: Multipart, limits: &Limits, into: &Incoming)
     // Everything is on disk before the folder is renamed into place.
     let dir = std::fs::File::open(&into.dir).map_err(|e| Error::io(&into.dir, e))?;
     dir.sync_all().map_err(|e| Error::io(&into.dir, e))?;
-    Ok(Received { options, photos })
+    Ok(Received { options, photos, device_position })
 }
 
 /// A field's bytes, refused past `limit`.

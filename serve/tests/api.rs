@@ -168,7 +168,7 @@ async fn bad_uploads_are_refused_with_the_reason_and_leave_nothing() {
     let mut o = options(&data, None, 0);
     o.limits.max_photo_bytes = 64 << 10;
     o.limits.max_photos = 10;
-    o.limits.submission_burst = 12;
+    o.limits.submission_burst = 16;
     o.limits.request_timeout = Duration::from_secs(2);
     let server = Server::start(o).await.unwrap();
     let base = base(&server);
@@ -278,8 +278,28 @@ async fn bad_uploads_are_refused_with_the_reason_and_leave_nothing() {
     assert_eq!(get("/api/heaps/nope").await.unwrap().status(), StatusCode::NOT_FOUND);
     assert_eq!(get("/api/heaps/nope/report.json").await.unwrap().status(), StatusCode::NOT_FOUND);
 
-    // A good submission is accepted (and stays queued: no worker), whole.
-    let ok = post(form(&photos, &[])).await.unwrap();
+    // The pages and their assets come from the server itself, under a policy that allows nothing else.
+    let page = get("/").await.unwrap();
+    assert_eq!(page.headers()["content-type"], "text/html; charset=utf-8");
+    assert!(page.headers()["content-security-policy"].to_str().unwrap().starts_with("default-src 'self'"));
+    assert!(page.text().await.unwrap().contains("capture=\"environment\""));
+    assert!(get("/dashboard").await.unwrap().text().await.unwrap().contains("id=\"heaps\""));
+    for asset in ["style.css", "exif.js", "capture.js", "dashboard.js"] {
+        assert_eq!(get(&format!("/assets/{asset}")).await.unwrap().status(), StatusCode::OK, "{asset}");
+    }
+    assert_eq!(get("/assets/..%2Fheapscan.sqlite").await.unwrap().status(), StatusCode::NOT_FOUND);
+    refused(StatusCode::BAD_REQUEST, "come together")(
+        post(form(&photos, &[("device_lat_deg", "35.5")])).await.unwrap(),
+    )
+    .await;
+    refused(StatusCode::BAD_REQUEST, "between -90 and 90")(
+        post(form(&photos, &[("device_lat_deg", "135.5"), ("device_lon_deg", "1")])).await.unwrap(),
+    )
+    .await;
+
+    // A good submission is accepted (and stays queued: no worker), whole; the device's position places it
+    // until its photos are measured.
+    let ok = post(form(&photos, &[("device_lat_deg", "35.5"), ("device_lon_deg", "139.25")])).await.unwrap();
     assert_eq!(ok.status(), StatusCode::ACCEPTED);
     let id = ok.json::<Value>().await.unwrap()["id"].as_str().unwrap().to_string();
     let kept: Vec<_> =
@@ -287,10 +307,12 @@ async fn bad_uploads_are_refused_with_the_reason_and_leave_nothing() {
     assert_eq!(kept.len(), 8);
     let status: Value = get(&format!("/api/heaps/{id}")).await.unwrap().json().await.unwrap();
     assert_eq!(status["state"], "queued");
+    assert_eq!(status["location"]["lat_deg"], 35.5);
+    assert_eq!(status["location"]["lon_deg"], 139.25);
     assert!(status["links"]["report"].is_null());
     assert_eq!(get(&format!("/api/heaps/{id}/report.json")).await.unwrap().status(), StatusCode::NOT_FOUND);
 
-    // The rate limit: the burst (12) is spent by now; the next is refused with Retry-After.
+    // The rate limit: the burst (16) is all but spent by now; soon one is refused with Retry-After.
     let mut limited = None;
     for _ in 0..4 {
         let r = post(form(&photos[..3], &[])).await.unwrap();

@@ -503,7 +503,8 @@ impl Store {
         let guard = if lease_owner.is_some() { " AND state = 'running' AND lease_owner = $13" } else { "" };
         let sql = format!(
             "UPDATE heaps SET state = 'done', stage = NULL, progress = NULL, lease_owner = NULL,
-                 lease_until_ms = NULL, error = NULL, result = $2, advice = $3, lat_deg = $4, lon_deg = $5,
+                 lease_until_ms = NULL, error = NULL, result = $2, advice = $3,
+                 lat_deg = COALESCE($4, lat_deg), lon_deg = COALESCE($5, lon_deg),
                  volume_m3 = $6, volume_low_m3 = $7, volume_high_m3 = $8, scale_source = $9, photos = $10,
                  seconds = $11, updated_ms = $12
              WHERE id = $1{guard}"

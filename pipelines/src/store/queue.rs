@@ -27,6 +27,8 @@ pub struct NewHeap {
     pub options_json: String,
     /// Photos stored.
     pub photo_count: i64,
+    /// Its place until measured (the submitting device's), latitude and longitude in degrees.
+    pub position: Option<(f64, f64)>,
 }
 
 /// What a submission did.
@@ -73,8 +75,8 @@ impl Store {
         let now = now_ms();
         let inserted = sqlx::query(
             "INSERT INTO heaps (id, origin, images, idempotency_key, options, photo_count, state, attempts,
-                 created_ms, updated_ms)
-             VALUES ($1, $2, $3, $4, $5, $6, 'queued', 0, $7, $7)
+                 lat_deg, lon_deg, created_ms, updated_ms)
+             VALUES ($1, $2, $3, $4, $5, $6, 'queued', 0, $8, $9, $7, $7)
              ON CONFLICT (idempotency_key) DO NOTHING",
         )
         .bind(&heap.id)
@@ -84,6 +86,8 @@ impl Store {
         .bind(&heap.options_json)
         .bind(heap.photo_count)
         .bind(now)
+        .bind(heap.position.map(|p| p.0))
+        .bind(heap.position.map(|p| p.1))
         .execute(self.pool())
         .await
         .map_err(|e| self.error(e))?;

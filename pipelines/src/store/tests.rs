@@ -48,6 +48,7 @@ fn upload(id: &str, key: Option<&str>) -> NewHeap {
         idempotency_key: key.map(str::to_string),
         options_json: "{}".into(),
         photo_count: 8,
+        position: None,
     }
 }
 

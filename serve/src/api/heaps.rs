@@ -231,6 +231,7 @@ async fn receive_submission(
         options_json: serde_json::to_string(&received.options)
             .map_err(|e| Error::bad_request(e.to_string()))?,
         photo_count: received.photos as i64,
+        position: received.device_position,
     };
     let submitted = state.store.submit(&heap).await;
     let remove_photos = || {

@@ -4,6 +4,7 @@
 mod files;
 mod heaps;
 mod list;
+mod pages;
 
 use std::net::{IpAddr, SocketAddr};
 use std::num::NonZeroU32;
@@ -78,6 +79,9 @@ pub fn router(state: Arc<AppState>) -> Router {
     let timeout = state.limits.request_timeout;
     let body_limit = state.limits.max_request_bytes;
     Router::new()
+        .route("/", get(pages::capture))
+        .route("/dashboard", get(pages::dashboard))
+        .route("/assets/{name}", get(pages::asset))
         .route("/healthz", get(healthz))
         .route("/metrics", get(metrics))
         .route("/api/heaps", post(heaps::submit).get(list::list))

@@ -1,0 +1,207 @@
+//! The capture page and the dashboard in a real browser: Debian's Chromium driven through its chromedriver
+//! (WebDriver), at a phone's size (360 × 800) and a desk's (1280 × 800), against a real server on loopback. The
+//! screenshots in `docs/` are written by this test.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod common;
+
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::*;
+use fantoccini::{Client, ClientBuilder, Locator};
+use heapscan_pipelines::progress::Silent;
+use heapscan_pipelines::volume::{VolumeOptions, measure_heap};
+use heapscan_serve::Server;
+use serde_json::Value;
+
+/// Where Debian's packages put the browser and its driver (`HEAPSCAN_CHROMIUM`, `HEAPSCAN_CHROMEDRIVER` override).
+const CHROMIUM: &str = "/usr/bin/chromium";
+const CHROMEDRIVER: &str = "/usr/bin/chromedriver";
+
+/// The volume the page shows against the pipeline's on the same photos with the same options: the same
+/// computation, seeded, so the same number.
+const SAME_VOLUME_REL: f64 = 1e-9;
+
+fn tool(env: &str, default: &str, package: &str) -> PathBuf {
+    let path = std::env::var_os(env).map(PathBuf::from).unwrap_or_else(|| PathBuf::from(default));
+    assert!(
+        path.exists(),
+        "{} not found: the browser tests need Debian's `{package}` package (bash ci/setup-system.sh installs it; \
+         {env} names another path)",
+        path.display()
+    );
+    path
+}
+
+/// A chromedriver on a free loopback port, stopped when dropped.
+struct Driver {
+    child: Child,
+    port: u16,
+}
+
+impl Driver {
+    fn start() -> Driver {
+        let exe = tool("HEAPSCAN_CHROMEDRIVER", CHROMEDRIVER, "chromium-driver");
+        let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+        let child = Command::new(exe)
+            .arg(format!("--port={port}"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("start chromedriver");
+        let start = Instant::now();
+        while TcpStream::connect(("127.0.0.1", port)).is_err() {
+            assert!(start.elapsed() < Duration::from_secs(20), "chromedriver did not listen on {port}");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        Driver { child, port }
+    }
+}
+
+impl Drop for Driver {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// A headless Chromium session of `width` × `height`, with no network but loopback.
+async fn browser(driver: &Driver, profile: &Path, width: u32, height: u32) -> Client {
+    let chromium = tool("HEAPSCAN_CHROMIUM", CHROMIUM, "chromium");
+    let args: Vec<String> = [
+        "--headless=new",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-dev-shm-usage",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--hide-scrollbars",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .chain([format!("--window-size={width},{height}"), format!("--user-data-dir={}", profile.display())])
+    .collect();
+    let mut caps = serde_json::Map::new();
+    caps.insert("browserName".into(), "chrome".into());
+    caps.insert("goog:chromeOptions".into(), serde_json::json!({"binary": chromium, "args": args}));
+    ClientBuilder::new(hyper_util::client::legacy::connect::HttpConnector::new())
+        .capabilities(caps)
+        .connect(&format!("http://127.0.0.1:{}", driver.port))
+        .await
+        .expect("a Chromium session")
+}
+
+/// Waits for an element, up to `timeout`.
+async fn wait_for(c: &Client, css: &str, timeout: Duration) -> fantoccini::elements::Element {
+    let start = Instant::now();
+    loop {
+        if let Ok(e) = c.find(Locator::Css(css)).await {
+            return e;
+        }
+        assert!(
+            start.elapsed() < timeout,
+            "no {css} after {timeout:?}: {}",
+            c.source().await.unwrap_or_default()
+        );
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}
+
+async fn screenshot(c: &Client, width: u32, height: u32, name: &str) {
+    c.set_window_size(width, height).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let png = c.screenshot().await.unwrap();
+    let docs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs");
+    std::fs::create_dir_all(&docs).unwrap();
+    std::fs::write(docs.join(name), png).unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_citizen_reports_a_heap_from_a_phone_and_the_city_sees_it_on_the_dashboard() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (photos, _) = heap_photos(&tmp.path().join("fixture"), 5, 640, 480);
+    let data = tmp.path().join("data");
+    let o = options(&data, None, 1);
+    let volume_options = VolumeOptions { marker_size_m: Some(0.25), ..o.worker.volume.clone() };
+    let server = Server::start(o).await.unwrap();
+    let base = base(&server);
+    let driver = Driver::start();
+    let c = browser(&driver, &tmp.path().join("profile"), 360, 800).await;
+
+    // The capture page at a phone's width: the photos from the gallery, the marker ticked, uploaded.
+    c.goto(&format!("{base}/")).await.unwrap();
+    let files: Vec<String> = photos.iter().map(|p| p.display().to_string()).collect();
+    c.find(Locator::Id("gallery")).await.unwrap().send_keys(&files.join("\n")).await.unwrap();
+    let start = Instant::now();
+    while c.find_all(Locator::Css("#thumbs li")).await.unwrap().len() < photos.len() {
+        assert!(start.elapsed() < Duration::from_secs(60), "the thumbnails did not appear");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    let coverage = c.find(Locator::Id("coverage")).await.unwrap().text().await.unwrap();
+    assert!(coverage.contains("8 of 8"), "{coverage}");
+    let checks = c.find(Locator::Id("checks")).await.unwrap().text().await.unwrap();
+    assert!(
+        !checks.contains("dark") && !checks.contains("GPS position"),
+        "the fixture photos pass: {checks}"
+    );
+    // The same photo twice is caught before upload.
+    c.find(Locator::Id("gallery")).await.unwrap().send_keys(&files[0]).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    assert_eq!(c.find_all(Locator::Css("#thumbs li")).await.unwrap().len(), photos.len());
+    c.find(Locator::Id("marker")).await.unwrap().click().await.unwrap();
+    c.execute("window.scrollTo(0, 0)", vec![]).await.unwrap();
+    screenshot(&c, 1280, 800, "capture-1280.png").await;
+    screenshot(&c, 360, 800, "capture-360.png").await;
+    c.find(Locator::Id("send")).await.unwrap().click().await.unwrap();
+    let shown = wait_for(&c, "#volume[data-volume]", MEASURE_TIMEOUT).await;
+    let page_volume: f64 = shown.attr("data-volume").await.unwrap().unwrap().parse().unwrap();
+    let text = shown.text().await.unwrap();
+    assert!(text.contains("m³") && text.contains("95 %"), "{text}");
+    wait_for(&c, "#sheet[src]", Duration::from_secs(10)).await;
+    c.execute("document.getElementById('result').scrollIntoView()", vec![]).await.unwrap();
+    screenshot(&c, 360, 800, "capture-result-360.png").await;
+
+    // The same photos through the pipeline directly.
+    let images = photos[0].parent().unwrap();
+    let direct = measure_heap(images, &volume_options, &Silent).unwrap();
+    assert!(
+        (page_volume / direct.report.volume_m3 - 1.0).abs() < SAME_VOLUME_REL,
+        "the page says {page_volume} m³, heapscan volume {} m³",
+        direct.report.volume_m3
+    );
+
+    // The dashboard lists it; its page shows the same volume; the GeoJSON it links parses.
+    c.goto(&format!("{base}/dashboard")).await.unwrap();
+    let row = wait_for(&c, "#heaps tbody tr[data-id]", Duration::from_secs(30)).await;
+    let id = row.attr("data-id").await.unwrap().unwrap();
+    let listed = row.find(Locator::Css(".vol")).await.unwrap().text().await.unwrap();
+    assert_eq!(listed, format!("{page_volume:.2}"));
+    let month = c.find(Locator::Css("#by-month tbody tr")).await.unwrap().text().await.unwrap();
+    assert!(month.contains(&format!("{page_volume:.2}")), "{month}");
+    assert_eq!(c.find_all(Locator::Css("#map circle")).await.unwrap().len(), 1);
+    screenshot(&c, 1280, 800, "dashboard-1280.png").await;
+    screenshot(&c, 360, 800, "dashboard-360.png").await;
+    c.goto(&format!("{base}/dashboard?heap={id}")).await.unwrap();
+    let detail = wait_for(&c, "#detail-volume", Duration::from_secs(30)).await;
+    let detail_volume: f64 = detail.attr("data-volume").await.unwrap().unwrap().parse().unwrap();
+    assert_eq!(detail_volume, page_volume);
+    let href = c
+        .find(Locator::Css("a[href='/api/heaps.geojson']"))
+        .await
+        .unwrap()
+        .attr("href")
+        .await
+        .unwrap()
+        .unwrap();
+    let geo: Value = reqwest::get(format!("{base}{href}")).await.unwrap().json().await.unwrap();
+    assert_eq!(geo["features"][0]["id"], id.as_str());
+    assert_eq!(geo["features"][0]["properties"]["volume_m3"].as_f64(), Some(page_volume));
+    c.close().await.unwrap();
+    server.stop().await;
+}
