@@ -113,6 +113,15 @@ async fn wait_for(c: &Client, css: &str, timeout: Duration) -> fantoccini::eleme
     }
 }
 
+/// The ids (or tags) of the page's controls that have no accessible name: no label, no aria-label, no text.
+async fn unlabelled(c: &Client) -> Vec<String> {
+    let script = "return [...document.querySelectorAll('input, select, button, textarea')].filter(e => \
+        !(e.labels && e.labels.length) && !e.getAttribute('aria-label') && !e.textContent.trim()) \
+        .map(e => e.id || e.tagName);";
+    let v = c.execute(script, vec![]).await.unwrap();
+    serde_json::from_value(v).unwrap()
+}
+
 async fn screenshot(c: &Client, width: u32, height: u32, name: &str) {
     c.set_window_size(width, height).await.unwrap();
     tokio::time::sleep(Duration::from_millis(300)).await;
@@ -150,11 +159,22 @@ async fn a_citizen_reports_a_heap_from_a_phone_and_the_city_sees_it_on_the_dashb
         !checks.contains("dark") && !checks.contains("GPS position"),
         "the fixture photos pass: {checks}"
     );
+    // A photo too dark to use is flagged before upload, and can be removed.
+    let dark = tmp.path().join("dark.jpg");
+    image::RgbImage::from_pixel(320, 240, image::Rgb([8, 8, 10])).save(&dark).unwrap();
+    c.find(Locator::Id("gallery")).await.unwrap().send_keys(&dark.display().to_string()).await.unwrap();
+    let flagged = wait_for(&c, "#thumbs li:nth-child(9) .warn", Duration::from_secs(10)).await;
+    assert!(flagged.text().await.unwrap().contains("too dark"));
+    let checks = c.find(Locator::Id("checks")).await.unwrap().text().await.unwrap();
+    assert!(checks.contains("too dark or blurred"), "{checks}");
+    c.find(Locator::Css("#thumbs li:nth-child(9) button")).await.unwrap().click().await.unwrap();
+    assert_eq!(c.find_all(Locator::Css("#thumbs li")).await.unwrap().len(), photos.len());
     // The same photo twice is caught before upload.
     c.find(Locator::Id("gallery")).await.unwrap().send_keys(&files[0]).await.unwrap();
     tokio::time::sleep(Duration::from_millis(500)).await;
     assert_eq!(c.find_all(Locator::Css("#thumbs li")).await.unwrap().len(), photos.len());
     c.find(Locator::Id("marker")).await.unwrap().click().await.unwrap();
+    assert_eq!(unlabelled(&c).await, Vec::<String>::new(), "controls without an accessible name");
     c.execute("window.scrollTo(0, 0)", vec![]).await.unwrap();
     screenshot(&c, 1280, 800, "capture-1280.png").await;
     screenshot(&c, 360, 800, "capture-360.png").await;
@@ -185,6 +205,7 @@ async fn a_citizen_reports_a_heap_from_a_phone_and_the_city_sees_it_on_the_dashb
     let month = c.find(Locator::Css("#by-month tbody tr")).await.unwrap().text().await.unwrap();
     assert!(month.contains(&format!("{page_volume:.2}")), "{month}");
     assert_eq!(c.find_all(Locator::Css("#map circle")).await.unwrap().len(), 1);
+    assert_eq!(unlabelled(&c).await, Vec::<String>::new(), "controls without an accessible name");
     screenshot(&c, 1280, 800, "dashboard-1280.png").await;
     screenshot(&c, 360, 800, "dashboard-360.png").await;
     c.goto(&format!("{base}/dashboard?heap={id}")).await.unwrap();
