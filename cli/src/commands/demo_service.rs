@@ -5,7 +5,7 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use heapscan_pipelines::volume::{read_marker_size, read_true_volume};
+use heapscan_pipelines::volume::{Interval, read_marker_size, read_true_volume};
 use heapscan_serve::{ServeOptions, Server};
 use serde::{Deserialize, Serialize};
 
@@ -31,15 +31,6 @@ pub struct ServiceSummary {
     pub true_m3: f64,
     /// Features in the GeoJSON export.
     pub geojson_features: usize,
-}
-
-/// A 95 % interval as the API gives it.
-#[derive(Debug, Serialize, Deserialize)]
-pub struct Interval {
-    /// Low end.
-    pub low: f64,
-    /// High end.
-    pub high: f64,
 }
 
 #[derive(Deserialize)]

@@ -11,7 +11,7 @@ use heapscan_sfm::report::{ScaleReport, SfmSummary};
 use serde::Serialize;
 
 /// A volume interval (m³, or cubed model units without a scale).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
 pub struct Interval {
     /// Low end.
     pub low: f64,

@@ -11,6 +11,7 @@ use axum::response::{IntoResponse, Response};
 use heapscan_pipelines::store::export::rfc3339_ms;
 use heapscan_pipelines::store::queue::{NewHeap, Submitted};
 use heapscan_pipelines::store::{HeapRow, HeapState, Origin};
+use heapscan_pipelines::volume::Interval;
 use serde::Serialize;
 
 use super::{AppState, client_ip};
@@ -45,7 +46,7 @@ pub struct HeapView {
     pub volume_m3: Option<f64>,
     /// 95 % interval.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub interval_m3: Option<IntervalView>,
+    pub interval_m3: Option<Interval>,
     /// What set the scale.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub scale_source: Option<String>,
@@ -75,15 +76,6 @@ pub struct Stage {
     pub name: String,
     /// Fraction done (0–1).
     pub progress: f64,
-}
-
-/// A 95 % interval.
-#[derive(Debug, Serialize)]
-pub struct IntervalView {
-    /// Low end.
-    pub low: f64,
-    /// High end.
-    pub high: f64,
 }
 
 /// A point.
@@ -133,7 +125,7 @@ impl HeapView {
             error: r.error.clone(),
             advice: r.advice.as_deref().map(|a| a.lines().map(str::to_string).collect()).unwrap_or_default(),
             volume_m3: r.volume_m3,
-            interval_m3: r.volume_low_m3.zip(r.volume_high_m3).map(|(low, high)| IntervalView { low, high }),
+            interval_m3: r.volume_low_m3.zip(r.volume_high_m3).map(|(low, high)| Interval { low, high }),
             scale_source: r.scale_source.clone(),
             location: r.lat_deg.zip(r.lon_deg).map(|(lat_deg, lon_deg)| Location { lat_deg, lon_deg }),
             photo_count: r.photo_count,
