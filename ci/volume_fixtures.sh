@@ -22,6 +22,8 @@ for mode in marker gps; do
   for s in $seeds; do
     args=(--images "$work/heap_$s/images" --out "$work/out_${mode}_$s" --truth "$work/heap_$s/truth/scene.json")
     [ "$mode" = marker ] && args+=(--marker-size 0.25)
+    # GPS alone, as this benchmark has always measured it (ci/scale_modes.sh measures the other cues).
+    [ "$mode" = gps ] && args+=(--no-camera-height --no-object)
     if ! "$hs" --json volume "${args[@]}" "${extra[@]}" > "$work/out_${mode}_$s.json" 2> "$work/out_${mode}_$s.log"; then
       echo "$mode $s: failed: $(tail -1 "$work/out_${mode}_$s.log")"
     fi

@@ -8,16 +8,21 @@ use std::path::{Path, PathBuf};
 
 use heapscan_fixtures::exif::{PhotoExif, jpeg_with_exif};
 use heapscan_fixtures::geo::GeoPoint;
-use heapscan_fixtures::heap::{HeapOptions, write_heap};
+use heapscan_fixtures::heap::{HeapOptions, ObjectKind, write_heap};
 use heapscan_pipelines::Error;
 use heapscan_pipelines::batch::{BatchOptions, HeapOutcome, run_batch};
 use heapscan_pipelines::progress::Silent;
 use heapscan_pipelines::store::HeapState;
-use heapscan_pipelines::volume::{OUTPUT_FILES, Units, VolumeOptions, measure_heap, read_true_volume};
+use heapscan_pipelines::volume::{
+    CameraHeightPrior, CueKind, OUTPUT_FILES, Units, VolumeOptions, measure_heap, read_true_volume,
+};
 use heapscan_sfm::ScaleSource;
 
 /// Relative volume error allowed at this small size.
 const VOLUME_REL: f64 = 0.2;
+/// The same with the scale from an A4 sheet, or from the true camera height (the completed far side and the
+/// 320 px stereo dominate).
+const SHEET_VOLUME_REL: f64 = 0.2;
 /// Two runs on the same photos agree to this: the dense cloud is bit-identical, but faer's parallel and
 /// alignment-dependent sums in the surface's solve differ in the last bits, which the Poisson surface amplifies
 /// (1e-8 and 5e-6 seen).
@@ -173,8 +178,8 @@ fn each_bad_capture_reaches_its_error() {
     let e = measure_heap(&bare.join("images"), &fast(Some(0.25)), &Silent).err().unwrap();
     assert!(matches!(&e, Error::NoHeap { .. }), "{e}");
 
-    // GPS that contradicts the walk (positions a kilometre apart, zig-zag) and no marker: no metric scale,
-    // refused when one is required, in model units otherwise.
+    // GPS that contradicts the walk (positions a kilometre apart, zig-zag), no marker, and the camera height
+    // and object search turned off: no metric scale, refused when one is required, in model units otherwise.
     let lost = tmp.path().join("lost");
     std::fs::create_dir_all(&lost).unwrap();
     let options = HeapOptions { width: 640, height: 480, ..HeapOptions::default() };
@@ -189,15 +194,69 @@ fn each_bad_capture_reaches_its_error() {
             width: 640,
             height: 480,
             date_time_original: format!("2026:05:01 10:00:{k:02}"),
-            gps: GeoPoint {
+            gps: Some(GeoPoint {
                 lat_deg: 48.0 + 0.01 * f64::from(k),
                 lon_deg: 2.0 + if k % 2 == 0 { 0.02 } else { 0.0 } * f64::from(k),
                 alt_m: 35.0,
-            },
+            }),
+            gps_h_error_m: None,
         };
         std::fs::write(lost.join(&name), jpeg_with_exif(rgb.as_raw(), 640, 480, 92, &exif).unwrap()).unwrap();
     }
-    let strict = VolumeOptions { require_metric_scale: true, ..fast(None) };
+    let strict =
+        VolumeOptions { require_metric_scale: true, camera_height: None, objects: Vec::new(), ..fast(None) };
     let e = measure_heap(&lost, &strict, &Silent).err().unwrap();
     assert!(matches!(&e, Error::NoMetricScale { advice, .. } if advice.contains("marker")), "{e}");
+}
+
+/// A capture as phones make it: a drawn photographer, GPS with a shared bias, one photo's GPS from 3 km away, an
+/// A4 sheet by the heap and no marker.
+#[test]
+fn without_a_marker_the_sheet_sets_the_scale_and_the_camera_height_and_gps_back_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("heap");
+    let o = HeapOptions {
+        width: 960,
+        height: 720,
+        marker: false,
+        object: Some(ObjectKind::A4),
+        photographer: true,
+        gps_noise_m: 1.0,
+        gps_bias_m: 3.0,
+        gps_stray_photo: Some(2),
+        ..HeapOptions::default()
+    };
+    write_heap(&dir, 6, &o, &|_| {}).unwrap();
+    let truth = read_true_volume(&dir.join("truth/scene.json")).unwrap();
+    let images = dir.join("images");
+    let r = measure_heap(&images, &fast(None), &Silent).unwrap().report;
+    assert_eq!((r.scale_source, r.units), (ScaleSource::Object, Units::Metres), "{:?}", r.scale_cues);
+    assert!((r.volume_m3 / truth - 1.0).abs() < SHEET_VOLUME_REL, "{} vs {truth}", r.volume_m3);
+    assert!(r.uncertainty.interval_m3.contains(truth), "{:?} {truth}", r.uncertainty);
+    // The stray photo is named and left out of the GPS fit; every cue is reported.
+    assert!(
+        r.warnings.iter().any(|w| w.starts_with("IMG_0003.jpg: its GPS position lies")),
+        "{:?}",
+        r.warnings
+    );
+    let kinds: Vec<CueKind> = r.scale_cues.cues.iter().filter(|c| c.used).map(|c| c.kind).collect();
+    assert_eq!(kinds, [CueKind::Gps, CueKind::Object, CueKind::CameraHeight], "{:?}", r.scale_cues);
+    let object = r.scale_cues.cues.iter().find(|c| c.kind == CueKind::Object).unwrap();
+    assert!(object.weight > 0.9 && object.detail.starts_with("A4 sheet in"), "{object:?}");
+
+    // Without the sheet search, with the photographer's true camera height as a sure prior: the camera height
+    // sets the scale, and the volume is as close.
+    let scene: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("truth/scene.json")).unwrap()).unwrap();
+    let heights: Vec<f64> =
+        scene["photos"].as_array().unwrap().iter().map(|p| p["centre_enu"][2].as_f64().unwrap()).collect();
+    let mean_m = heights.iter().sum::<f64>() / heights.len() as f64;
+    let options = VolumeOptions {
+        objects: Vec::new(),
+        camera_height: Some(CameraHeightPrior { mean_m, sd_m: 0.02 }),
+        ..fast(None)
+    };
+    let h = measure_heap(&images, &options, &Silent).unwrap().report;
+    assert_eq!(h.scale_source, ScaleSource::CameraHeight, "{:?}", h.scale_cues);
+    assert!((h.volume_m3 / truth - 1.0).abs() < SHEET_VOLUME_REL, "{} vs {truth}", h.volume_m3);
 }

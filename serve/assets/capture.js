@@ -159,6 +159,7 @@ async function upload(ev) {
   const form = new FormData();
   for (const p of photos) form.append("photos", new Blob([p.bytes], { type: p.file.type || "image/jpeg" }), p.file.name);
   if ($("marker").checked) form.append("marker_size_m", $("marker-size").value);
+  if ($("object").value) form.append("object", $("object").value);
   if (deviceFix && photos.every((p) => !p.gps)) { form.append("device_lat_deg", deviceFix.lat); form.append("device_lon_deg", deviceFix.lon); }
   const idempotency = key();
   $("send").disabled = true;

@@ -9,6 +9,8 @@ use axum::http::StatusCode;
 use image::ImageFormat;
 use serde::{Deserialize, Serialize};
 
+use heapscan_pipelines::volume::FlatObject;
+
 use crate::options::Limits;
 use crate::{Error, Result};
 
@@ -19,6 +21,9 @@ pub struct SubmitOptions {
     /// Side (m) of a printed square marker in the photos.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub marker_size_m: Option<f64>,
+    /// The flat object of known size the citizen says they laid by the heap (else all are searched for).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub object: Option<FlatObject>,
 }
 
 /// The marker sizes a submission may give (m).
@@ -114,6 +119,17 @@ pub async fn receive(mut multipart: Multipart, limits: &Limits, into: &Incoming)
                 }
                 options.marker_size_m = Some(m);
             }
+            "object" => {
+                let text = read_limited(field, 64, "object").await?;
+                let text = String::from_utf8_lossy(&text);
+                let kind = text.trim();
+                options.object = match kind {
+                    "" | "none" => None,
+                    other => Some(serde_json::from_value(serde_json::Value::String(other.into())).map_err(
+                        |_| Error::bad_request(format!("object {other:?} is not one of a4, letter, card")),
+                    )?),
+                };
+            }
             "device_lat_deg" | "device_lon_deg" => {
                 let text = read_limited(field, 64, &name).await?;
                 let text = String::from_utf8_lossy(&text);
@@ -133,7 +149,7 @@ pub async fn receive(mut multipart: Multipart, limits: &Limits, into: &Incoming)
             other => {
                 return Err(Error::bad_request(format!(
                     "unknown field {other:?} (a submission has `photos` files and optionally `marker_size_m`, \
-                     `device_lat_deg`, `device_lon_deg`)"
+                     `object`, `device_lat_deg`, `device_lon_deg`)"
                 )));
             }
         }

@@ -235,8 +235,11 @@ fn measure(
             };
         }
     };
-    let volume =
-        VolumeOptions { marker_size_m: options.marker_size_m.or(base.marker_size_m), ..base.clone() };
+    let volume = VolumeOptions {
+        marker_size_m: options.marker_size_m.or(base.marker_size_m),
+        objects: options.object.map_or_else(|| base.objects.clone(), |o| vec![o]),
+        ..base.clone()
+    };
     let images = data.join(&claim.images);
     let measured = measure_heap(&images, &volume, progress).and_then(|mut m| {
         m.report.id = claim.id.clone();

@@ -227,6 +227,10 @@ async fn bad_uploads_are_refused_with_the_reason_and_leave_nothing() {
         post(form(&photos, &[("marker_size_m", "big")])).await.unwrap(),
     )
     .await;
+    refused(StatusCode::BAD_REQUEST, "not one of a4, letter, card")(
+        post(form(&photos, &[("object", "banana")])).await.unwrap(),
+    )
+    .await;
     refused(StatusCode::BAD_REQUEST, "unknown field \"path\"")(
         post(form(&photos, &[("path", "/etc/passwd")])).await.unwrap(),
     )

@@ -41,6 +41,7 @@ pub mod refine;
 pub mod registration;
 pub mod report;
 pub mod scale;
+pub mod sheet;
 pub mod synthetic;
 pub mod tracks;
 pub mod triangulation;

@@ -46,7 +46,7 @@ pub struct MarkerScale {
     pub scale_rel_std: f64,
 }
 
-fn grey_at(gray: &[u8], width: u32, height: u32, p: &Point2<f64>) -> Option<f64> {
+pub(crate) fn grey_at(gray: &[u8], width: u32, height: u32, p: &Point2<f64>) -> Option<f64> {
     let (x, y) = (p.x, p.y);
     if x < 0.0 || y < 0.0 || x > width as f64 - 2.0 || y > height as f64 - 2.0 {
         return None;
@@ -62,9 +62,10 @@ fn grey_at(gray: &[u8], width: u32, height: u32, p: &Point2<f64>) -> Option<f64>
     )
 }
 
-/// The homography from marker cell coordinates ([0, 6]², corner k at the k-th unit-square corner × 6) to pixels.
-fn homography(corners: &[Point2<f64>; 4]) -> Option<Matrix3<f64>> {
-    let src = [(0.0, 0.0), (CELLS as f64, 0.0), (CELLS as f64, CELLS as f64), (0.0, CELLS as f64)];
+/// The homography from square coordinates ([0, side]², corner k at the k-th unit-square corner × side) to
+/// pixels.
+pub(crate) fn square_homography(corners: &[Point2<f64>; 4], side: f64) -> Option<Matrix3<f64>> {
+    let src = [(0.0, 0.0), (side, 0.0), (side, side), (0.0, side)];
     // Direct linear transform with h33 = 1: 8 equations, 8 unknowns.
     let mut a = nalgebra::SMatrix::<f64, 8, 8>::zeros();
     let mut b = nalgebra::SVector::<f64, 8>::zeros();
@@ -85,7 +86,7 @@ fn homography(corners: &[Point2<f64>; 4]) -> Option<Matrix3<f64>> {
     Some(Matrix3::new(h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], 1.0))
 }
 
-fn map(h: &Matrix3<f64>, x: f64, y: f64) -> Point2<f64> {
+pub(crate) fn map(h: &Matrix3<f64>, x: f64, y: f64) -> Point2<f64> {
     let p = h * Vector3::new(x, y, 1.0);
     Point2::new(p.x / p.z, p.y / p.z)
 }
@@ -118,7 +119,7 @@ fn rotate(code: u16) -> u16 {
 
 /// Reads a candidate quadrilateral; `None` when it is not a marker.
 fn read(gray: &[u8], w: u32, h: u32, corners: [Point2<f64>; 4]) -> Option<MarkerDetection> {
-    let hom = homography(&corners)?;
+    let hom = square_homography(&corners, CELLS as f64)?;
     let mut border = Vec::new();
     let mut inner = [0.0f64; 16];
     for r in 0..CELLS {
@@ -167,41 +168,52 @@ fn read(gray: &[u8], w: u32, h: u32, corners: [Point2<f64>; 4]) -> Option<Marker
     Some(MarkerDetection { code: best, corners })
 }
 
-/// Finds markers in a grey photo.
+/// A grey photo as an OpenCV image (copied).
 ///
 /// # Errors
 /// [`Error::OpenCv`] when OpenCV fails.
-pub fn detect_markers(gray: &[u8], width: u32, height: u32) -> Result<Vec<MarkerDetection>> {
-    let image = Mat::new_rows_cols_with_data(height as i32, width as i32, gray)
+pub(crate) fn gray_mat(gray: &[u8], width: u32, height: u32) -> Result<Mat> {
+    Mat::new_rows_cols_with_data(height as i32, width as i32, gray)
         .and_then(|m| m.try_clone())
-        .map_err(Error::opencv("wrap image"))?;
-    // Local thresholds at two window sizes (a window much larger than the marker's cells sees the black
-    // square as dark against its white margin; a smaller one separates markers that are small in the photo).
-    let long = width.max(height) as i32;
+        .map_err(Error::opencv("wrap image"))
+}
+
+/// OpenCV's adaptive threshold against the mean over a `block`-pixel window (made odd, at least 3), less
+/// `offset`; `kind` is `THRESH_BINARY` or `THRESH_BINARY_INV`.
+///
+/// # Errors
+/// [`Error::OpenCv`] when OpenCV fails.
+pub(crate) fn local_threshold(image: &Mat, block: i32, offset: f64, kind: i32) -> Result<Mat> {
+    let mut binary = Mat::default();
+    opencv::imgproc::adaptive_threshold(
+        image,
+        &mut binary,
+        255.0,
+        opencv::imgproc::ADAPTIVE_THRESH_MEAN_C,
+        kind,
+        (block | 1).max(3),
+        offset,
+    )
+    .map_err(Error::opencv("adaptiveThreshold"))?;
+    Ok(binary)
+}
+
+/// Convex quadrilaterals traced in a binary image: OpenCV's contours (`mode`, e.g. `RETR_LIST`) simplified by
+/// approxPolyDP to `epsilon` of their perimeter, corners in one winding for every photo (negative signed area
+/// in image coordinates), each with its area (px²).
+///
+/// # Errors
+/// [`Error::OpenCv`] when OpenCV fails.
+pub(crate) fn convex_quads(binary: &Mat, mode: i32, epsilon: f64) -> Result<Vec<(Vec<Point2f>, f64)>> {
     let mut contours = Vector::<Vector<Point>>::new();
-    for block in [51, (long / 10) | 1] {
-        let mut binary = Mat::default();
-        opencv::imgproc::adaptive_threshold(
-            &image,
-            &mut binary,
-            255.0,
-            opencv::imgproc::ADAPTIVE_THRESH_MEAN_C,
-            opencv::imgproc::THRESH_BINARY_INV,
-            block.max(3),
-            10.0,
-        )
-        .map_err(Error::opencv("adaptiveThreshold"))?;
-        let mut found = Vector::<Vector<Point>>::new();
-        opencv::imgproc::find_contours(
-            &binary,
-            &mut found,
-            opencv::imgproc::RETR_LIST,
-            opencv::imgproc::CHAIN_APPROX_SIMPLE,
-            Point::new(0, 0),
-        )
-        .map_err(Error::opencv("findContours"))?;
-        contours.extend(found);
-    }
+    opencv::imgproc::find_contours(
+        binary,
+        &mut contours,
+        mode,
+        opencv::imgproc::CHAIN_APPROX_SIMPLE,
+        Point::new(0, 0),
+    )
+    .map_err(Error::opencv("findContours"))?;
     let mut out = Vec::new();
     for contour in contours.iter() {
         if contour.len() < 4 {
@@ -209,21 +221,41 @@ pub fn detect_markers(gray: &[u8], width: u32, height: u32) -> Result<Vec<Marker
         }
         let perimeter = opencv::imgproc::arc_length(&contour, true).map_err(Error::opencv("arcLength"))?;
         let mut quad = Vector::<Point>::new();
-        opencv::imgproc::approx_poly_dp(&contour, &mut quad, 0.03 * perimeter, true)
+        opencv::imgproc::approx_poly_dp(&contour, &mut quad, epsilon * perimeter, true)
             .map_err(Error::opencv("approxPolyDP"))?;
         if quad.len() != 4
             || !opencv::imgproc::is_contour_convex(&quad).map_err(Error::opencv("isContourConvex"))?
         {
             continue;
         }
-        let area = opencv::imgproc::contour_area(&quad, true).map_err(Error::opencv("contourArea"))?;
-        if area.abs() < MIN_AREA_PX {
-            continue;
-        }
-        // One winding for every photo: the order for which the signed area is negative in image coordinates.
+        let signed = opencv::imgproc::contour_area(&quad, true).map_err(Error::opencv("contourArea"))?;
         let mut pts: Vec<Point2f> = quad.iter().map(|p| Point2f::new(p.x as f32, p.y as f32)).collect();
-        if area > 0.0 {
+        if signed > 0.0 {
             pts.reverse();
+        }
+        out.push((pts, signed.abs()));
+    }
+    Ok(out)
+}
+
+/// Finds markers in a grey photo.
+///
+/// # Errors
+/// [`Error::OpenCv`] when OpenCV fails.
+pub fn detect_markers(gray: &[u8], width: u32, height: u32) -> Result<Vec<MarkerDetection>> {
+    let image = gray_mat(gray, width, height)?;
+    // Local thresholds at two window sizes (a window much larger than the marker's cells sees the black
+    // square as dark against its white margin; a smaller one separates markers that are small in the photo).
+    let long = width.max(height) as i32;
+    let mut quads = Vec::new();
+    for block in [51, (long / 10) | 1] {
+        let binary = local_threshold(&image, block, 10.0, opencv::imgproc::THRESH_BINARY_INV)?;
+        quads.extend(convex_quads(&binary, opencv::imgproc::RETR_LIST, 0.03)?);
+    }
+    let mut out = Vec::new();
+    for (pts, area) in quads {
+        if area < MIN_AREA_PX {
+            continue;
         }
         // The refinement window stays within a third of a cell, so that the pattern's own corners next to the
         // border do not pull the square's corners inwards.

@@ -60,6 +60,8 @@ pub struct PhotoMetadata {
     pub orientation: u16,
     /// GPS position.
     pub gps: Option<GeoPoint>,
+    /// `GPSHPositioningError`: the phone's own estimate of its horizontal position error (m).
+    pub gps_h_error_m: Option<f64>,
     /// Capture time as written (`YYYY:MM:DD HH:MM:SS`).
     pub date_time_original: Option<String>,
     /// EXIF values outside what a camera can record, left out (a focal length of 65535 mm, a latitude of 1000°),
@@ -71,6 +73,8 @@ pub struct PhotoMetadata {
 pub const FOCAL_MM_RANGE: std::ops::RangeInclusive<f64> = 0.5..=2000.0;
 /// 35 mm-equivalent focal lengths (mm) a camera can record (a 8 mm fisheye to a 2000 mm telephoto).
 pub const FOCAL_35MM_RANGE: std::ops::RangeInclusive<f64> = 8.0..=2000.0;
+/// Horizontal position errors (m) a GPS receiver reports for a fix it keeps.
+pub const GPS_H_ERROR_RANGE_M: std::ops::RangeInclusive<f64> = 0.01..=1000.0;
 /// Altitudes (m) GPS can report, the Dead Sea shore to above the highest mountains.
 pub const ALTITUDE_RANGE_M: std::ops::RangeInclusive<f64> = -500.0..=10_000.0;
 
@@ -182,6 +186,12 @@ impl PhotoMetadata {
             ),
             orientation: if (1..=8).contains(&orientation) { orientation } else { 1 },
             gps,
+            gps_h_error_m: plausible(
+                number(&ex, Tag::GPSHPositioningError),
+                &GPS_H_ERROR_RANGE_M,
+                "GPS horizontal positioning error (m)",
+                &mut ignored,
+            ),
             date_time_original: ascii(&ex, Tag::DateTimeOriginal),
             ignored,
         })
@@ -400,20 +410,27 @@ mod tests {
             width: 32,
             height: 24,
             date_time_original: "2026:05:01 10:00:00".into(),
-            gps: GeoPoint { lat_deg, lon_deg: 2.35, alt_m: 35.0 },
+            gps: Some(GeoPoint { lat_deg, lon_deg: 2.35, alt_m: 35.0 }),
+            gps_h_error_m: Some(if focal_35 == 26 { 4.5 } else { 1e6 }),
         };
         let p = Path::new("IMG_1.jpg");
         let good = PhotoMetadata::from_bytes(p, &jpeg_with_exif(&rgb, 32, 24, 90, &exif(26, 48.85)).unwrap())
             .unwrap();
         assert!(
-            good.ignored.is_empty() && good.gps.is_some() && good.focal_length_35mm == Some(26.0),
+            good.ignored.is_empty()
+                && good.gps.is_some()
+                && good.focal_length_35mm == Some(26.0)
+                && good.gps_h_error_m == Some(4.5),
             "{good:?}"
         );
         let bad =
             PhotoMetadata::from_bytes(p, &jpeg_with_exif(&rgb, 32, 24, 90, &exif(65535, 1000.0)).unwrap())
                 .unwrap();
-        assert!(bad.gps.is_none() && bad.focal_length_35mm.is_none(), "{bad:?}");
-        assert_eq!(bad.ignored.len(), 2, "{:?}", bad.ignored);
+        assert!(
+            bad.gps.is_none() && bad.focal_length_35mm.is_none() && bad.gps_h_error_m.is_none(),
+            "{bad:?}"
+        );
+        assert_eq!(bad.ignored.len(), 3, "{:?}", bad.ignored);
         assert!(
             bad.ignored.iter().any(|w| w.contains("latitude") && w.contains("1000")),
             "{:?}",

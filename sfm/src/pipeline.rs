@@ -420,13 +420,17 @@ fn reconstruct_once(
     for (r, im) in reports.iter_mut().zip(&rec.images) {
         r.registered = im.is_registered();
     }
-    let mut scale = align_to_gps(&mut rec, origin, &options.gps, &mut warnings);
+    let gps_options = gps_options_for(photos, &options.gps);
+    let mut scale = align_to_gps(&mut rec, origin, &gps_options, &mut warnings);
     if let Some(size) = options.marker_size_m {
         match measure_marker(&rec, photos, size)? {
             Some(m) => {
                 // Scale about the frame's origin: GPS keeps orienting and placing the model, the marker sizes it.
                 rec.transform(m.scale, &nalgebra::Isometry3::identity());
-                scale.gps_scale = (scale.source == ScaleSource::Gps).then_some(scale.scale);
+                if scale.source == ScaleSource::Gps {
+                    scale.gps_scale = Some(scale.scale);
+                    scale.gps_rel_std = Some(scale.scale_rel_std);
+                }
                 scale.source = ScaleSource::Marker;
                 scale.scale *= m.scale;
                 scale.scale_rel_std = m.scale_rel_std;
@@ -452,6 +456,18 @@ fn reconstruct_once(
         refined: RefinedObservations { moved: refined[0], dropped: refined[1] },
     };
     Ok(SfmResult { reconstruction: rec, photos: reports, pairs, mapper, scale, summary, warnings })
+}
+
+/// The GPS alignment's options with the prior per-photo noise from the photos' `GPSHPositioningError`, when at
+/// least half of them carry one (their median).
+fn gps_options_for(photos: &[Photo], options: &GpsAlignOptions) -> GpsAlignOptions {
+    let mut errors: Vec<f64> = photos.iter().filter_map(|p| p.metadata.gps_h_error_m).collect();
+    let mut o = options.clone();
+    if !errors.is_empty() && 2 * errors.len() >= photos.len() {
+        errors.sort_by(f64::total_cmp);
+        o.prior_noise_m = errors[errors.len() / 2];
+    }
+    o
 }
 
 /// Whether GPS shows a walk that does not come back to its start.
@@ -500,11 +516,22 @@ fn align_to_gps(
         origin,
         marker: None,
         gps_scale: None,
+        gps_rel_std: None,
+        gps_noise_m: None,
     };
-    let (src, dst): (Vec<Point3<f64>>, Vec<Point3<f64>>) =
-        rec.images.iter().filter_map(|im| Some((im.centre()?, Point3::from(im.gps_enu?)))).unzip();
+    let (with_gps, (src, dst)): (Vec<&str>, (Vec<Point3<f64>>, Vec<Point3<f64>>)) = rec
+        .images
+        .iter()
+        .filter_map(|im| Some((im.name.as_str(), (im.centre()?, Point3::from(im.gps_enu?)))))
+        .unzip();
     match align_robust(&src, &dst, options) {
         Ok(a) => {
+            for (k, name) in with_gps.iter().enumerate().filter(|(k, _)| !a.inliers[*k]) {
+                let off = (a.similarity.apply(&src[k]) - dst[k]).norm();
+                warnings.push(format!(
+                    "{name}: its GPS position lies {off:.1} m from where the photos place it; left out of the scale"
+                ));
+            }
             rec.transform(a.similarity.scale, &a.similarity.isometry);
             ScaleReport {
                 source: ScaleSource::Gps,
@@ -515,6 +542,8 @@ fn align_to_gps(
                 origin,
                 marker: None,
                 gps_scale: None,
+                gps_rel_std: None,
+                gps_noise_m: Some(a.noise_m),
             }
         }
         Err(e) => {

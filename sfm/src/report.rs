@@ -43,12 +43,16 @@ pub struct PairReport {
 
 /// What set the model's metric scale.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
+#[serde(rename_all = "snake_case")]
 pub enum ScaleSource {
     /// A printed square marker of known side.
     Marker,
     /// The photos' GPS positions.
     Gps,
+    /// The photographer's camera height above the ground, from body-height statistics.
+    CameraHeight,
+    /// A sheet of paper or a card of known size lying by the heap.
+    Object,
     /// Nothing: the model is in arbitrary units.
     None,
 }
@@ -59,6 +63,8 @@ impl ScaleSource {
         match self {
             ScaleSource::Marker => "marker",
             ScaleSource::Gps => "gps",
+            ScaleSource::CameraHeight => "camera_height",
+            ScaleSource::Object => "object",
             ScaleSource::None => "none",
         }
     }
@@ -94,6 +100,10 @@ pub struct ScaleReport {
     pub marker: Option<MarkerScale>,
     /// The scale GPS alone gave, when a marker then set it (for comparison).
     pub gps_scale: Option<f64>,
+    /// That scale's relative standard deviation.
+    pub gps_rel_std: Option<f64>,
+    /// The per-photo GPS noise (m per horizontal axis) the alignment found, pooled with its prior.
+    pub gps_noise_m: Option<f64>,
 }
 
 /// Summary figures.

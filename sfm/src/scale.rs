@@ -1,6 +1,15 @@
 //! Metric scale: a similarity (Umeyama's closed form inside RANSAC) that takes the reconstruction's camera
-//! centres onto their GPS positions in the local East-North-Up frame, with the scale's uncertainty by
-//! bootstrap over the inlier cameras.
+//! centres onto their GPS positions in the local East-North-Up frame, with the scale's uncertainty.
+//!
+//! Error model. A phone's GPS errs mostly by a bias shared by every fix of a capture that lasts a few minutes
+//! (the satellites, the atmosphere and the multipath around one spot change slowly), plus a small noise from fix
+//! to fix. The similarity's translation absorbs the shared bias, so only the per-photo noise moves the scale. Its
+//! size is estimated from the alignment's residuals (3 per photo, 7 taken by the similarity), pooled with a
+//! prior (`prior_noise_m` with the weight of `prior_dof` residuals; the EXIF `GPSHPositioningError` replaces
+//! the prior where the photos carry it, an upper bound on the per-photo part since it counts the bias too).
+//! Vertical noise is `vertical_noise_factor` times the horizontal one. The scale's relative standard deviation
+//! is then first order in the residuals, `σ(log s)² = Σᵢ Σₐ σₐ² dᵢₐ² / (Σᵢ |dᵢ|²)²` with `dᵢ` the inlier
+//! camera's GPS position about their mean, and never less than a bootstrap over the inlier cameras.
 
 use nalgebra::{Isometry3, Matrix3, Point3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng, rngs::StdRng};
@@ -76,11 +85,25 @@ pub struct GpsAlignOptions {
     pub bootstrap: usize,
     /// Seed of both.
     pub seed: u64,
+    /// Prior per-photo GPS noise per horizontal axis (m), pooled with the residuals' estimate.
+    pub prior_noise_m: f64,
+    /// Weight of the prior, in residuals.
+    pub prior_dof: f64,
+    /// Vertical noise over horizontal noise (phones fix height worse than position).
+    pub vertical_noise_factor: f64,
 }
 
 impl Default for GpsAlignOptions {
     fn default() -> Self {
-        Self { max_error_m: 10.0, iterations: 500, bootstrap: 200, seed: 0x5ca1e }
+        Self {
+            max_error_m: 10.0,
+            iterations: 500,
+            bootstrap: 200,
+            seed: 0x5ca1e,
+            prior_noise_m: 1.5,
+            prior_dof: 4.0,
+            vertical_noise_factor: 1.5,
+        }
     }
 }
 
@@ -93,8 +116,10 @@ pub struct Alignment {
     pub inliers: Vec<bool>,
     /// Root-mean-square distance of the inliers after alignment (m).
     pub rms_m: f64,
-    /// Relative standard deviation of the scale (bootstrap).
+    /// Relative standard deviation of the scale (the error model above).
     pub scale_rel_std: f64,
+    /// Per-photo GPS noise per horizontal axis (m): the residuals' estimate pooled with the prior.
+    pub noise_m: f64,
 }
 
 /// Aligns `source` (reconstruction frame) onto `target` (metres) robustly.
@@ -161,13 +186,57 @@ pub fn align_robust(
             log_scales.push(s.scale.ln());
         }
     }
-    let scale_rel_std = if log_scales.len() >= 2 {
+    let bootstrap_rel_std = if log_scales.len() >= 2 {
         let m = log_scales.iter().sum::<f64>() / log_scales.len() as f64;
         (log_scales.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (log_scales.len() - 1) as f64).sqrt()
     } else {
         f64::INFINITY
     };
-    Ok(Alignment { similarity, inliers, rms_m, scale_rel_std })
+    let targets = pick(target, &idx);
+    let noise_m = pooled_noise(&similarity, &pick(source, &idx), &targets, options);
+    let scale_rel_std =
+        first_order_rel_std(&targets, noise_m, options.vertical_noise_factor).max(bootstrap_rel_std);
+    Ok(Alignment { similarity, inliers, rms_m, scale_rel_std, noise_m })
+}
+
+/// The per-photo horizontal noise (m): the residuals (vertical ones divided by the vertical factor) pooled with
+/// the prior.
+fn pooled_noise(
+    similarity: &Similarity,
+    source: &[Point3<f64>],
+    target: &[Point3<f64>],
+    options: &GpsAlignOptions,
+) -> f64 {
+    let f = options.vertical_noise_factor;
+    let sse: f64 = source
+        .iter()
+        .zip(target)
+        .map(|(s, t)| {
+            let r = similarity.apply(s) - t;
+            r.x * r.x + r.y * r.y + (r.z / f).powi(2)
+        })
+        .sum();
+    let dof = (3 * source.len()) as f64 - 7.0;
+    let prior = options.prior_dof.max(0.0);
+    let weight = prior + dof.max(0.0);
+    if weight <= 0.0 {
+        return options.prior_noise_m;
+    }
+    ((prior * options.prior_noise_m.powi(2) + sse) / weight).sqrt()
+}
+
+/// First-order relative standard deviation of the scale for independent per-photo noise of `noise_m` per
+/// horizontal axis (`vertical_factor` times that vertically) on the targets.
+pub fn first_order_rel_std(targets: &[Point3<f64>], noise_m: f64, vertical_factor: f64) -> f64 {
+    let n = targets.len().max(1) as f64;
+    let mean = targets.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / n;
+    let (mut spread, mut var) = (0.0, 0.0);
+    for t in targets {
+        let d = t.coords - mean;
+        spread += d.norm_squared();
+        var += noise_m.powi(2) * (d.x * d.x + d.y * d.y + (vertical_factor * d.z).powi(2));
+    }
+    if spread <= f64::EPSILON { f64::INFINITY } else { var.sqrt() / spread }
 }
 
 #[cfg(test)]
@@ -207,13 +276,54 @@ mod tests {
     }
 
     #[test]
+    fn the_scale_spread_matches_the_error_model_and_a_shared_bias_does_not_move_the_scale() {
+        use rand_distr::{Distribution, Normal};
+        const NOISE_M: f64 = 0.5;
+        const BIAS_M: f64 = 6.0;
+        const TRIALS: usize = 300;
+        // The predicted spread within this share of the observed one.
+        const SPREAD_TOLERANCE: f64 = 0.2;
+        let src = ring(12);
+        let t = truth();
+        let mut rng = StdRng::seed_from_u64(3);
+        let h = Normal::new(0.0, NOISE_M).unwrap();
+        let v = Normal::new(0.0, 1.5 * NOISE_M).unwrap();
+        let bias = Normal::new(0.0, BIAS_M).unwrap();
+        // The prior at the true noise: the residuals' estimate and the first-order spread are what is tested.
+        let options = GpsAlignOptions { bootstrap: 20, prior_noise_m: NOISE_M, ..Default::default() };
+        let (mut logs, mut predicted, mut noise) = (Vec::new(), 0.0, 0.0);
+        for _ in 0..TRIALS {
+            let b = Vector3::new(bias.sample(&mut rng), bias.sample(&mut rng), bias.sample(&mut rng));
+            let dst: Vec<_> = src
+                .iter()
+                .map(|p| {
+                    let e = Vector3::new(h.sample(&mut rng), h.sample(&mut rng), v.sample(&mut rng));
+                    t.apply(p) + b + e
+                })
+                .collect();
+            let a = align_robust(&src, &dst, &options).unwrap();
+            logs.push((a.similarity.scale / 2.5).ln());
+            predicted += a.scale_rel_std / TRIALS as f64;
+            noise += a.noise_m / TRIALS as f64;
+        }
+        let mean = logs.iter().sum::<f64>() / TRIALS as f64;
+        let observed = (logs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (TRIALS - 1) as f64).sqrt();
+        assert!(mean.abs() < 3.0 * observed / (TRIALS as f64).sqrt(), "biased scale: {mean}");
+        assert!(
+            (predicted / observed - 1.0).abs() < SPREAD_TOLERANCE,
+            "predicted {predicted}, observed {observed}"
+        );
+        assert!((noise / NOISE_M - 1.0).abs() < 0.1, "noise {noise}");
+    }
+
+    #[test]
     fn ransac_ignores_a_wild_gps_fix_and_reports_a_small_uncertainty() {
         let src = ring(10);
         let t = truth();
         let mut dst: Vec<_> = src.iter().map(|p| t.apply(p)).collect();
         dst[4] += Vector3::new(40.0, 0.0, 0.0);
-        let a =
-            align_robust(&src, &dst, &GpsAlignOptions { max_error_m: 1.0, ..Default::default() }).unwrap();
+        let exact = GpsAlignOptions { max_error_m: 1.0, prior_noise_m: 0.0, ..Default::default() };
+        let a = align_robust(&src, &dst, &exact).unwrap();
         assert!(!a.inliers[4] && a.inliers.iter().filter(|&&b| b).count() == 9);
         assert!((a.similarity.scale - 2.5).abs() < 1e-9 && a.rms_m < 1e-9 && a.scale_rel_std < 1e-9);
     }

@@ -137,20 +137,35 @@ fn print_step(s: &DemoStep) {
             signed(x.gps_scale_error_percent),
             x.model.display()
         ),
-        StepSummary::Volume(v) => outln!(
-            "true volume {:.3} m3, estimated {:.3} m3 ({:+.1} %; 95 % interval {:.3}-{:.3}, {}), scale from {}, \
+        StepSummary::Volume(v) => {
+            outln!(
+                "true volume {:.3} m3, estimated {:.3} m3 ({:+.1} %; 95 % interval {:.3}-{:.3}, {}), scale from {}, \
              {:.0} % of the heap's volume completed on the unseen side; {:.1} s; sheet {}",
-            v.true_m3,
-            v.volume_m3,
-            v.error_percent,
-            v.interval_m3.low,
-            v.interval_m3.high,
-            if v.covers { "covers the truth" } else { "misses the truth" },
-            v.scale_source,
-            v.completed_percent,
-            v.seconds,
-            v.sheet.display()
-        ),
+                v.true_m3,
+                v.volume_m3,
+                v.error_percent,
+                v.interval_m3.low,
+                v.interval_m3.high,
+                if v.covers { "covers the truth" } else { "misses the truth" },
+                v.scale_source,
+                v.completed_percent,
+                v.seconds,
+                v.sheet.display()
+            );
+            for c in &v.cues {
+                match (c.volume_alone_m3, c.volume_rel_std) {
+                    (Some(alone), Some(sd)) => outln!(
+                        "  scale cue {}: {alone:.3} m3 alone ({} %, ±{:.0} %), weight {:.0} %; {}",
+                        c.kind.name(),
+                        signed(c.error_percent),
+                        100.0 * sd,
+                        100.0 * c.weight,
+                        c.detail
+                    ),
+                    _ => outln!("  scale cue {}: not used ({})", c.kind.name(), c.detail),
+                }
+            }
+        }
         StepSummary::HeapRegion(h) => outln!(
             "box IoU with the true heap over {} photos: sliding-window MLP (trained on {} photos of another heap) \
              {:.3}, edge density {:.3}",

@@ -5,13 +5,14 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use heapscan_fixtures::bin_scene::BinOptions;
-use heapscan_fixtures::heap::HeapOptions;
+use heapscan_fixtures::heap::{HeapOptions, ObjectKind};
 use heapscan_fixtures::items::ItemClass;
 use heapscan_fixtures::shapes::ShapesOptions;
 use heapscan_pipelines::fixtures::{
     BinSummary, HeapFixtureSummary, ShapesSummary, write_bins, write_heap_set, write_shape_set,
 };
 
+use super::volume::ObjectArg;
 use crate::progress::Bars;
 
 /// Arguments of `heapscan fixtures`.
@@ -102,9 +103,32 @@ pub struct HeapArgs {
     /// Leave out the printed square marker.
     #[arg(long)]
     pub no_marker: bool,
-    /// GPS error per horizontal axis in metres (vertical: 1.5 times this).
+    /// GPS error of each photo on its own, per horizontal axis in metres (vertical: 1.5 times this).
     #[arg(long, default_value_t = 3.0, value_parser = super::f64_in(0.0, 1000.0))]
     pub gps_noise: f64,
+    /// GPS bias shared by every photo of the capture, per horizontal axis in metres (vertical: 1.5 times this):
+    /// how phones err over a few minutes at one spot.
+    #[arg(long, default_value_t = 0.0, value_parser = super::f64_in(0.0, 1000.0))]
+    pub gps_bias: f64,
+    /// Write this GPSHPositioningError (m) into every photo's EXIF.
+    #[arg(long, value_parser = super::f64_in(0.01, 1000.0))]
+    pub gps_h_error: Option<f64>,
+    /// Write no GPS into the photos.
+    #[arg(long)]
+    pub no_gps: bool,
+    /// Write this photo's GPS (1 = the first) 3 km away, as a fix from another place.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=500))]
+    pub stray_gps_photo: Option<u32>,
+    /// Draw the photographer (stature from adult body-height statistics, the phone held by hand) instead of
+    /// cameras at 1.45–1.7 m.
+    #[arg(long)]
+    pub photographer: bool,
+    /// Slope of the ground in degrees (the scene tilted from East-North-Up about a random horizontal axis).
+    #[arg(long, default_value_t = 0.0, value_parser = super::f64_in(0.0, 30.0))]
+    pub ground_slope: f64,
+    /// Lay an everyday object of known size by the heap.
+    #[arg(long, value_enum)]
+    pub object: Option<ObjectArg>,
     /// Scale the heap's heights by this (0: bare ground, a capture with no heap in it).
     #[arg(long, default_value_t = 1.0)]
     pub heap_height_factor: f64,
@@ -119,6 +143,17 @@ impl HeapArgs {
             arc_deg: self.arc,
             marker: !self.no_marker,
             gps_noise_m: self.gps_noise,
+            gps_bias_m: self.gps_bias,
+            gps_h_error_m: self.gps_h_error,
+            gps_written: !self.no_gps,
+            gps_stray_photo: self.stray_gps_photo.map(|k| k - 1),
+            photographer: self.photographer,
+            ground_slope_deg: self.ground_slope,
+            object: self.object.map(|o| match o {
+                ObjectArg::A4 => ObjectKind::A4,
+                ObjectArg::Letter => ObjectKind::Letter,
+                ObjectArg::Card => ObjectKind::Card,
+            }),
             heap_height_factor: self.heap_height_factor,
             ..HeapOptions::default()
         }

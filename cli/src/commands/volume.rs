@@ -7,7 +7,10 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use heapscan_meshvol::heap_completion::Fill;
 use heapscan_pipelines::batch::{BatchOptions, HeapOutcome, run_batch};
-use heapscan_pipelines::volume::{HeapReport, RegionOptions, VolumeOptions, measure_heap, read_true_volume};
+use heapscan_pipelines::volume::{
+    CameraHeightPrior, HeapReport, RegionOptions, VolumeOptions, measure_heap, read_true_volume,
+};
+use heapscan_sfm::sheet::{FLAT_OBJECTS, FlatObject};
 
 use super::dense::DenseSettings;
 use super::heap_region::FinderArg;
@@ -38,6 +41,27 @@ impl From<FillArg> for Fill {
     }
 }
 
+/// A flat object of known size.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ObjectArg {
+    /// A sheet of A4 paper (210 × 297 mm).
+    A4,
+    /// A sheet of US Letter paper (8.5 × 11 in).
+    Letter,
+    /// A credit-card-sized card (85.60 × 53.98 mm).
+    Card,
+}
+
+impl From<ObjectArg> for FlatObject {
+    fn from(o: ObjectArg) -> Self {
+        match o {
+            ObjectArg::A4 => FlatObject::A4,
+            ObjectArg::Letter => FlatObject::Letter,
+            ObjectArg::Card => FlatObject::Card,
+        }
+    }
+}
+
 /// Arguments of `heapscan volume`.
 #[derive(Args)]
 pub struct VolumeArgs {
@@ -52,9 +76,27 @@ pub struct VolumeArgs {
     /// sparse/ (COLMAP model); one such folder per heap with --batch.
     #[arg(long)]
     out: PathBuf,
-    /// Side (m) of the printed square marker placed by the heap: it sets the scale (otherwise GPS does).
+    /// Side (m) of the printed square marker placed by the heap: the surest scale cue (GPS and the camera height
+    /// are the others).
     #[arg(long)]
     marker_size: Option<f64>,
+    /// The photographer's camera height above the ground (m), a scale cue; the default is an adult's, holding a
+    /// phone a little below the eyes (body-height statistics; see the README).
+    #[arg(long, default_value_t = CameraHeightPrior::default().mean_m, conflicts_with = "no_camera_height")]
+    camera_height: f64,
+    /// Its standard deviation (m): how sure the height is (0.03 for a height you measured).
+    #[arg(long, default_value_t = CameraHeightPrior::default().sd_m, conflicts_with = "no_camera_height")]
+    camera_height_sd: f64,
+    /// Leave the camera height out of the scale (a drone, a tripod, photos from a window).
+    #[arg(long)]
+    no_camera_height: bool,
+    /// The flat object of known size laid on the ground by the heap (a4, letter, card); without it all three
+    /// are searched for.
+    #[arg(long, value_enum, conflicts_with = "no_object")]
+    object: Option<ObjectArg>,
+    /// Do not search the photos for a sheet of paper or a card.
+    #[arg(long)]
+    no_object: bool,
     /// Surface method.
     #[arg(long, value_enum, default_value = "poisson")]
     surface: MethodArg,
@@ -118,6 +160,13 @@ impl VolumeArgs {
             }),
             refine_focal: self.refine_focal,
             require_metric_scale: self.require_metric,
+            camera_height: (!self.no_camera_height)
+                .then_some(CameraHeightPrior { mean_m: self.camera_height, sd_m: self.camera_height_sd }),
+            objects: match (self.no_object, self.object) {
+                (true, _) => Vec::new(),
+                (false, Some(o)) => vec![o.into()],
+                (false, None) => FLAT_OBJECTS.to_vec(),
+            },
         }
     }
 }
@@ -125,7 +174,8 @@ impl VolumeArgs {
 fn print_heap(r: &HeapReport, out: &std::path::Path) {
     let u = &r.uncertainty;
     outln!(
-        "{}: volume {:.3} m³ (95 %: {:.3}–{:.3}; ground ±{:.1} %, scale ±{:.1} %, completion ±{:.1} %), scale from {}",
+        "{}: volume {:.3} m³ (95 %: {:.3}–{:.3}; ground ±{:.1} %, scale ±{:.1} %, completion ±{:.1} %, surface \
+         ±{:.1} %), scale from {}",
         r.id,
         r.volume_m3,
         u.interval_m3.low,
@@ -133,8 +183,12 @@ fn print_heap(r: &HeapReport, out: &std::path::Path) {
         100.0 * u.ground_rel_std,
         100.0 * u.scale_rel_std,
         100.0 * u.completion_rel_std,
+        100.0 * u.surface_rel_std,
         r.scale_source
     );
+    for c in &r.scale_cues.cues {
+        outln!("scale cue {}: {}", c.kind.name(), cue_line(c, r.volume_m3, r.scale_cues.factor));
+    }
     if let Some(t) = &r.truth {
         outln!(
             "true volume {:.3} m³: error {:+.2} %, {}",
@@ -156,9 +210,10 @@ fn print_heap(r: &HeapReport, out: &std::path::Path) {
     );
     let s = &r.seconds;
     outln!(
-        "seconds: {:.1} (sfm {:.1}, dense {:.1}, surface and volume {:.1})",
+        "seconds: {:.1} (sfm {:.1} of which scale cues {:.1}, dense {:.1}, surface and volume {:.1})",
         s.total,
         s.sfm,
+        s.scale,
         s.dense,
         s.surface
     );
@@ -166,6 +221,20 @@ fn print_heap(r: &HeapReport, out: &std::path::Path) {
         outln!("note: {a}");
     }
     outln!("written to {} (report.json, sheet.png, mesh.ply, cloud.ply, dense.ply, sparse/)", out.display());
+}
+
+/// One cue in words: the volume it alone gives, its spread, its weight, or why it was left out.
+fn cue_line(c: &heapscan_pipelines::volume::ScaleCue, volume: f64, fused: f64) -> String {
+    if !c.factor.is_finite() {
+        return format!("not used ({})", c.detail);
+    }
+    let alone = volume * (c.factor / fused).powi(3);
+    let head = format!("{alone:.3} m³ alone (±{:.0} % on the volume)", 300.0 * c.rel_std);
+    if c.used {
+        format!("{head}, weight {:.0} %; {}", 100.0 * c.weight, c.detail)
+    } else {
+        format!("{head}, not used: {}", c.detail)
+    }
 }
 
 /// Runs `heapscan volume`.

@@ -13,7 +13,7 @@ pub use summary::{
 };
 
 use heapscan_fixtures::bin_scene::BinOptions;
-use heapscan_fixtures::heap::HeapOptions;
+use heapscan_fixtures::heap::{HeapOptions, ObjectKind};
 use heapscan_fixtures::shapes::ShapesOptions;
 
 use crate::clouds::{CloudsOptions, frames_in, run_clouds};
@@ -73,7 +73,8 @@ pub fn run_demo(
     })?;
     let heap = root.join("heap");
     let (width, height) = if quick { (800, 600) } else { (1600, 1200) };
-    let photos = HeapOptions { width, height, ..HeapOptions::default() };
+    // The marker and an A4 sheet beside it: the volume step shows what each scale cue gives on its own.
+    let photos = HeapOptions { width, height, object: Some(ObjectKind::A4), ..HeapOptions::default() };
     step("fixtures heap", &mut || Ok(StepSummary::Heap(write_heap_set(&heap, seed, &photos, progress)?)))?;
     step("heap volume (true surface above the fitted ground)", &mut || steps::true_heap_volume(&heap))?;
     let shapes_dir = root.join("shapes");

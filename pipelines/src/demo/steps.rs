@@ -16,8 +16,8 @@ use heapscan_pointcloud::io::png::write_rgb8;
 use heapscan_fixtures::bin_scene::BinOptions;
 
 use super::summary::{
-    CloudOpsSummary, DetectorSummary, GeodesicSummary, HeapRegionSummary, MeshVolume, MethodScore,
-    SfmStepSummary, StepSummary, SurfaceRow, VolumeStepSummary,
+    CloudOpsSummary, CueSummary, DetectorSummary, GeodesicSummary, HeapRegionSummary, MeshVolume,
+    MethodScore, SfmStepSummary, StepSummary, SurfaceRow, VolumeStepSummary,
 };
 use crate::Result;
 use crate::extract::{ExtractOptions, run_extract};
@@ -252,6 +252,23 @@ pub(crate) fn volume(dir: &Path, quick: bool, progress: &dyn Progress) -> Result
         interval_m3: r.uncertainty.interval_m3,
         covers: r.uncertainty.interval_m3.contains(truth),
         scale_source: r.scale_source,
+        cues: r
+            .scale_cues
+            .cues
+            .iter()
+            .map(|c| {
+                let alone =
+                    c.factor.is_finite().then(|| r.volume_m3 * (c.factor / r.scale_cues.factor).powi(3));
+                CueSummary {
+                    kind: c.kind,
+                    volume_alone_m3: alone,
+                    error_percent: alone.map(|v| 100.0 * (v / truth - 1.0)),
+                    volume_rel_std: c.rel_std.is_finite().then_some(3.0 * c.rel_std),
+                    weight: c.weight,
+                    detail: c.detail.clone(),
+                }
+            })
+            .collect(),
         completed_percent: r
             .completion
             .as_ref()

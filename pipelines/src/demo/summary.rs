@@ -7,7 +7,7 @@ use serde::Serialize;
 
 use crate::clouds::CloudsReport;
 use crate::fixtures::{BinSummary, HeapFixtureSummary, ShapesSummary};
-use crate::volume::Interval;
+use crate::volume::{CueKind, Interval};
 
 /// A mesh's measured volume against the exact one.
 #[derive(Debug, Clone, Serialize)]
@@ -136,6 +136,8 @@ pub struct VolumeStepSummary {
     pub covers: bool,
     /// What set the scale.
     pub scale_source: ScaleSource,
+    /// Each scale cue and the volume it alone gives.
+    pub cues: Vec<CueSummary>,
     /// Share of the estimate completed on the side no photo saw (per cent).
     pub completed_percent: f64,
     /// Wall time (s).
@@ -145,6 +147,23 @@ pub struct VolumeStepSummary {
     pub sheet: PathBuf,
     /// The advice.
     pub advice: Vec<String>,
+}
+
+/// One scale cue of the demo heap.
+#[derive(Debug, Clone, Serialize)]
+pub struct CueSummary {
+    /// Which.
+    pub kind: CueKind,
+    /// The volume with this cue's scale alone (m³), when it gave one.
+    pub volume_alone_m3: Option<f64>,
+    /// Its error against the truth (per cent).
+    pub error_percent: Option<f64>,
+    /// Relative standard deviation it puts on the volume.
+    pub volume_rel_std: Option<f64>,
+    /// Its weight in the fused scale.
+    pub weight: f64,
+    /// Its figure or why it was left out.
+    pub detail: String,
 }
 
 /// The heap finders by box IoU with the true extent.

@@ -13,19 +13,23 @@ pub const MAX_HIDDEN_SHARE: f64 = 0.15;
 pub const MAX_STEP_DEG: f64 = 50.0;
 
 /// What gives a capture without marker or GPS a metric scale.
-pub const NO_SCALE: &str = "no metric scale (no marker found and too little GPS): the volume is in cubed model \
-                            units; place a printed marker of known side (--marker-size) or use photos with GPS";
+pub const NO_SCALE: &str = "no metric scale (no marker found, too little GPS, no camera height above the ground): \
+                            the volume is in cubed model units; place a printed marker of known side \
+                            (--marker-size) or use photos with GPS";
 
 /// The advice for a measured heap: `coverage` of the registered photos (named in `names`, in its order), the
-/// share of the volume on the side none saw, the photos that did not register, and the scale.
+/// share of the volume on the side none saw, the photos that did not register, and the scale. `spread` is the
+/// volume's relative standard deviation from the scale and from the completion: the larger one's advice comes
+/// first, as what narrows the interval most.
 pub(crate) fn advice(
     coverage: Option<&Coverage>,
     names: &[String],
     hidden_share: f64,
     unregistered: &[String],
     scale: ScaleSource,
-    scale_rel_std: f64,
+    spread: [f64; 2],
 ) -> Vec<String> {
+    let [scale_rel_std, completion_rel_std] = spread;
     let mut advice = Vec::new();
     let name = |k: usize| names.get(k).cloned().unwrap_or_default();
     if let Some(c) = coverage {
@@ -61,14 +65,26 @@ pub(crate) fn advice(
             unregistered.join(", ")
         ));
     }
-    match scale {
-        ScaleSource::None => advice.push(NO_SCALE.into()),
-        ScaleSource::Gps => advice.push(format!(
-            "the scale comes from phone GPS (±{:.0} % on the volume): a printed marker of known side \
-             (--marker-size) makes it metric to about a per cent",
+    let from = match scale {
+        ScaleSource::Gps => Some("phone GPS"),
+        ScaleSource::CameraHeight => Some("the camera's height above the ground (a person's typical height)"),
+        ScaleSource::Marker | ScaleSource::Object | ScaleSource::None => None,
+    };
+    let scale_advice = match (scale, from) {
+        (ScaleSource::None, _) => Some(NO_SCALE.to_string()),
+        (_, Some(from)) => Some(format!(
+            "the scale comes from {from} (±{:.0} % on the volume): a sheet of A4 or Letter paper laid flat on \
+             the ground by the heap where most photos see it (or a printed marker, --marker-size) makes it metric \
+             to a few per cent",
             100.0 * scale_rel_std
         )),
-        ScaleSource::Marker => {}
+        _ => None,
+    };
+    if let Some(a) = scale_advice {
+        // What narrows the interval most comes first.
+        let at =
+            if scale_rel_std > completion_rel_std || scale == ScaleSource::None { 0 } else { advice.len() };
+        advice.insert(at, a);
     }
     advice
 }
@@ -86,13 +102,19 @@ mod tests {
             gap_centre_deg: 270.0,
             gap_between: [4, 0],
         };
-        let a = advice(Some(&c), &names, 0.3, &["IMG_9".into()], ScaleSource::Gps, 0.5);
+        let a = advice(Some(&c), &names, 0.3, &["IMG_9".into()], ScaleSource::Gps, [0.05, 0.1]);
         assert!(a[0].contains("30 % of the volume") && a[0].contains("azimuth 270°"), "{a:?}");
         assert!(a[0].contains("between IMG_0 and IMG_4"), "{a:?}");
         assert!(a[1].contains("IMG_2 and IMG_3 are 70° apart"), "{a:?}");
         assert!(a[2].starts_with("IMG_9 did not register"), "{a:?}");
-        assert!(a[3].contains("±50 %"), "{a:?}");
+        assert!(a[3].contains("phone GPS (±5 %"), "{a:?}");
         assert_eq!(a.len(), 4);
+        // A scale less sure than the completion: the marker is what to add first.
+        let a = advice(Some(&c), &names, 0.3, &[], ScaleSource::CameraHeight, [0.2, 0.1]);
+        assert!(
+            a[0].contains("camera's height") && a[0].contains("±20 %") && a[0].contains("marker"),
+            "{a:?}"
+        );
         // All around, registered, a marker: nothing to say.
         let c = Coverage {
             azimuths_deg: (0..8).map(|k| 45.0 * k as f64).collect(),
@@ -100,7 +122,7 @@ mod tests {
             gap_centre_deg: 337.5,
             gap_between: [7, 0],
         };
-        assert!(advice(Some(&c), &names, 0.05, &[], ScaleSource::Marker, 0.01).is_empty());
-        assert_eq!(advice(None, &names, 0.0, &[], ScaleSource::None, 0.0), [NO_SCALE]);
+        assert!(advice(Some(&c), &names, 0.05, &[], ScaleSource::Marker, [0.01, 0.01]).is_empty());
+        assert_eq!(advice(None, &names, 0.0, &[], ScaleSource::None, [0.0, 0.0]), [NO_SCALE]);
     }
 }

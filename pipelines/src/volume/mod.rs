@@ -5,6 +5,7 @@
 
 mod advice;
 mod report;
+pub mod scale_cues;
 pub mod sheet;
 
 use std::path::{Path, PathBuf};
@@ -20,13 +21,19 @@ use heapscan_meshvol::{
 };
 use heapscan_pointcloud::geo::enu_to_geo;
 use heapscan_pointcloud::io::write_atomic;
-use heapscan_pointcloud::nalgebra::{Point3, Vector3};
+use heapscan_pointcloud::nalgebra::{Isometry3, Point3, Vector3};
 use heapscan_pointcloud::ops::voxel_downsample;
 use heapscan_pointcloud::{CloudFormat, ColorImage, PointCloud, TriangleMesh};
 use heapscan_segnet::heap_region::{Finder, FinderKind};
 use heapscan_sfm::dense::{DenseInput, DenseOptions, DenseResult, densify};
 use heapscan_sfm::photo::Photo;
-use heapscan_sfm::{HOLD_TABLE_FOCAL_BELOW, SfmOptions, SfmResult, read_photo_dir, reconstruct, write_model};
+use heapscan_sfm::sheet::{GroundPlane, find_objects};
+use heapscan_sfm::{
+    HOLD_TABLE_FOCAL_BELOW, ScaleSource, SfmOptions, SfmResult, read_photo_dir, reconstruct, write_model,
+};
+
+pub use heapscan_sfm::sheet::{FLAT_OBJECTS, FlatObject};
+pub use scale_cues::{CameraHeightPrior, CueKind, FusedScale, ScaleCue};
 
 pub use report::{
     HeapReport, Interval, PhotoBox, PhotoCounts, PointCounts, SfmSection, StageSeconds, SurfaceReport,
@@ -38,6 +45,13 @@ use crate::{Error, Result};
 
 /// Two-sided 95 % normal quantile for the interval.
 const Z95: f64 = 1.959_964;
+/// Relative standard deviation of the completed (hidden) side's volume beyond its priors' disagreement: the
+/// completion guesses what no photo saw. Calibrated on `heap` fixtures (BENCHMARKS.md, "Scale without a
+/// marker").
+pub const HIDDEN_VOLUME_REL_STD: f64 = 0.25;
+/// Relative standard deviation of the volume from dense stereo and the surface (the errors left when scale,
+/// ground and completion are exact), calibrated on the same fixtures.
+pub const SURFACE_REL_STD: f64 = 0.03;
 
 /// Find the heap in each photo before structure from motion, which then detects features only in the grown box.
 #[derive(Debug, Clone, PartialEq)]
@@ -75,6 +89,10 @@ pub struct VolumeOptions {
     pub refine_focal: bool,
     /// Fail with [`Error::NoMetricScale`] instead of reporting a volume in cubed model units.
     pub require_metric_scale: bool,
+    /// The photographer's camera height, a scale cue; `None` leaves it out.
+    pub camera_height: Option<CameraHeightPrior>,
+    /// Flat objects of known size searched for on the ground by the heap (all of them by default; empty: none).
+    pub objects: Vec<FlatObject>,
 }
 
 impl Default for VolumeOptions {
@@ -90,6 +108,8 @@ impl Default for VolumeOptions {
             region: None,
             refine_focal: false,
             require_metric_scale: false,
+            camera_height: Some(CameraHeightPrior::default()),
+            objects: FLAT_OBJECTS.to_vec(),
         }
     }
 }
@@ -136,6 +156,9 @@ impl VolumeOptions {
                     format!("the {} finder needs a trained model (`heapscan heap-region train`)", r.finder),
                 ));
             }
+        }
+        if let Some(h) = &self.camera_height {
+            h.validate()?;
         }
         self.dense.validate()?;
         Ok(())
@@ -222,6 +245,77 @@ fn find_regions(
     Ok(Regions { masks, boxes })
 }
 
+/// Every scale cue of the capture, fused; the model rescaled to the fused scale, and structure from motion's
+/// scale report updated to say so.
+fn set_scale(sfm: &mut SfmResult, photos: &[Photo], options: &VolumeOptions) -> Result<FusedScale> {
+    let rec = &sfm.reconstruction;
+    let points: Vec<Point3<f64>> = rec.points.values().map(|p| p.point_in_world).collect();
+    let ground = sparse_ground(rec, &points);
+    let sc = &sfm.scale;
+    let mut cues = Vec::new();
+    let mut warnings = Vec::new();
+    match sc.source {
+        ScaleSource::Marker => {
+            let side = sc.marker.as_ref().map_or(String::new(), |m| format!("found in {} photos", m.views));
+            cues.push(ScaleCue::new(CueKind::Marker, 1.0, sc.scale_rel_std, side));
+            if let (Some(g), Some(sd)) = (sc.gps_scale, sc.gps_rel_std) {
+                cues.push(gps_cue(g / sc.scale, sd, sc));
+            }
+        }
+        ScaleSource::Gps => cues.push(gps_cue(1.0, sc.scale_rel_std, sc)),
+        ScaleSource::CameraHeight | ScaleSource::Object | ScaleSource::None => {}
+    }
+    if !options.objects.is_empty() {
+        let plane = ground
+            .as_ref()
+            .ok()
+            .map(|(p, _)| GroundPlane { normal: Vector3::from(p.normal), offset: p.offset });
+        let search = find_objects(rec, photos, &options.objects, plane.as_ref())?;
+        cues.push(scale_cues::object_cue(&search, &mut warnings));
+    }
+    if let Some(prior) = &options.camera_height {
+        let centres: Vec<Point3<f64>> =
+            rec.registered().iter().filter_map(|&i| rec.images[i].centre()).collect();
+        cues.push(match &ground {
+            Ok((plane, centre)) => scale_cues::camera_height_cue(&centres, plane, centre, &points, prior),
+            Err(e) => {
+                ScaleCue::left_out(CueKind::CameraHeight, f64::NAN, f64::NAN, format!("no ground found: {e}"))
+            }
+        });
+    }
+    let mut fused = scale_cues::fuse(cues);
+    warnings.append(&mut fused.warnings);
+    fused.warnings = warnings;
+    if fused.source.is_metric() {
+        sfm.reconstruction.transform(fused.factor, &Isometry3::identity());
+        sfm.scale.scale *= fused.factor;
+        sfm.scale.scale_rel_std = fused.rel_std;
+        sfm.scale.source = fused.source;
+    }
+    Ok(fused)
+}
+
+fn gps_cue(factor: f64, rel_std: f64, sc: &heapscan_sfm::report::ScaleReport) -> ScaleCue {
+    let noise = sc.gps_noise_m.map_or(String::new(), |n| format!("; {n:.2} m per-photo noise"));
+    ScaleCue::new(CueKind::Gps, factor, rel_std, format!("{} photos fit their GPS{noise}", sc.inliers))
+}
+
+/// The sparse model's ground: the level plane below the cameras ([`scale_cues::ground_below_cameras`]), else
+/// the heap crop's; and where the cameras look.
+fn sparse_ground(
+    rec: &heapscan_sfm::reconstruction::Reconstruction,
+    points: &[Point3<f64>],
+) -> std::result::Result<(heapscan_meshvol::Plane, Point3<f64>), String> {
+    let centres: Vec<Point3<f64>> = rec.registered().iter().filter_map(|&i| rec.images[i].centre()).collect();
+    let look = rec.viewing_centre().unwrap_or_else(Point3::origin);
+    if let Some(plane) = scale_cues::ground_below_cameras(&centres, points, &look) {
+        return Ok((plane, look));
+    }
+    crop_heap(points, rec.viewing_centre(), &HeapCropOptions::default())
+        .map(|c| (c.plane, Point3::from(Vector3::from(c.centre))))
+        .map_err(|e| e.to_string())
+}
+
 fn points_f64(cloud: &PointCloud) -> Vec<Point3<f64>> {
     cloud.positions.iter().map(|p| p.cast::<f64>()).collect()
 }
@@ -259,11 +353,21 @@ pub fn measure_heap(
     progress.begin("structure from motion", None);
     let sfm = reconstruct(&photos, masks.as_deref(), &options.sfm_options(), &|_, _, _| {});
     progress.end();
-    let sfm = sfm?;
+    let mut sfm = sfm?;
     warnings.extend(sfm.warnings.iter().cloned());
     if let Some(capture) = sfm.weak_capture() {
         return Err(Error::WeakCapture { images: images.to_path_buf(), capture });
     }
+    progress.begin("scale", None);
+    let t_scale = Instant::now();
+    let scale_cues = set_scale(&mut sfm, &photos, options);
+    let t_scale = t_scale.elapsed().as_secs_f64();
+    progress.end();
+    let scale_cues = scale_cues?;
+    for w in &scale_cues.warnings {
+        progress.warn(w);
+    }
+    warnings.extend(scale_cues.warnings.iter().cloned());
     if options.require_metric_scale && !sfm.scale.source.is_metric() {
         return Err(Error::NoMetricScale { images: images.to_path_buf(), advice: advice::NO_SCALE.into() });
     }
@@ -342,15 +446,22 @@ pub fn measure_heap(
     };
     let metric = sfm.scale.source.is_metric();
     let scale_rel_std = if metric { 3.0 * sfm.scale.scale_rel_std } else { 0.0 };
-    // The hidden side's two priors bracket it: half their difference is taken as one standard deviation.
+    // The hidden side's two priors bracket it (half their difference), and the guess itself is uncertain in
+    // proportion to how much of the heap it makes.
     let completion_rel_std = completion.as_ref().map_or(0.0, |c| {
-        0.5 * (c.hidden_volume_priors[0] - c.hidden_volume_priors[1]).abs() / volume.max(1e-12)
+        let priors = 0.5 * (c.hidden_volume_priors[0] - c.hidden_volume_priors[1]).abs();
+        priors.hypot(HIDDEN_VOLUME_REL_STD * c.hidden_volume) / volume.max(1e-12)
     });
-    let total = (ground_rel_std.powi(2) + scale_rel_std.powi(2) + completion_rel_std.powi(2)).sqrt();
+    let total = (ground_rel_std.powi(2)
+        + scale_rel_std.powi(2)
+        + completion_rel_std.powi(2)
+        + SURFACE_REL_STD.powi(2))
+    .sqrt();
     let uncertainty = Uncertainty {
         ground_rel_std,
         scale_rel_std,
         completion_rel_std,
+        surface_rel_std: SURFACE_REL_STD,
         total_rel_std: total,
         interval_m3: Interval { low: volume * (-Z95 * total).exp(), high: volume * (Z95 * total).exp() },
     };
@@ -365,8 +476,14 @@ pub fn measure_heap(
         sfm.photos.iter().filter(|p| !p.registered).map(|p| p.name.clone()).collect();
     let hidden_share = completion.as_ref().map_or(0.0, |h| h.hidden_volume / volume.max(1e-12));
     let names: Vec<String> = registered.iter().map(|&i| rec.images[i].name.clone()).collect();
-    let advice =
-        advice::advice(cov.as_ref(), &names, hidden_share, &unregistered, sfm.scale.source, scale_rel_std);
+    let advice = advice::advice(
+        cov.as_ref(),
+        &names,
+        hidden_share,
+        &unregistered,
+        sfm.scale.source,
+        [scale_rel_std, completion_rel_std],
+    );
     let gps_centre = sfm.scale.origin.as_ref().filter(|_| metric).map(|o| enu_to_geo(o, &centre.coords));
     let topo = topology(&mesh);
     let report = HeapReport {
@@ -375,6 +492,7 @@ pub fn measure_heap(
         volume_m3: volume,
         uncertainty,
         scale_source: sfm.scale.source,
+        scale_cues,
         units: if metric { Units::Metres } else { Units::ModelUnits },
         gps_centre,
         heap: crop,
@@ -394,6 +512,7 @@ pub fn measure_heap(
         },
         seconds: StageSeconds {
             sfm: t_sfm,
+            scale: t_scale,
             dense: t_dense,
             surface: t_surface,
             total: start.elapsed().as_secs_f64(),

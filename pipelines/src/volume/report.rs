@@ -33,8 +33,11 @@ pub struct Uncertainty {
     pub ground_rel_std: f64,
     /// From the scale (three times the scale's relative standard deviation: volume goes with its cube).
     pub scale_rel_std: f64,
-    /// From the completed hidden side: half the difference of its two priors' volumes.
+    /// From the completed hidden side: half the difference of its two priors' volumes, and a share of the
+    /// hidden volume itself.
     pub completion_rel_std: f64,
+    /// From dense stereo and the surface.
+    pub surface_rel_std: f64,
     /// Combined.
     pub total_rel_std: f64,
     /// 95 % interval, log-normal.
@@ -113,6 +116,8 @@ pub struct SurfaceReport {
 pub struct StageSeconds {
     /// Reading the photos, the heap finder and structure from motion.
     pub sfm: f64,
+    /// Of those, the scale cues (the ground under the cameras, the object search, the fusion).
+    pub scale: f64,
     /// Dense stereo and fusion.
     pub dense: f64,
     /// Crop, completion, surface, volume and its interval.
@@ -153,8 +158,10 @@ pub struct HeapReport {
     pub volume_m3: f64,
     /// Its uncertainty.
     pub uncertainty: Uncertainty,
-    /// What set the scale.
+    /// What set the scale: the cue with the largest weight.
     pub scale_source: ScaleSource,
+    /// Every scale cue, its estimate, and how they were fused.
+    pub scale_cues: crate::volume::FusedScale,
     /// Units of lengths.
     pub units: Units,
     /// Where the heap is (GPS), when the model has a GPS origin and a metric scale.

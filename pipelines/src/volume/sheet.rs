@@ -137,11 +137,26 @@ pub fn sheet(o: &HeapMeasurement) -> Result<ColorImage> {
             r.uncertainty.interval_m3.low, r.uncertainty.interval_m3.high
         ),
         format!(
-            "rel. std     ground {:.1} %, scale {:.1} %",
+            "rel. std     ground {:.1} %, scale {:.1} %, completion {:.1} %",
             100.0 * r.uncertainty.ground_rel_std,
-            100.0 * r.uncertainty.scale_rel_std
+            100.0 * r.uncertainty.scale_rel_std,
+            100.0 * r.uncertainty.completion_rel_std
         ),
     ];
+    for cue in &r.scale_cues.cues {
+        let alone = r.volume_m3 * (cue.factor / r.scale_cues.factor).powi(3);
+        lines.push(match (cue.used, cue.factor.is_finite()) {
+            (true, _) => format!(
+                "  {:<13}{:.3} m3 alone, +-{:.0} %, weight {:.0} %",
+                cue.kind.name(),
+                alone,
+                300.0 * cue.rel_std,
+                100.0 * cue.weight
+            ),
+            (false, true) => format!("  {:<13}{:.3} m3 alone, not used", cue.kind.name(), alone),
+            (false, false) => format!("  {:<13}not found", cue.kind.name()),
+        });
+    }
     if let Some(t) = &r.truth {
         lines.push(format!("true volume  {:.3} m3 ({:+.1} %)", t.volume_m3, t.error_pct));
     }

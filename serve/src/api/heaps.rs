@@ -173,8 +173,8 @@ fn accepted(status: StatusCode, id: String, state: HeapState, repeated: bool) ->
     (status, [(header::LOCATION, url)], Json(body)).into_response()
 }
 
-/// `POST /api/heaps` (multipart: `photos` files, optional `marker_size_m`; optional `Idempotency-Key`
-/// header): 202 with the new heap's id, or 200 with the earlier heap for a repeated key.
+/// `POST /api/heaps` (multipart: `photos` files, optional `marker_size_m` and `object` (a4, letter, card);
+/// optional `Idempotency-Key` header): 202 with the new heap's id, or 200 with the earlier heap for a repeated key.
 ///
 /// An answer given before the whole body was read (a refusal, a repeated key) says `Connection: close`: the
 /// server will not read the rest, so the client must not send its next request on this connection.

@@ -1,0 +1,572 @@
+//! Which metric scale a heap's model gets: every cue a phone capture carries, each with its own uncertainty,
+//! fused by their variances in log scale, with a check that they agree.
+//!
+//! Cues, each as a factor on the model as structure from motion left it (metres per model unit) and the
+//! relative standard deviation of that factor:
+//! - the printed marker (structure from motion measured it; the model is already in its scale);
+//! - GPS (the similarity onto the photos' positions, under the shared-bias error model of
+//!   [`heapscan_sfm::scale`]);
+//! - a sheet of A4 or Letter paper or a card lying on the ground, found in two or more photos
+//!   ([`heapscan_sfm::sheet`]);
+//! - the photographer's camera height above the ground, from body-height statistics
+//!   ([`CameraHeightPrior`]), used only when the cameras stand on the ground the heap stands on.
+//!
+//! Cues that disagree beyond their errors are reported. With three or more, the one whose removal leaves the
+//! others consistent is left out; otherwise the fused spread is widened by the Birge ratio `√(χ²/(n−1))` (as
+//! the Particle Data Group widens averages of inconsistent measurements), so that a wrong cue widens the
+//! interval instead of narrowing it around a wrong number.
+
+use heapscan_meshvol::Plane;
+use heapscan_pointcloud::nalgebra::{Point3, Vector3};
+use heapscan_pointcloud::ops::plane_fit;
+use heapscan_sfm::ScaleSource;
+use heapscan_sfm::sheet::{ObjectSearch, ObjectSighting};
+use serde::Serialize;
+
+use crate::{Error, Result};
+
+/// Two cues disagree when their log scales differ by more than this many standard deviations of the difference.
+pub const DISAGREEMENT_SIGMAS: f64 = 3.0;
+
+/// The photographer's camera height above the ground they stand on.
+///
+/// The default is derived from published statistics: adult stature 1.71 m (men) and 1.59 m (women) on the
+/// world's average (NCD-RisC 2016, adults born 1996), about 0.07 m standard deviation within each sex, so 1.65 m
+/// ± 0.092 m over both; standing eye height 0.937 of stature (anthropometric tables, e.g. 1630 of 1740 mm); a
+/// phone framing a photo on its screen held 5–25 cm below the eyes (uniform: 0.15 ± 0.058 m). Camera height
+/// 0.937 · 1.65 − 0.15 = 1.40 m, standard deviation √((0.937 · 0.092)² + 0.058²) = 0.10 m.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct CameraHeightPrior {
+    /// Mean camera height (m).
+    pub mean_m: f64,
+    /// Its standard deviation over photographers (m).
+    pub sd_m: f64,
+}
+
+impl Default for CameraHeightPrior {
+    fn default() -> Self {
+        Self { mean_m: 1.40, sd_m: 0.10 }
+    }
+}
+
+impl CameraHeightPrior {
+    /// Rejects heights no person holds a phone at.
+    ///
+    /// # Errors
+    /// [`Error::InvalidOption`].
+    pub fn validate(&self) -> Result<()> {
+        if !(self.mean_m.is_finite() && (0.3..=3.0).contains(&self.mean_m)) {
+            return Err(Error::option(
+                "camera_height",
+                format!("{} m: a hand-held phone stands 0.3 to 3 m above the ground", self.mean_m),
+            ));
+        }
+        if !(self.sd_m.is_finite() && self.sd_m > 0.0 && self.sd_m <= 0.5 * self.mean_m) {
+            return Err(Error::option(
+                "camera_height_sd",
+                format!("{} m: must be positive and at most half the camera height", self.sd_m),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Largest relative spread (standard deviation over mean) of the cameras' heights above the fitted ground for
+/// them to count as one person standing on that ground.
+pub const MAX_HEIGHT_SPREAD: f64 = 0.25;
+/// Ground points by the cameras (out to their ring) must lie within this share of the cameras' mean height of
+/// the heap's ground plane: else the photographer stood on other ground (a bank, a slope, a step).
+pub const MAX_GROUND_STEP: f64 = 0.15;
+/// Fewest ground points by the cameras for that check to be made.
+pub const MIN_GROUND_POINTS: usize = 10;
+
+/// Largest angle (degrees) between the ground's normal and the normal of the plane through the camera centres
+/// (a person walking round a heap holds the phone at about one height, so that plane lies parallel to the
+/// ground they walk on).
+pub const MAX_GROUND_TILT_DEG: f64 = 20.0;
+/// Width of the height band the ground is looked for in, as a share of the cameras' height above the median
+/// point.
+const GROUND_BAND: f64 = 0.03;
+
+/// The ground below the cameras. The plane through the camera centres gives the up direction; along it the
+/// ground is the height band that holds the most points (heap points spread over the heap's height, ground
+/// points crowd into one band); a least-squares plane through that band's points, refitted once to the points
+/// near it, is the ground. `heap_centre` is where the cameras look (it sets which way is up). `None` when the
+/// cameras do not span a plane, or the plane found tilts more than [`MAX_GROUND_TILT_DEG`] from level with the
+/// cameras.
+pub fn ground_below_cameras(
+    centres: &[Point3<f64>],
+    points: &[Point3<f64>],
+    heap_centre: &Point3<f64>,
+) -> Option<Plane> {
+    let (normal, mean, spread) = plane_fit(centres.iter().copied())?;
+    // Collinear cameras (photos from one line) leave the plane's normal free.
+    if centres.len() < 3 || spread[1] <= 1e-6 * spread[2] {
+        return None;
+    }
+    let up = if normal.dot(&(mean - heap_centre)) >= 0.0 { normal } else { -normal };
+    let top = up.dot(&mean.coords);
+    let mut heights: Vec<f64> = points.iter().map(|p| up.dot(&p.coords)).filter(|&h| h < top).collect();
+    if heights.len() < 3 {
+        return None;
+    }
+    heights.sort_by(f64::total_cmp);
+    let band = GROUND_BAND * (top - heights[heights.len() / 2]);
+    // The band [h_i, h_i + band] holding the most points.
+    let (mut best, mut best_count, mut j) = (0, 0, 0);
+    for i in 0..heights.len() {
+        while j < heights.len() && heights[j] <= heights[i] + band {
+            j += 1;
+        }
+        if j - i > best_count {
+            (best, best_count) = (i, j - i);
+        }
+    }
+    let level = heights[best] + band / 2.0;
+    let mut plane = Plane { normal: up.into(), offset: level };
+    for _ in 0..2 {
+        let near = points.iter().copied().filter(|p| plane.height(p).abs() <= band);
+        let (n, c, _) = plane_fit(near)?;
+        let n = if n.dot(&up) >= 0.0 { n } else { -n };
+        plane = Plane { normal: n.into(), offset: n.dot(&c.coords) };
+    }
+    (Vector3::from(plane.normal).dot(&up).clamp(-1.0, 1.0).acos().to_degrees() <= MAX_GROUND_TILT_DEG)
+        .then_some(plane)
+}
+
+/// Which cue.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CueKind {
+    /// The printed marker.
+    Marker,
+    /// GPS.
+    Gps,
+    /// The camera height prior.
+    CameraHeight,
+    /// A sheet of paper or a card of known size.
+    Object,
+}
+
+impl CueKind {
+    /// The scale source this cue is, when it sets the scale.
+    pub fn source(self) -> ScaleSource {
+        match self {
+            CueKind::Marker => ScaleSource::Marker,
+            CueKind::Gps => ScaleSource::Gps,
+            CueKind::CameraHeight => ScaleSource::CameraHeight,
+            CueKind::Object => ScaleSource::Object,
+        }
+    }
+
+    /// In words.
+    pub fn name(self) -> &'static str {
+        match self {
+            CueKind::Marker => "marker",
+            CueKind::Gps => "GPS",
+            CueKind::CameraHeight => "camera height",
+            CueKind::Object => "object",
+        }
+    }
+}
+
+/// One cue's estimate.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ScaleCue {
+    /// Which.
+    pub kind: CueKind,
+    /// Factor on the model as structure from motion left it.
+    pub factor: f64,
+    /// Relative standard deviation of the factor.
+    pub rel_std: f64,
+    /// Whether it entered the fused scale.
+    pub used: bool,
+    /// Its share of the fused scale's weight (0 when not used).
+    pub weight: f64,
+    /// The cue's own figure in words (the camera height it measured, the GPS noise it found).
+    pub detail: String,
+}
+
+/// The fused scale.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FusedScale {
+    /// Factor applied to the model.
+    pub factor: f64,
+    /// Its relative standard deviation (after any widening).
+    pub rel_std: f64,
+    /// The cue with the largest weight; [`ScaleSource::None`] when no cue was found.
+    pub source: ScaleSource,
+    /// Every cue, used or not.
+    pub cues: Vec<ScaleCue>,
+    /// The Birge ratio the spread was widened by (1 when the cues agree).
+    pub widened_by: f64,
+    /// What a user should know: cues that disagree, cues left out and why.
+    pub warnings: Vec<String>,
+}
+
+impl ScaleCue {
+    /// A cue that enters the fusion.
+    pub fn new(kind: CueKind, factor: f64, rel_std: f64, detail: impl Into<String>) -> Self {
+        Self { kind, factor, rel_std, used: true, weight: 0.0, detail: detail.into() }
+    }
+
+    /// A cue measured but left out, with why.
+    pub fn left_out(kind: CueKind, factor: f64, rel_std: f64, why: impl Into<String>) -> Self {
+        Self { kind, factor, rel_std, used: false, weight: 0.0, detail: why.into() }
+    }
+
+    fn valid(&self) -> bool {
+        self.factor.is_finite() && self.factor > 0.0 && self.rel_std.is_finite() && self.rel_std > 0.0
+    }
+}
+
+/// Inverse-variance mean of the log factors of `cues[i]` for `i` in `ids`, its standard deviation, and χ².
+fn weighted(cues: &[ScaleCue], ids: &[usize]) -> (f64, f64, f64) {
+    let w: Vec<f64> = ids.iter().map(|&i| cues[i].rel_std.powi(-2)).collect();
+    let sum: f64 = w.iter().sum();
+    let mean = ids.iter().zip(&w).map(|(&i, w)| w * cues[i].factor.ln()).sum::<f64>() / sum;
+    let chi2 = ids.iter().zip(&w).map(|(&i, w)| w * (cues[i].factor.ln() - mean).powi(2)).sum::<f64>();
+    (mean, sum.powf(-0.5), chi2)
+}
+
+/// χ² beyond which `n` measurements of one quantity disagree (about the 99.7 % point of χ² with `n − 1`
+/// degrees of freedom: 9 for two, the square of [`DISAGREEMENT_SIGMAS`]).
+fn chi2_limit(n: usize) -> f64 {
+    let k = n.saturating_sub(1).max(1) as f64;
+    // Wilson–Hilferty: the χ² quantile at the normal quantile z.
+    let z = DISAGREEMENT_SIGMAS;
+    k * (1.0 - 2.0 / (9.0 * k) + z * (2.0 / (9.0 * k)).sqrt()).powi(3)
+}
+
+/// Fuses the cues. Cues whose factor or spread is not a positive number are left out.
+pub fn fuse(mut cues: Vec<ScaleCue>) -> FusedScale {
+    let mut warnings = Vec::new();
+    for c in cues.iter_mut().filter(|c| c.used && !c.valid()) {
+        c.used = false;
+        c.detail = format!("{}; no usable estimate", c.detail);
+    }
+    let mut ids: Vec<usize> = (0..cues.len()).filter(|&i| cues[i].used).collect();
+    if ids.is_empty() {
+        return FusedScale {
+            factor: 1.0,
+            rel_std: 0.0,
+            source: ScaleSource::None,
+            cues,
+            widened_by: 1.0,
+            warnings,
+        };
+    }
+    let (_, _, chi2) = weighted(&cues, &ids);
+    if ids.len() >= 2 && chi2 > chi2_limit(ids.len()) {
+        let names: Vec<String> = ids
+            .iter()
+            .map(|&i| {
+                format!("{} ×{:.3} ± {:.1} %", cues[i].kind.name(), cues[i].factor, 100.0 * cues[i].rel_std)
+            })
+            .collect();
+        warnings.push(format!("the scale cues disagree beyond their errors: {}", names.join(", ")));
+        // With three or more, the one whose removal leaves the rest consistent is the wrong one.
+        if ids.len() >= 3 {
+            let best = (0..ids.len())
+                .map(|k| {
+                    let rest: Vec<usize> = ids.iter().copied().filter(|&j| j != ids[k]).collect();
+                    (k, weighted(&cues, &rest).2, rest.len())
+                })
+                .filter(|(_, chi2, n)| *chi2 <= chi2_limit(*n))
+                .min_by(|a, b| a.1.total_cmp(&b.1));
+            if let Some((k, _, _)) = best {
+                let out = ids.remove(k);
+                cues[out].used = false;
+                warnings.push(format!(
+                    "the {} cue left out: the other cues agree with each other and not with it",
+                    cues[out].kind.name()
+                ));
+            }
+        }
+    }
+    let (mean, sd, chi2) = weighted(&cues, &ids);
+    let n = ids.len();
+    let widened_by = if n >= 2 { (chi2 / (n - 1) as f64).sqrt().max(1.0) } else { 1.0 };
+    if widened_by > 1.0 && chi2 > chi2_limit(n) {
+        warnings.push(format!("the scale's spread widened {widened_by:.2}× to cover the disagreeing cues"));
+    }
+    let total: f64 = ids.iter().map(|&i| cues[i].rel_std.powi(-2)).sum();
+    for &i in &ids {
+        cues[i].weight = cues[i].rel_std.powi(-2) / total;
+    }
+    let source = ids
+        .iter()
+        .max_by(|&&a, &&b| cues[a].weight.total_cmp(&cues[b].weight))
+        .map_or(ScaleSource::None, |&i| cues[i].kind.source());
+    FusedScale { factor: mean.exp(), rel_std: sd * widened_by, source, cues, widened_by, warnings }
+}
+
+/// The object cue from what [`heapscan_sfm::sheet::find_objects`] found: one object sets it; several that agree
+/// set it together; several that disagree, or one seen in a single photo, leave it out with a warning.
+pub fn object_cue(search: &ObjectSearch, warnings: &mut Vec<String>) -> ScaleCue {
+    let kind = CueKind::Object;
+    let describe = |s: &ObjectSighting| {
+        format!("{} in {} photos ({})", s.kind.name(), s.photos.len(), s.photos.join(", "))
+    };
+    match search.sightings.as_slice() {
+        [] => {
+            for (photo, object) in &search.single_photo {
+                warnings.push(format!(
+                    "{photo}: an {} seems to lie by the heap in this photo only; it sets the scale only when two \
+                     or more photos show it: left out",
+                    object.name()
+                ));
+            }
+            let why = if search.single_photo.is_empty() { "none found" } else { "seen in one photo only" };
+            ScaleCue::left_out(kind, f64::NAN, f64::NAN, why)
+        }
+        [one] => ScaleCue::new(kind, one.scale, one.scale_rel_std, describe(one)),
+        many => {
+            let cues: Vec<ScaleCue> =
+                many.iter().map(|s| ScaleCue::new(kind, s.scale, s.scale_rel_std, describe(s))).collect();
+            let ids: Vec<usize> = (0..cues.len()).collect();
+            let (mean, sd, chi2) = weighted(&cues, &ids);
+            let all: Vec<String> = many.iter().map(describe).collect();
+            if chi2 > chi2_limit(cues.len()) {
+                warnings.push(format!(
+                    "{} objects of known size disagree on the scale ({}): which is which is unclear; left out",
+                    many.len(),
+                    all.join("; ")
+                ));
+                ScaleCue::left_out(kind, mean.exp(), sd, format!("{} objects that disagree", many.len()))
+            } else {
+                ScaleCue::new(kind, mean.exp(), sd, all.join("; "))
+            }
+        }
+    }
+}
+
+/// The camera-height cue: `prior` over the registered cameras' mean height above `ground` (model units), when
+/// they stand on it. `ground_points` are points of the scene (sparse or dense) used to check that the ground
+/// runs flat out to the cameras.
+pub fn camera_height_cue(
+    centres: &[Point3<f64>],
+    ground: &Plane,
+    heap_centre: &Point3<f64>,
+    ground_points: &[Point3<f64>],
+    prior: &CameraHeightPrior,
+) -> ScaleCue {
+    let heights: Vec<f64> = centres.iter().map(|c| ground.height(c)).collect();
+    let n = heights.len();
+    let kind = CueKind::CameraHeight;
+    if n < 2 {
+        return ScaleCue::left_out(kind, f64::NAN, f64::NAN, format!("{n} registered camera(s)"));
+    }
+    let mean = heights.iter().sum::<f64>() / n as f64;
+    let sd = (heights.iter().map(|h| (h - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt();
+    if heights.iter().any(|&h| h <= 0.0) || mean <= 0.0 {
+        let below = heights.iter().filter(|&&h| h <= 0.0).count();
+        return ScaleCue::left_out(
+            kind,
+            f64::NAN,
+            f64::NAN,
+            format!("{below} of {n} cameras below the fitted ground (mean height {mean:.3} model units)"),
+        );
+    }
+    let factor = prior.mean_m / mean;
+    // Per-photo spread (how the phone was held) averages over the photos; the photographer's height does not.
+    let rel_std = ((prior.sd_m / prior.mean_m).powi(2) + (sd / mean).powi(2) / n as f64).sqrt();
+    let detail = format!(
+        "cameras {:.3} ± {:.3} model units above the ground; {:.2} ± {:.2} m assumed",
+        mean, sd, prior.mean_m, prior.sd_m
+    );
+    if sd / mean > MAX_HEIGHT_SPREAD {
+        return ScaleCue::left_out(
+            kind,
+            factor,
+            rel_std,
+            format!(
+                "{detail}; the cameras' heights vary by {:.0} %: not one person on this ground",
+                100.0 * sd / mean
+            ),
+        );
+    }
+    // Ground points between the heap and the cameras, in their outer half: do they lie on the heap's plane?
+    let normal = Vector3::from(ground.normal);
+    let horizontal = |p: &Point3<f64>| {
+        let d = p - heap_centre;
+        (d - normal * d.dot(&normal)).norm()
+    };
+    let ring = centres.iter().map(horizontal).sum::<f64>() / n as f64;
+    let mut steps: Vec<f64> = ground_points
+        .iter()
+        .filter(|p| (0.55 * ring..1.2 * ring).contains(&horizontal(p)))
+        .map(|p| ground.height(p))
+        .filter(|h| h.abs() < 0.5 * mean)
+        .collect();
+    if steps.len() >= MIN_GROUND_POINTS {
+        steps.sort_by(f64::total_cmp);
+        let step = steps[steps.len() / 2];
+        if step.abs() > MAX_GROUND_STEP * mean {
+            return ScaleCue::left_out(
+                kind,
+                factor,
+                rel_std,
+                format!(
+                    "{detail}; the ground by the cameras lies {:.0} % of their height off the heap's ground: \
+                     the photographer stood on other ground",
+                    100.0 * step / mean
+                ),
+            );
+        }
+    }
+    ScaleCue::new(kind, factor, rel_std, detail)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cue(kind: CueKind, factor: f64, rel_std: f64) -> ScaleCue {
+        ScaleCue::new(kind, factor, rel_std, "")
+    }
+
+    #[test]
+    fn agreeing_cues_fuse_by_their_variances() {
+        let f = fuse(vec![cue(CueKind::Gps, 1.10, 0.10), cue(CueKind::CameraHeight, 1.0, 0.05)]);
+        // Weights 1/0.01 and 1/0.0025: 0.2 and 0.8 of the log mean.
+        let expected = (0.2 * 1.10f64.ln() + 0.8 * 1.0f64.ln()).exp();
+        assert!((f.factor - expected).abs() < 1e-12, "{}", f.factor);
+        assert!((f.rel_std - (1.0f64 / (100.0 + 400.0)).sqrt()).abs() < 1e-12);
+        assert_eq!(f.source, ScaleSource::CameraHeight);
+        assert!((f.cues[1].weight - 0.8).abs() < 1e-12 && f.warnings.is_empty() && f.widened_by == 1.0);
+    }
+
+    #[test]
+    fn one_wrong_cue_of_three_is_left_out_and_two_disagreeing_cues_widen_the_spread() {
+        let f = fuse(vec![
+            cue(CueKind::Marker, 1.6, 0.01),
+            cue(CueKind::Gps, 1.02, 0.06),
+            cue(CueKind::CameraHeight, 0.98, 0.07),
+        ]);
+        assert!(!f.cues[0].used && f.cues[1].used && f.cues[2].used, "{:?}", f.cues);
+        assert!((f.factor - 1.0).abs() < 0.03 && f.source == ScaleSource::Gps, "{f:?}");
+        assert_eq!(f.warnings.len(), 2, "{:?}", f.warnings);
+
+        let f = fuse(vec![cue(CueKind::Gps, 2.0, 0.05), cue(CueKind::CameraHeight, 1.0, 0.05)]);
+        assert!(f.cues.iter().all(|c| c.used));
+        // χ² = (ln 2)² / (2 · 0.05²) = 96: widened by √96 ≈ 9.8, so the interval reaches both cues.
+        assert!((f.widened_by - 96.09f64.sqrt()).abs() < 0.01, "{}", f.widened_by);
+        let half_width = 1.96 * f.rel_std;
+        assert!(half_width > (2.0f64 / f.factor).ln() && half_width > (f.factor / 1.0).ln());
+        assert!(f.warnings.iter().any(|w| w.contains("disagree")));
+    }
+
+    #[test]
+    fn no_cue_leaves_model_units_and_a_bad_estimate_is_not_used() {
+        let f = fuse(vec![cue(CueKind::Gps, f64::NAN, 0.1)]);
+        assert_eq!(f.source, ScaleSource::None);
+        assert!(!f.cues[0].used && f.factor == 1.0);
+    }
+
+    fn sighting(scale: f64, rel_std: f64, photos: usize) -> ObjectSighting {
+        ObjectSighting {
+            kind: heapscan_sfm::sheet::FlatObject::A4,
+            photos: (1..=photos).map(|k| format!("IMG_{k:04}.jpg")).collect(),
+            corners: [[0.0; 3]; 4],
+            sides: [0.21 / scale, 0.297 / scale],
+            scale,
+            scale_rel_std: rel_std,
+            height_above_ground: Some(0.0),
+        }
+    }
+
+    #[test]
+    fn an_object_in_one_photo_or_two_that_disagree_are_left_out_with_a_warning() {
+        use heapscan_sfm::sheet::FlatObject;
+        let mut w = Vec::new();
+        let one = ObjectSearch { sightings: vec![sighting(1.3, 0.01, 4)], single_photo: Vec::new() };
+        let c = object_cue(&one, &mut w);
+        assert!(
+            c.used && c.factor == 1.3 && c.detail.starts_with("A4 sheet in 4 photos") && w.is_empty(),
+            "{c:?}"
+        );
+
+        let single = ObjectSearch {
+            sightings: Vec::new(),
+            single_photo: vec![("IMG_0005.jpg".into(), FlatObject::A4)],
+        };
+        let c = object_cue(&single, &mut w);
+        assert!(!c.used && w.len() == 1 && w[0].starts_with("IMG_0005.jpg: an A4 sheet"), "{c:?} {w:?}");
+
+        w.clear();
+        let agree =
+            ObjectSearch { sightings: vec![sighting(1.30, 0.01, 4), sighting(1.31, 0.01, 3)], ..one.clone() };
+        let c = object_cue(&agree, &mut w);
+        assert!(c.used && (c.factor - (1.30f64 * 1.31).sqrt()).abs() < 1e-9 && w.is_empty(), "{c:?}");
+        let two = ObjectSearch { sightings: vec![sighting(1.3, 0.01, 4), sighting(1.6, 0.01, 3)], ..one };
+        let c = object_cue(&two, &mut w);
+        assert!(!c.used && w.len() == 1 && w[0].contains("2 objects of known size disagree"), "{c:?} {w:?}");
+    }
+
+    fn flat_ground() -> Plane {
+        Plane { normal: [0.0, 0.0, 1.0], offset: 0.0 }
+    }
+
+    fn walk(height: f64, radius: f64) -> Vec<Point3<f64>> {
+        (0..8)
+            .map(|i| {
+                let a = i as f64 * 0.4;
+                Point3::new(radius * a.cos(), radius * a.sin(), height * (1.0 + 0.02 * (i % 3) as f64))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn camera_height_sets_the_scale_of_a_model_in_any_units() {
+        // The model is in units of 0.5 m: cameras 2.8 units = 1.4 m up.
+        let ground_points: Vec<Point3<f64>> =
+            (0..40).map(|i| Point3::new(5.0 + 0.05 * i as f64, 0.3, 0.0)).collect();
+        let c = camera_height_cue(
+            &walk(2.8, 8.0),
+            &flat_ground(),
+            &Point3::origin(),
+            &ground_points,
+            &CameraHeightPrior::default(),
+        );
+        assert!(c.used, "{c:?}");
+        let mean = 2.8 * (1.0 + 0.02 * 7.0 / 8.0);
+        assert!((c.factor - 1.4 / mean).abs() < 1e-12);
+        // The prior's 0.10 / 1.40 dominates; the photo-to-photo spread adds a little.
+        assert!(c.rel_std > 0.10 / 1.40 && c.rel_std < 0.075, "{}", c.rel_std);
+    }
+
+    #[test]
+    fn the_ground_is_the_crowded_level_below_the_cameras_even_when_a_slope_holds_more_points() {
+        // Ground z = 0 (200 points), a steep face of 400 points, cameras on a level ring 1.4 up.
+        let mut points: Vec<Point3<f64>> = (0..200)
+            .map(|i| Point3::new((i % 20) as f64 * 0.3 - 3.0, (i / 20) as f64 * 0.6 - 3.0, 0.0))
+            .collect();
+        points.extend((0..400).map(|i| {
+            let (u, v) = ((i % 20) as f64 * 0.05, (i / 20) as f64 * 0.05);
+            Point3::new(u, v - 0.5, 0.2 + 0.9 * u)
+        }));
+        let cams = walk(1.4, 5.0);
+        let g = ground_below_cameras(&cams, &points, &Point3::new(0.0, 0.0, 0.4)).unwrap();
+        assert!((g.normal[2] - 1.0).abs() < 1e-9 && g.offset.abs() < 1e-9, "{g:?}");
+        // Cameras in a line span no plane.
+        let line: Vec<Point3<f64>> = (0..5).map(|i| Point3::new(i as f64, 0.0, 1.4)).collect();
+        assert!(ground_below_cameras(&line, &points, &Point3::origin()).is_none());
+    }
+
+    #[test]
+    fn cameras_on_other_ground_are_not_used() {
+        let prior = CameraHeightPrior::default();
+        // Ground by the cameras 1 unit above the heap's ground: they stood on a bank.
+        let bank: Vec<Point3<f64>> = (0..40).map(|i| Point3::new(5.0 + 0.05 * i as f64, 0.3, 1.0)).collect();
+        let c = camera_height_cue(&walk(2.8, 8.0), &flat_ground(), &Point3::origin(), &bank, &prior);
+        assert!(!c.used && c.detail.contains("other ground"), "{c:?}");
+        let mut uneven = walk(2.8, 8.0);
+        uneven[3].z = 0.5;
+        uneven[5].z = 6.0;
+        let c = camera_height_cue(&uneven, &flat_ground(), &Point3::origin(), &[], &prior);
+        assert!(!c.used && c.detail.contains("vary"), "{c:?}");
+        let below = walk(-2.8, 8.0);
+        assert!(!camera_height_cue(&below, &flat_ground(), &Point3::origin(), &[], &prior).used);
+    }
+}
