@@ -519,11 +519,14 @@ fn align_to_gps(
         gps_rel_std: None,
         gps_noise_m: None,
     };
-    let (with_gps, (src, dst)): (Vec<&str>, (Vec<Point3<f64>>, Vec<Point3<f64>>)) = rec
+    let fitted: Vec<(&str, Point3<f64>, Point3<f64>)> = rec
         .images
         .iter()
-        .filter_map(|im| Some((im.name.as_str(), (im.centre()?, Point3::from(im.gps_enu?)))))
-        .unzip();
+        .filter_map(|im| Some((im.name.as_str(), im.centre()?, Point3::from(im.gps_enu?))))
+        .collect();
+    let with_gps: Vec<&str> = fitted.iter().map(|f| f.0).collect();
+    let src: Vec<Point3<f64>> = fitted.iter().map(|f| f.1).collect();
+    let dst: Vec<Point3<f64>> = fitted.iter().map(|f| f.2).collect();
     match align_robust(&src, &dst, options) {
         Ok(a) => {
             for (k, name) in with_gps.iter().enumerate().filter(|(k, _)| !a.inliers[*k]) {

@@ -521,7 +521,7 @@ pub fn find_objects(
             height_above_ground,
         });
     }
-    search.sightings.sort_by(|a, b| b.photos.len().cmp(&a.photos.len()));
+    search.sightings.sort_by_key(|s| std::cmp::Reverse(s.photos.len()));
     Ok(search)
 }
 
