@@ -550,7 +550,7 @@ fn align_to_gps(
             }
         }
         Err(e) => {
-            warnings.push(format!("no metric scale: {e}"));
+            warnings.push(format!("no scale from GPS: {e}"));
             none(origin)
         }
     }

@@ -128,6 +128,19 @@ fn surround_grey(gray: &[u8], w: u32, h: u32, quad: &Quad) -> Option<f64> {
     Some(sum / n)
 }
 
+/// The 8-bit grey level halfway between two levels in light: photos store grey levels through the sRGB curve,
+/// whose middle lies well below the light's middle, so an edge's crossing of the plain mean of two grey levels
+/// sits on the dark side of the true edge and a light object looks larger than it is.
+fn srgb_midpoint(a: f64, b: f64) -> f64 {
+    let linear = |g: f64| {
+        let c = (g / 255.0).clamp(0.0, 1.0);
+        if c <= 0.04045 { c / 12.92 } else { ((c + 0.055) / 1.055).powf(2.4) }
+    };
+    let m = 0.5 * (linear(a) + linear(b));
+    let encoded = if m <= 0.003_130_8 { 12.92 * m } else { 1.055 * m.powf(1.0 / 2.4) - 0.055 };
+    255.0 * encoded
+}
+
 /// Samples along each edge where the grey level crosses `level`.
 const EDGE_SAMPLES: usize = 24;
 /// How far across an edge (px, each way) the crossing is looked for: this share of the quadrilateral's extent
@@ -235,8 +248,9 @@ pub fn detect_light_quads(gray: &[u8], width: u32, height: u32) -> Result<Vec<Qu
         if inside - around >= MIN_CONTRAST && sd <= MAX_INSIDE_SD {
             // Twice: the second pass samples along the edges the first one found.
             // Corners from edge lines only: a quadrilateral too thin for them is not measured.
-            if let Some(q) = refine_edges(gray, width, height, &q, (inside + around) / 2.0)
-                .and_then(|q| refine_edges(gray, width, height, &q, (inside + around) / 2.0))
+            let level = srgb_midpoint(inside, around);
+            if let Some(q) = refine_edges(gray, width, height, &q, level)
+                .and_then(|q| refine_edges(gray, width, height, &q, level))
             {
                 out.push(q);
             }
@@ -528,6 +542,14 @@ pub fn find_objects(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_edge_level_is_the_middle_in_light_not_in_grey_levels() {
+        // 0 and 255: the light's middle, 0.5, encodes to 188 of 255.
+        assert!((srgb_midpoint(0.0, 255.0) - 187.5).abs() < 0.6, "{}", srgb_midpoint(0.0, 255.0));
+        assert!((srgb_midpoint(120.0, 120.0) - 120.0).abs() < 1e-9);
+        assert!(srgb_midpoint(120.0, 231.0) > (120.0 + 231.0) / 2.0);
+    }
 
     #[test]
     fn aspect_ratios_name_the_object_and_a_square_is_none() {

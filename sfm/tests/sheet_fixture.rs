@@ -12,8 +12,9 @@ use nalgebra::{Point3, Vector3};
 /// A triangulated corner from the true cameras lies this close to the true one (m): corners found to a few
 /// tenths of a pixel on an 85 px long sheet seen 2–4 m away.
 const CORNER_M: f64 = 0.01;
-/// The scale from the sheet's sides on exact cameras (metres per metre) is 1 to this.
-const SCALE_REL: f64 = 0.015;
+/// The scale from the sheet's sides on exact cameras (metres per metre) is 1 to this (0.9998 seen, where edges
+/// crossed at the plain mean of the grey levels, not the light's, read the sheet 0.5 % large).
+const SCALE_REL: f64 = 0.005;
 
 #[test]
 fn an_a4_sheet_is_found_and_measured_with_exact_cameras() {
@@ -53,7 +54,7 @@ fn an_a4_sheet_is_found_and_measured_with_exact_cameras() {
     assert_eq!(s.kind, FlatObject::A4);
     assert!(s.photos.len() >= 3, "{:?}", s.photos);
     assert!((s.scale - 1.0).abs() < SCALE_REL, "{s:?}");
-    assert!(s.scale_rel_std < SCALE_REL, "{s:?}");
+    assert!(s.scale_rel_std < 3.0 * SCALE_REL, "{s:?}");
     assert!(s.height_above_ground.is_some_and(|h| h.abs() < CORNER_M), "{s:?}");
     // Each true corner has a triangulated one within the bound.
     let truth = scene.object.as_ref().unwrap();

@@ -46,12 +46,13 @@ use crate::{Error, Result};
 /// Two-sided 95 % normal quantile for the interval.
 const Z95: f64 = 1.959_964;
 /// Relative standard deviation of the completed (hidden) side's volume beyond its priors' disagreement: the
-/// completion guesses what no photo saw. Calibrated on `heap` fixtures (BENCHMARKS.md, "Scale without a
-/// marker").
-pub const HIDDEN_VOLUME_REL_STD: f64 = 0.25;
-/// Relative standard deviation of the volume from dense stereo and the surface (the errors left when scale,
-/// ground and completion are exact), calibrated on the same fixtures.
-pub const SURFACE_REL_STD: f64 = 0.03;
+/// completion guesses what no photo saw. Calibrated with [`SURFACE_REL_STD`] on 20 `heap` captures measured with
+/// the marker, whose errors are the completion's and the surface's (BENCHMARKS.md, "Scale without a marker"):
+/// the log errors over the interval's standard deviation have an RMS of 0.9 there.
+pub const HIDDEN_VOLUME_REL_STD: f64 = 0.10;
+/// Relative standard deviation of the volume from dense stereo and the surface, calibrated with
+/// [`HIDDEN_VOLUME_REL_STD`].
+pub const SURFACE_REL_STD: f64 = 0.02;
 
 /// Find the heap in each photo before structure from motion, which then detects features only in the grown box.
 #[derive(Debug, Clone, PartialEq)]
@@ -257,7 +258,8 @@ fn set_scale(sfm: &mut SfmResult, photos: &[Photo], options: &VolumeOptions) -> 
     match sc.source {
         ScaleSource::Marker => {
             let side = sc.marker.as_ref().map_or(String::new(), |m| format!("found in {} photos", m.views));
-            cues.push(ScaleCue::new(CueKind::Marker, 1.0, sc.scale_rel_std, side));
+            let rel_std = sc.scale_rel_std.hypot(scale_cues::FIDUCIAL_REL_STD);
+            cues.push(ScaleCue::new(CueKind::Marker, 1.0, rel_std, side));
             if let (Some(g), Some(sd)) = (sc.gps_scale, sc.gps_rel_std) {
                 cues.push(gps_cue(g / sc.scale, sd, sc));
             }

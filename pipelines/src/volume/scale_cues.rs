@@ -25,6 +25,12 @@ use serde::Serialize;
 
 use crate::{Error, Result};
 
+/// Floor of a marker's or object's relative scale error beyond its own corners' spread: structure from motion
+/// with few photos is not an exact similarity of the scene, so an object measured beside the heap sizes the model
+/// to about this. On 20 `heap` captures the marker's scale against the true camera heights erred by 1.5 % RMS
+/// (that reference itself is good to about 0.7 %: the ground under the cameras, the hand's jitter) where its four
+/// sides claimed 0.1–1.3 %.
+pub const FIDUCIAL_REL_STD: f64 = 0.01;
 /// Two cues disagree when their log scales differ by more than this many standard deviations of the difference.
 pub const DISAGREEMENT_SIGMAS: f64 = 3.0;
 
@@ -320,10 +326,12 @@ pub fn object_cue(search: &ObjectSearch, warnings: &mut Vec<String>) -> ScaleCue
             let why = if search.single_photo.is_empty() { "none found" } else { "seen in one photo only" };
             ScaleCue::left_out(kind, f64::NAN, f64::NAN, why)
         }
-        [one] => ScaleCue::new(kind, one.scale, one.scale_rel_std, describe(one)),
+        [one] => ScaleCue::new(kind, one.scale, one.scale_rel_std.hypot(FIDUCIAL_REL_STD), describe(one)),
         many => {
-            let cues: Vec<ScaleCue> =
-                many.iter().map(|s| ScaleCue::new(kind, s.scale, s.scale_rel_std, describe(s))).collect();
+            let cues: Vec<ScaleCue> = many
+                .iter()
+                .map(|s| ScaleCue::new(kind, s.scale, s.scale_rel_std.hypot(FIDUCIAL_REL_STD), describe(s)))
+                .collect();
             let ids: Vec<usize> = (0..cues.len()).collect();
             let (mean, sd, chi2) = weighted(&cues, &ids);
             let all: Vec<String> = many.iter().map(describe).collect();
@@ -486,6 +494,8 @@ mod tests {
             c.used && c.factor == 1.3 && c.detail.starts_with("A4 sheet in 4 photos") && w.is_empty(),
             "{c:?}"
         );
+        // The model's own distortion beside the corners' spread.
+        assert!((c.rel_std - 0.01f64.hypot(FIDUCIAL_REL_STD)).abs() < 1e-12, "{c:?}");
 
         let single = ObjectSearch {
             sightings: Vec::new(),
