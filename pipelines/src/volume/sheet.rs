@@ -147,14 +147,14 @@ pub fn sheet(o: &HeapMeasurement) -> Result<ColorImage> {
         let alone = r.volume_m3 * (cue.factor / r.scale_cues.factor).powi(3);
         lines.push(match (cue.used, cue.factor.is_finite()) {
             (true, _) => format!(
-                "  {:<13}{:.3} m3 alone, +-{:.0} %, weight {:.0} %",
+                "  {:<15}{:.3} m3 alone, +-{:.0} %, weight {:.0} %",
                 cue.kind.name(),
                 alone,
                 300.0 * cue.rel_std,
                 100.0 * cue.weight
             ),
-            (false, true) => format!("  {:<13}{:.3} m3 alone, not used", cue.kind.name(), alone),
-            (false, false) => format!("  {:<13}not found", cue.kind.name()),
+            (false, true) => format!("  {:<15}{:.3} m3 alone, not used", cue.kind.name(), alone),
+            (false, false) => format!("  {:<15}not found", cue.kind.name()),
         });
     }
     if let Some(t) = &r.truth {
