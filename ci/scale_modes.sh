@@ -56,10 +56,10 @@ for s in $seeds; do
   done
 done
 python3 - "$work" "$seeds" "$modes" <<'EOF'
-import json, statistics, sys
+import json, math, statistics, sys
 work, seeds, modes = sys.argv[1], sys.argv[2].split(), sys.argv[3].split()
 for mode in modes:
-    rows = []
+    rows, alone = [], {}
     print(f"== {mode}: seed, true m3, estimated m3, error %, 95 % interval, covers, scale from, cue weights")
     for s in seeds:
         try:
@@ -68,14 +68,25 @@ for mode in modes:
             print(f"{s}: no result")
             continue
         t, v = r["truth"]["volume_m3"], r["volume_m3"]
-        i = r["uncertainty"]["interval_m3"]
+        u = r["uncertainty"]
+        i = u["interval_m3"]
         covers = i["low"] <= t <= i["high"]
         cues = ", ".join(f"{c['kind']} {100 * c['weight']:.0f} %" if c["used"] else f"{c['kind']} out"
                          for c in r["scale_cues"]["cues"])
-        rows.append((abs(v / t - 1) * 100, covers, r["seconds"]["total"]))
+        # Each cue on its own: the volume times the cube of its factor over the fused one.
+        for c in r["scale_cues"]["cues"]:
+            if c["factor"]:
+                alone.setdefault(c["kind"], []).append(abs(v * (c["factor"] / r["scale_cues"]["factor"]) ** 3 / t - 1) * 100)
+        rows.append((abs(v / t - 1) * 100, covers, r["seconds"]["total"], math.log(v / t) / u["total_rel_std"],
+                     r["seconds"].get("scale", 0.0)))
         print(f"{s} {t:.3f} {v:.3f} {100 * (v / t - 1):+.2f} [{i['low']:.3f}, {i['high']:.3f}] "
               f"{'yes' if covers else 'no'} {r['scale_source']} ({cues})")
     if rows:
+        rms = math.sqrt(sum(r[3] ** 2 for r in rows) / len(rows))
         print(f"{mode}: median |error| {statistics.median(r[0] for r in rows):.2f} %, interval covers "
-              f"{sum(r[1] for r in rows)}/{len(rows)}, median {statistics.median(r[2] for r in rows):.1f} s per heap")
+              f"{sum(r[1] for r in rows)}/{len(rows)}, RMS of log error / sigma {rms:.2f}, "
+              f"median {statistics.median(r[2] for r in rows):.1f} s per heap "
+              f"(scale cues {statistics.median(r[4] for r in rows):.2f} s)")
+        for kind, errors in alone.items():
+            print(f"  {kind} alone: median |error| {statistics.median(errors):.2f} % over {len(errors)}")
 EOF
