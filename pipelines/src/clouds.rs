@@ -143,7 +143,7 @@ impl CloudsOptions {
 }
 
 /// One instance's cloud, summarised.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct InstanceRecord {
     /// Instance id.
     pub id: u32,
@@ -180,7 +180,7 @@ impl InstanceRecord {
 }
 
 /// One class's cloud in a frame.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ClassRecord {
     /// Class id.
     pub class_id: u32,
@@ -193,7 +193,7 @@ pub struct ClassRecord {
 }
 
 /// One frame's clouds (also written as the frame's `summary.json`).
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct CloudFrameReport {
     /// Frame name.
     pub frame: String,
@@ -210,7 +210,7 @@ pub struct CloudFrameReport {
 }
 
 /// The MCAP recording written.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct McapReport {
     /// The file.
     #[serde(serialize_with = "heapscan_pointcloud::io::path_json::lossy")]
@@ -220,7 +220,7 @@ pub struct McapReport {
 }
 
 /// What [`run_clouds`] did.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct CloudsReport {
     /// Output folder.
     #[serde(serialize_with = "heapscan_pointcloud::io::path_json::lossy")]

@@ -20,7 +20,7 @@ fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
 }
 
 /// Scenes written by a depth-camera fixture.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct BinSummary {
     /// Folder.
     #[serde(serialize_with = "heapscan_pointcloud::io::path_json::lossy")]
@@ -34,7 +34,7 @@ pub struct BinSummary {
 }
 
 /// A heap photo set.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct HeapFixtureSummary {
     /// Folder.
     #[serde(serialize_with = "heapscan_pointcloud::io::path_json::lossy")]
@@ -59,7 +59,7 @@ pub struct ShapeSummary {
 }
 
 /// The shapes written.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ShapesSummary {
     /// Folder.
     #[serde(serialize_with = "heapscan_pointcloud::io::path_json::lossy")]

@@ -23,10 +23,6 @@ const VOLUME_REL: f64 = 0.2;
 /// The same with the scale from an A4 sheet, or from the true camera height (the completed far side and the
 /// 320 px stereo dominate).
 const SHEET_VOLUME_REL: f64 = 0.2;
-/// Two runs on the same photos agree to this: the dense cloud is bit-identical, but faer's parallel and
-/// alignment-dependent sums in the surface's solve differ in the last bits, which the Poisson surface amplifies
-/// (1e-8 and 5e-6 seen).
-const SAME_RUN_REL: f64 = 1e-4;
 
 fn heap(dir: &Path, seed: u64, width: u32, height: u32) -> PathBuf {
     let o = HeapOptions { width, height, ..HeapOptions::default() };
@@ -110,8 +106,10 @@ fn photos_become_a_metric_volume_and_a_batch_goes_on_past_bad_heaps() {
     match &events[0] {
         (id, HeapOutcome::Measured { volume_m3, .. }) => {
             assert_eq!(id, "good");
-            assert!(
-                (volume_m3 / r.volume_m3 - 1.0).abs() < SAME_RUN_REL,
+            // Bit for bit: every parallel sum splits at fixed indices (`heapscan_pointcloud::parallel`).
+            assert_eq!(
+                volume_m3.to_bits(),
+                r.volume_m3.to_bits(),
                 "the same photos and options: {volume_m3} against {}",
                 r.volume_m3
             );
@@ -125,7 +123,7 @@ fn photos_become_a_metric_volume_and_a_batch_goes_on_past_bad_heaps() {
     assert!(matches!(&events[2], (_, HeapOutcome::Failed { reason }) if reason.contains("0 readable photo")));
     let good = report.heaps.iter().find(|h| h.id == "good").unwrap();
     assert_eq!(good.state, HeapState::Done);
-    assert!(good.volume_m3.is_some_and(|v| (v / r.volume_m3 - 1.0).abs() < SAME_RUN_REL), "{good:?}");
+    assert_eq!(good.volume_m3, Some(r.volume_m3), "{good:?}");
     let csv = std::fs::read_to_string(&report.csv).unwrap();
     assert_eq!(csv.lines().count(), 4, "{csv}");
     assert!(batch.join("good/report.json").exists());

@@ -44,6 +44,7 @@ pub mod io;
 pub mod mask;
 pub mod mesh;
 pub mod ops;
+pub mod parallel;
 pub mod rle;
 pub mod ros2;
 pub mod simd_state;

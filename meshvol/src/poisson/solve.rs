@@ -173,7 +173,7 @@ impl System<'_> {
         tolerance: f64,
     ) -> (Vec<f64>, usize, f64) {
         let n = b.len();
-        let dot = |a: &[f64], b: &[f64]| -> f64 { a.par_iter().zip(b).map(|(x, y)| x * y).sum() };
+        let dot = heapscan_pointcloud::parallel::dot;
         let inv_diag: Vec<f64> =
             self.rows.iter().map(|r| if r[13] > 0.0 { 1.0 / f64::from(r[13]) } else { 1.0 }).collect();
         let mut x = vec![0.0; n];

@@ -32,7 +32,11 @@ pub struct DemoOptions {
     pub quick: bool,
 }
 
-/// Runs the demo; `on_step` hears of each step as it finishes.
+/// The typed report's file in the demo's folder (JSON of [`DemoReport`]).
+pub const REPORT_FILE: &str = "demo.json";
+
+/// Runs the demo; `on_step` hears of each step as it finishes. The report is also written to
+/// [`REPORT_FILE`] in the demo's folder.
 ///
 /// # Errors
 /// The first step that fails, with its stage's error.
@@ -108,5 +112,6 @@ pub fn run_demo(
     step("detector (compact Cascade Mask R-CNN trained on rgbd scenes; COCO AP; extract)", &mut || {
         steps::detector(root, seed, quick, progress)
     })?;
+    crate::volume::write_json(&root.join(REPORT_FILE), &report)?;
     Ok(report)
 }

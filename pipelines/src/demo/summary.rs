@@ -3,14 +3,14 @@
 use std::path::PathBuf;
 
 use heapscan_sfm::ScaleSource;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::clouds::CloudsReport;
 use crate::fixtures::{BinSummary, HeapFixtureSummary, ShapesSummary};
 use crate::volume::{CueKind, Interval};
 
 /// A mesh's measured volume against the exact one.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct MeshVolume {
     /// Name.
     pub name: String,
@@ -25,7 +25,7 @@ pub struct MeshVolume {
 }
 
 /// Normals and Poisson-disk subsampling of a noisy cloud.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct CloudOpsSummary {
     /// Points.
     pub points: usize,
@@ -36,7 +36,7 @@ pub struct CloudOpsSummary {
 }
 
 /// One segmentation method's scores.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct MethodScore {
     /// The method.
     pub method: String,
@@ -51,7 +51,7 @@ pub struct MethodScore {
 }
 
 /// Few-shot segmentation.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct GeodesicSummary {
     /// The class piled.
     pub class: String,
@@ -71,7 +71,7 @@ pub struct GeodesicSummary {
 }
 
 /// A surface reconstructed from a noisy cloud.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct SurfaceRow {
     /// Shape.
     pub name: String,
@@ -94,7 +94,7 @@ pub struct SurfaceRow {
 }
 
 /// Structure from motion against the true cameras.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct SfmStepSummary {
     /// Photos.
     pub images: usize,
@@ -122,7 +122,7 @@ pub struct SfmStepSummary {
 }
 
 /// Photos → volume against the exact volume.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct VolumeStepSummary {
     /// The exact volume (m³).
     pub true_m3: f64,
@@ -150,7 +150,7 @@ pub struct VolumeStepSummary {
 }
 
 /// One scale cue of the demo heap.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct CueSummary {
     /// Which.
     pub kind: CueKind,
@@ -167,7 +167,7 @@ pub struct CueSummary {
 }
 
 /// The heap finders by box IoU with the true extent.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct HeapRegionSummary {
     /// Photos scored.
     pub photos: usize,
@@ -180,7 +180,7 @@ pub struct HeapRegionSummary {
 }
 
 /// The detector trained, scored and run frame by frame.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct DetectorSummary {
     /// Training scenes.
     pub trained_on: usize,
@@ -206,7 +206,7 @@ pub struct DetectorSummary {
 }
 
 /// One step's summary.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum StepSummary {
     /// Depth bins.
@@ -244,7 +244,7 @@ pub enum StepSummary {
 }
 
 /// One step of the demo.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct DemoStep {
     /// What it does.
     pub step: String,
@@ -255,7 +255,7 @@ pub struct DemoStep {
 }
 
 /// The whole demo.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct DemoReport {
     /// Where its files are.
     #[serde(serialize_with = "heapscan_pointcloud::io::path_json::lossy")]

@@ -21,7 +21,7 @@ use heapscan_pointcloud::nalgebra::{Point3, Vector3};
 use heapscan_pointcloud::ops::plane_fit;
 use heapscan_sfm::ScaleSource;
 use heapscan_sfm::sheet::{ObjectSearch, ObjectSighting};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::{Error, Result};
 
@@ -141,7 +141,7 @@ pub fn ground_below_cameras(
 }
 
 /// Which cue.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum CueKind {
     /// The printed marker.

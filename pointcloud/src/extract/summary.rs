@@ -2,12 +2,12 @@
 //! axes, an oriented bounding box, point count and depth range.
 
 use nalgebra::{Matrix3, Point3, SymmetricEigen, Vector3};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::ops::normals::plane_normal;
 
 /// A box along the principal axes.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct OrientedBox {
     /// Centre (m).
     pub centre: [f32; 3],
@@ -18,7 +18,7 @@ pub struct OrientedBox {
 }
 
 /// Grasp-relevant figures of one instance, in the cloud's frame (the camera frame for the depth route).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct InstanceSummary {
     /// Number of points.
     pub points: usize,

@@ -1,6 +1,7 @@
 //! The bundle-adjustment problem's layout, its linearisation, and the damped Gauss–Newton step through the
 //! Schur complement on the points.
 
+use heapscan_pointcloud::parallel::tree_fold;
 use nalgebra::{Isometry3, Matrix3, Point3, SMatrix, SVector, UnitQuaternion, Vector2, Vector3};
 use rayon::prelude::*;
 
@@ -8,6 +9,12 @@ use super::Loss;
 use crate::camera::{Camera, INTRINSIC_PARAMS};
 use crate::error::{Error, Result};
 use crate::reconstruction::{Observation, Reconstruction};
+
+/// Points folded sequentially per leaf of the reductions: at least 64, and at most 64 leaves (each leaf of the
+/// normal equations holds an n × n matrix). Fixed by the count alone, so the sums come out the same on every run.
+fn leaf_of(points: usize) -> usize {
+    points.div_ceil(64).max(64)
+}
 
 /// Camera-side parameters touched by one observation: 6 of the pose, then the intrinsics.
 const LOCAL: usize = 6 + INTRINSIC_PARAMS;
@@ -197,19 +204,21 @@ impl Problem {
 
     /// ½ Σ ρ(|r|²) and Σ |r|²; a point behind a camera costs as an error of 10⁴ px.
     pub(super) fn cost(&self, rec: &Reconstruction, loss: &Loss) -> (f64, f64) {
-        self.points
-            .par_iter()
-            .map(|(id, obs)| {
+        tree_fold(
+            &self.points,
+            leaf_of(self.points.len()),
+            || (0.0, 0.0),
+            |mut acc, (id, obs)| {
                 let x = rec.points[id].point_in_world;
-                let mut acc = (0.0, 0.0);
                 for &o in obs {
                     let s = residual(rec, o, &x).map_or(1e8, |r| r.norm_squared());
                     acc.0 += 0.5 * loss.rho(s);
                     acc.1 += s;
                 }
                 acc
-            })
-            .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1))
+            },
+            |a, b| (a.0 + b.0, a.1 + b.1),
+        )
     }
 
     fn linearise(
@@ -268,60 +277,60 @@ impl Problem {
                 (PointBlock { v_inv, gp, dp, w }, lin)
             })
             .collect();
-        let reduced = blocks
-            .par_iter()
-            .fold(
-                || Reduced::zeros(n),
-                |mut acc, (block, lin)| {
-                    for l in lin {
-                        let present = compact(&l.slots);
-                        let jtj = l.jc.transpose() * l.jc;
-                        let jtr = l.jc.transpose() * l.residual;
-                        for &(a, ia) in &present {
-                            acc.gc[ia] += jtr[a];
-                            acc.rhs[ia] -= jtr[a];
-                            acc.diag[ia] += jtj[(a, a)];
-                            let row = &mut acc.s[ia * n..(ia + 1) * n];
-                            for &(b, ib) in &present {
-                                row[ib] += jtj[(a, b)];
-                            }
+        let reduced = tree_fold(
+            &blocks,
+            leaf_of(blocks.len()),
+            || Reduced::zeros(n),
+            |mut acc, (block, lin)| {
+                for l in lin {
+                    let present = compact(&l.slots);
+                    let jtj = l.jc.transpose() * l.jc;
+                    let jtr = l.jc.transpose() * l.residual;
+                    for &(a, ia) in &present {
+                        acc.gc[ia] += jtr[a];
+                        acc.rhs[ia] -= jtr[a];
+                        acc.diag[ia] += jtj[(a, a)];
+                        let row = &mut acc.s[ia * n..(ia + 1) * n];
+                        for &(b, ib) in &present {
+                            row[ib] += jtj[(a, b)];
                         }
                     }
-                    if self.points_vary {
-                        // Compact rows of W and of W V⁻¹ over the moving parameters of each observation.
-                        let rows: Vec<Vec<CompactRow>> = block
-                            .w
-                            .iter()
-                            .map(|(sl, w)| {
-                                let wv = w * block.v_inv;
-                                compact(sl)
-                                    .into_iter()
-                                    .map(|(a, ia)| (ia, w.row(a).transpose(), wv.row(a).transpose()))
-                                    .collect()
-                            })
-                            .collect();
-                        for (ka, ra) in rows.iter().enumerate() {
+                }
+                if self.points_vary {
+                    // Compact rows of W and of W V⁻¹ over the moving parameters of each observation.
+                    let rows: Vec<Vec<CompactRow>> = block
+                        .w
+                        .iter()
+                        .map(|(sl, w)| {
+                            let wv = w * block.v_inv;
+                            compact(sl)
+                                .into_iter()
+                                .map(|(a, ia)| (ia, w.row(a).transpose(), wv.row(a).transpose()))
+                                .collect()
+                        })
+                        .collect();
+                    for (ka, ra) in rows.iter().enumerate() {
+                        for (ia, _, wva) in ra {
+                            acc.rhs[*ia] += wva.dot(&block.gp);
+                        }
+                        // Each unordered pair once: the block and its transpose.
+                        for (kb, rb) in rows.iter().enumerate().skip(ka) {
                             for (ia, _, wva) in ra {
-                                acc.rhs[*ia] += wva.dot(&block.gp);
-                            }
-                            // Each unordered pair once: the block and its transpose.
-                            for (kb, rb) in rows.iter().enumerate().skip(ka) {
-                                for (ia, _, wva) in ra {
-                                    for (ib, wb, _) in rb {
-                                        let v = wva.dot(wb);
-                                        acc.s[ia * n + ib] -= v;
-                                        if kb != ka {
-                                            acc.s[ib * n + ia] -= v;
-                                        }
+                                for (ib, wb, _) in rb {
+                                    let v = wva.dot(wb);
+                                    acc.s[ia * n + ib] -= v;
+                                    if kb != ka {
+                                        acc.s[ib * n + ia] -= v;
                                     }
                                 }
                             }
                         }
                     }
-                    acc
-                },
-            )
-            .reduce(|| Reduced::zeros(n), Reduced::add);
+                }
+                acc
+            },
+            Reduced::add,
+        );
         let mut s = reduced.s;
         let dc: Vec<f64> = reduced.diag.iter().map(|&d| lambda * damping(d)).collect();
         for i in 0..n {

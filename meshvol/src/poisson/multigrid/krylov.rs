@@ -16,7 +16,7 @@ use crate::Result;
 pub(super) type Blocks = Vec<Vec<f64>>;
 
 fn dot(a: &Blocks, b: &Blocks) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x.par_iter().zip(y).map(|(u, v)| u * v).sum::<f64>()).sum()
+    a.iter().zip(b).map(|(x, y)| heapscan_pointcloud::parallel::dot(x, y)).sum()
 }
 
 /// `y += s x`, depth by depth.
