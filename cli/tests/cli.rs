@@ -117,7 +117,7 @@ fn the_quick_demo_prints_every_step_and_its_report_meets_the_truth() {
     let o = heapscan(&["demo", "--quick", "--out", out.to_str().expect("utf-8")]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let text = String::from_utf8_lossy(&o.stdout);
-    assert_eq!(text.matches("\n== ").count(), 15, "{text}");
+    assert_eq!(text.matches("\n== ").count(), 16, "{text}");
     for figure in [
         "1 scene(s) in",
         "err mm",
@@ -132,6 +132,8 @@ fn the_quick_demo_prints_every_step_and_its_report_meets_the_truth() {
         "frames/s",
         "measured in",
         "GeoJSON export: 1 heap(s)",
+        "client received",
+        "equal to the PLY files of their frames: yes",
     ] {
         assert!(text.contains(figure), "{figure}: {text}");
     }
@@ -153,7 +155,7 @@ fn the_quick_demo_prints_every_step_and_its_report_meets_the_truth() {
     let names: Vec<&str> = report.steps.iter().map(|s| s.step.as_str()).collect();
     assert_eq!(names.len(), 14, "{names:?}");
     assert_eq!(&printed[..14], &names[..], "{text}");
-    assert!(printed[14].starts_with("serve"), "{printed:?}");
+    assert!(printed[14].starts_with("serve") && printed[15].starts_with("live"), "{printed:?}");
     for s in &report.steps {
         check_demo_step(&s.summary, &out);
     }

@@ -147,3 +147,27 @@ pub fn write_shape_set(out: &Path, seed: u64, options: &ShapesOptions) -> Result
     let t: Truth = read_json(&out.join("shapes.json"))?;
     Ok(ShapesSummary { out: out.to_path_buf(), shapes: t.shapes })
 }
+
+/// Writes the `count` scenes of an `rgbd` set in `dir` as one RGB-D MCAP recording at `path`
+/// ([`heapscan_pointcloud::ros2::rgbd::write_rgbd_mcap`]), a frame every `period_ns`; the frames written.
+///
+/// # Errors
+/// A scene that cannot be read, a file that cannot be written.
+pub fn record_rgbd(dir: &Path, count: u64, path: &Path, period_ns: u64) -> Result<u64> {
+    use heapscan_pointcloud::{CameraIntrinsics, ColorImage, DepthImage, DepthPngOptions};
+    let mut frames = Vec::new();
+    for index in 1..=count {
+        let scene = dir.join(heapscan_fixtures::bin_scene::scene_dir_name(index));
+        let k = CameraIntrinsics::read(&scene.join("intrinsics.json"))?;
+        let color = ColorImage::read(&scene.join("color.png"))?;
+        let depth = DepthImage::read_png_for(&scene.join("depth.png"), &DepthPngOptions::default(), &k)?;
+        frames.push((k, color, depth));
+    }
+    let start = 1_700_000_000_000_000_000u64;
+    let n = heapscan_pointcloud::ros2::rgbd::write_rgbd_mcap(
+        path,
+        frames.iter().enumerate().map(|(i, (k, c, d))| (k, c, d, start + i as u64 * period_ns)),
+        heapscan_pointcloud::DEFAULT_DEPTH_SCALE,
+    )?;
+    Ok(n)
+}

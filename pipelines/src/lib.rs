@@ -39,6 +39,7 @@ pub mod detect;
 mod error;
 pub mod extract;
 pub mod fixtures;
+pub mod live;
 pub mod outputs;
 pub mod progress;
 pub mod scenes;

@@ -28,6 +28,7 @@
 pub mod api;
 pub mod auth;
 mod error;
+pub mod live;
 pub mod metrics;
 pub mod options;
 pub mod upload;

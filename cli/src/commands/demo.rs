@@ -219,14 +219,25 @@ pub fn run(args: &DemoArgs, json_out: bool) -> Result<()> {
         );
         super::demo_service::print(&service);
     }
+    let start = std::time::Instant::now();
+    let live = super::demo_live::run(&options.out)?;
+    if !json_out {
+        outln!(
+            "\n== live (the detector's frames replayed from an RGB-D recording, streamed over the Foxglove \
+             WebSocket protocol to a client) ({:.1} s)",
+            start.elapsed().as_secs_f64()
+        );
+        super::demo_live::print(&live);
+    }
     if json_out {
         #[derive(serde::Serialize)]
         struct Out<'a> {
             #[serde(flatten)]
             report: &'a heapscan_pipelines::demo::DemoReport,
             service: &'a super::demo_service::ServiceSummary,
+            live: &'a super::demo_live::LiveSummary,
         }
-        outln!("{}", serde_json::to_string_pretty(&Out { report: &report, service: &service })?);
+        outln!("{}", serde_json::to_string_pretty(&Out { report: &report, service: &service, live: &live })?);
     } else if args.out.is_none() {
         outln!("\n(files removed; pass --out DIR to keep them)");
     }

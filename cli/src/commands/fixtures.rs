@@ -2,14 +2,14 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use heapscan_fixtures::bin_scene::BinOptions;
 use heapscan_fixtures::heap::{HeapOptions, ObjectKind};
 use heapscan_fixtures::items::ItemClass;
 use heapscan_fixtures::shapes::ShapesOptions;
 use heapscan_pipelines::fixtures::{
-    BinSummary, HeapFixtureSummary, ShapesSummary, write_bins, write_heap_set, write_shape_set,
+    BinSummary, HeapFixtureSummary, ShapesSummary, record_rgbd, write_bins, write_heap_set, write_shape_set,
 };
 
 use super::volume::ObjectArg;
@@ -59,6 +59,11 @@ pub struct BinArgs {
     /// Draw the items from these classes only (carrot, taro, chicken, fried_food; repeatable).
     #[arg(long = "class", value_parser = parse_class)]
     pub classes: Vec<ItemClass>,
+    /// `rgbd` only: also write the scenes as one RGB-D MCAP recording, a frame every 1/30 s, on the topics a
+    /// RealSense ROS 2 driver records (colour `rgb8`, aligned depth `16UC1`, its camera info): input for
+    /// `heapscan extract --replay`.
+    #[arg(long)]
+    pub recording: Option<PathBuf>,
 }
 
 fn parse_class(name: &str) -> std::result::Result<ItemClass, String> {
@@ -226,8 +231,17 @@ pub fn run(args: &FixturesArgs, json: bool) -> Result<()> {
         Kind::Bin(a) | Kind::Rgbd(a) => {
             let color = matches!(args.kind, Kind::Rgbd(_));
             let (out, seed) = (&a.common.out, a.common.seed);
+            if a.recording.is_some() && !color {
+                bail!("--recording needs colour frames: use `heapscan fixtures rgbd`");
+            }
             let s = write_bins(out, seed, a.count, &a.options(), color, &bars)
                 .with_context(|| format!("writing scenes to {}", out.display()))?;
+            if let Some(r) = &a.recording {
+                let n = record_rgbd(out, a.count, r, 33_333_333)?;
+                if !json {
+                    outln!("{n} frame(s) recorded to {}", r.display());
+                }
+            }
             print(json, &s, || print_bins(&s))
         }
         Kind::Heap(a) => {

@@ -4,6 +4,7 @@ pub mod cloud;
 pub mod cloud_ops;
 pub mod convert;
 pub mod demo;
+pub mod demo_live;
 pub mod demo_service;
 pub mod dense;
 pub mod detect;

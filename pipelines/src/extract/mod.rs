@@ -1,26 +1,34 @@
 //! The food paper's frame pipeline: detect instances in each colour frame, cut the registered depth frame with
 //! their masks into one cloud per class and per instance with centroids and grasp data, write PLY files and an
-//! MCAP recording of ROS 2 messages, and measure the frame rate. Decoding, detection and writing overlap on three
-//! threads, so the frame rate is the detector's.
+//! MCAP recording of ROS 2 messages, stream the same messages live ([`crate::live`]), and measure the frame rate
+//! and the latency. Reading, detection and writing overlap on three threads, so the frame rate is the
+//! detector's.
 
-use std::path::{Path, PathBuf};
+mod source;
+
+pub use source::FrameSource;
+
+use std::path::PathBuf;
 use std::sync::mpsc::sync_channel;
 use std::time::Instant;
 
 use heapscan_pointcloud::extract::{
     Backprojector, ExtractOptions as CloudOptions, FrameExtraction, InstanceMask, extract_depth_frame,
 };
-use heapscan_pointcloud::frames::list_frames;
+use heapscan_pointcloud::ros2::stream::{StreamOptions, frame_messages};
 use heapscan_pointcloud::ros2::{McapRecorder, RecorderOptions};
-use heapscan_pointcloud::{CameraIntrinsics, CloudFormat, ColorImage, DepthImage, DepthPngOptions};
+use heapscan_pointcloud::{CloudFormat, ColorImage, DepthPngOptions};
 use heapscan_segnet::resize::InputTransform;
 use heapscan_segnet::{Detection, Detector, DetectorOptions};
 use serde::Serialize;
 
 use crate::clouds::{InstanceRecord, write_clouds};
 use crate::detect::class_names;
+use crate::live::FrameSink;
+pub use crate::live::Latency;
 use crate::progress::Progress;
 use crate::{Error, Result};
+use source::LoadedFrame;
 
 /// RPN proposals kept by default (Ren et al. 2015 tested Faster R-CNN with 300; on the `rgbd` fixtures 300 cost
 /// about 0.01 mask AP against the frameworks' 1000).
@@ -28,23 +36,6 @@ pub const EXTRACT_PROPOSALS: usize = 300;
 
 /// Frames decoded ahead of the detector, and extracted frames waiting for the writer.
 const PIPELINE_DEPTH: usize = 2;
-
-/// Where the frames come from.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub enum FrameSource {
-    /// A folder of frame folders, each with `color.png`, `depth.png` and `intrinsics.json` (the `rgbd` fixtures'
-    /// layout), in name order.
-    Folder(PathBuf),
-    /// One frame.
-    Files {
-        /// Colour frame registered to the depth.
-        color: PathBuf,
-        /// 16-bit depth PNG.
-        depth: PathBuf,
-        /// Intrinsics (Open3D JSON or ROS camera_info YAML) of the depth frame.
-        intrinsics: PathBuf,
-    },
-}
 
 /// What `extract` does.
 #[derive(Debug, Clone)]
@@ -71,6 +62,10 @@ pub struct ExtractOptions {
     pub erode_px: u32,
     /// Colour points by class instead of by the colour frame.
     pub class_colours: bool,
+    /// Stop after this many frames (`None`: when the source ends).
+    pub max_frames: Option<u64>,
+    /// Frame names of the streamed and recorded messages.
+    pub stream: StreamOptions,
 }
 
 impl ExtractOptions {
@@ -88,6 +83,8 @@ impl ExtractOptions {
             depth_scale: 1000.0,
             erode_px: 0,
             class_colours: false,
+            max_frames: None,
+            stream: StreamOptions::default(),
         }
     }
 
@@ -116,7 +113,10 @@ impl ExtractOptions {
         if self.erode_px > 64 {
             return Err(Error::option("erode_px", format!("{}: at most 64 px", self.erode_px)));
         }
-        Ok(())
+        if self.max_frames == Some(0) {
+            return Err(Error::option("max_frames", "0: at least one frame"));
+        }
+        self.frames.validate()
     }
 }
 
@@ -129,6 +129,8 @@ pub struct FrameTimes {
     pub clouds: f64,
     /// Wall time over the frames (reading and writing overlapped).
     pub total: f64,
+    /// Building the frame's ROS 2 messages (overlay included) when they are streamed or recorded.
+    pub messages: f64,
 }
 
 /// One frame's clouds.
@@ -161,32 +163,12 @@ pub struct ExtractReport {
     /// The MCAP recording, when one was asked for.
     #[serde(serialize_with = "heapscan_pointcloud::io::path_json::lossy_option")]
     pub mcap: Option<PathBuf>,
-}
-
-struct Frame {
-    name: String,
-    color: PathBuf,
-    depth: PathBuf,
-    intrinsics: PathBuf,
-}
-
-/// One frame read and checked: intrinsics, colour and depth.
-struct LoadedFrame {
-    name: String,
-    intrinsics_path: PathBuf,
-    k: CameraIntrinsics,
-    color: ColorImage,
-    depth: DepthImage,
-}
-
-impl LoadedFrame {
-    fn read(f: &Frame, depth_options: &DepthPngOptions) -> Result<Self> {
-        let k = CameraIntrinsics::read(&f.intrinsics)?;
-        let color = ColorImage::read(&f.color)?;
-        k.check_image_size(color.width(), color.height(), &f.color.display().to_string())?;
-        let depth = DepthImage::read_png_for(&f.depth, depth_options, &k)?;
-        Ok(LoadedFrame { name: f.name.clone(), intrinsics_path: f.intrinsics.clone(), k, color, depth })
-    }
+    /// Frames a live source (a watched folder, a timed replay) skipped because the detector was still busy.
+    pub skipped: u64,
+    /// From reading a frame to its clouds being made (ms).
+    pub compute_ms: Latency,
+    /// From reading a frame to its messages handed to the live stream (ms), when streaming.
+    pub read_to_published_ms: Option<Latency>,
 }
 
 /// A frame's clouds on their way to the writer.
@@ -194,32 +176,9 @@ struct ExtractedFrame {
     name: String,
     detections: usize,
     extraction: FrameExtraction,
-}
-
-fn frames_of(source: &FrameSource) -> Result<Vec<Frame>> {
-    match source {
-        FrameSource::Folder(dir) => {
-            let frames: Vec<Frame> = list_frames(std::slice::from_ref(dir))?
-                .into_iter()
-                .filter_map(|f| {
-                    Some(Frame { name: f.name, color: f.color?, depth: f.depth, intrinsics: f.intrinsics? })
-                })
-                .collect();
-            if frames.is_empty() {
-                return Err(Error::bad_input(
-                    dir,
-                    "no frame folders with color.png, depth.png and intrinsics.json",
-                ));
-            }
-            Ok(frames)
-        }
-        FrameSource::Files { color, depth, intrinsics } => Ok(vec![Frame {
-            name: "frame".into(),
-            color: color.clone(),
-            depth: depth.clone(),
-            intrinsics: intrinsics.clone(),
-        }]),
-    }
+    color: ColorImage,
+    read_at: Instant,
+    time_ns: u64,
 }
 
 /// Detections above the threshold as the masks the cloud extraction takes.
@@ -254,8 +213,7 @@ fn instance_masks(
 }
 
 /// The detector for frames shaped like `first`, with the options' resizing and proposals.
-fn load_detector(options: &ExtractOptions, first: &Path) -> Result<(Detector, Vec<String>)> {
-    let first = ColorImage::read(first)?;
+fn load_detector(options: &ExtractOptions, first: &ColorImage) -> Result<(Detector, Vec<String>)> {
     let short = first.width().min(first.height()) as usize;
     let min_size = options.min_size.unwrap_or(short);
     // The long side scales with the short one: no second limit beyond the frame's own aspect.
@@ -282,9 +240,29 @@ fn load_detector(options: &ExtractOptions, first: &Path) -> Result<(Detector, Ve
 /// [`Error::InvalidOption`] before any work; a model, frame or output that cannot be read or written, named.
 /// Frames before a broken one are written; the report is not.
 pub fn run_extract(options: &ExtractOptions, progress: &dyn Progress) -> Result<ExtractReport> {
+    run_extract_to(options, progress, None)
+}
+
+/// As [`run_extract`], and each frame's ROS 2 messages ([`heapscan_pointcloud::ros2::stream`], the overlay
+/// included) handed to `sink` as soon as they are made, before the frame's files are written. The same messages
+/// go to the MCAP recording when one is asked for.
+///
+/// # Errors
+/// As [`run_extract`].
+pub fn run_extract_to(
+    options: &ExtractOptions,
+    progress: &dyn Progress,
+    sink: Option<&dyn FrameSink>,
+) -> Result<ExtractReport> {
     options.validate()?;
-    let frames = frames_of(&options.frames)?;
-    let (detector, names) = load_detector(options, &frames[0].color)?;
+    let depth_options = DepthPngOptions { depth_scale: options.depth_scale, ..DepthPngOptions::default() };
+    let (recording, count) = source::check(&options.frames, options.depth_scale)?;
+    let count = match (count, options.max_frames) {
+        (Some(c), Some(m)) => Some((c as u64).min(m)),
+        (c, m) => c.map(|c| c as u64).or(m),
+    };
+    // One folder per frame unless there is a single frame.
+    let multi = count != Some(1);
     let out = &options.out;
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
     let recorder = match &options.mcap {
@@ -296,49 +274,57 @@ pub fn run_extract(options: &ExtractOptions, progress: &dyn Progress) -> Result<
         colour_by_class: options.class_colours,
         ..CloudOptions::default()
     };
-    let depth_options = DepthPngOptions { depth_scale: options.depth_scale, ..DepthPngOptions::default() };
-    progress.begin("extract", Some(frames.len() as u64));
+    progress.begin("extract", count);
     let started = Instant::now();
-    // Three stages overlap: frame i + 1 is decoded and frame i − 1 written while frame i is detected.
-    let (reports, recorder, detect_s, cloud_s) = std::thread::scope(|scope| -> Result<_> {
+    // Three stages overlap: frame i + 1 is read and frame i − 1 sent and written while frame i is detected.
+    let done = std::thread::scope(|scope| -> Result<_> {
         let (load_tx, load_rx) = sync_channel::<Result<LoadedFrame>>(PIPELINE_DEPTH);
         let (write_tx, write_rx) = sync_channel::<ExtractedFrame>(PIPELINE_DEPTH);
-        let frames = &frames;
-        scope.spawn(move || {
-            for f in frames {
-                let loaded = LoadedFrame::read(f, &depth_options);
-                let failed = loaded.is_err();
-                if load_tx.send(loaded).is_err() || failed {
-                    break;
-                }
-            }
-        });
-        let multi = frames.len() > 1;
-        let writer = scope.spawn(move || -> Result<(Vec<ExtractedFrameReport>, Option<McapRecorder>)> {
+        let (frames, max_frames) = (&options.frames, options.max_frames);
+        let reader =
+            scope.spawn(move || source::read_frames(frames, recording, &depth_options, max_frames, &load_tx));
+        let stream = &options.stream;
+        let writer = scope.spawn(move || -> Result<Written> {
             let mut recorder = recorder;
-            let mut reports = Vec::new();
+            let mut w = Written::default();
             for e in write_rx {
+                if sink.is_some() || recorder.is_some() {
+                    let t = Instant::now();
+                    let messages = frame_messages(&e.extraction, Some(&e.color), e.time_ns, stream);
+                    w.messages_s += t.elapsed().as_secs_f64();
+                    if let Some(r) = &mut recorder {
+                        r.add_messages(&messages)?;
+                    }
+                    if let Some(s) = sink {
+                        s.publish(messages, e.read_at);
+                        w.published_ms.push(e.read_at.elapsed().as_secs_f64() * 1e3);
+                    }
+                }
                 let dir = if multi { out.join(&e.name) } else { out.clone() };
                 let files = write_clouds(&dir, &e.extraction, CloudFormat::PlyBinary, "ply")?;
-                if let Some(r) = &mut recorder {
-                    r.add_frame(&e.extraction)?;
-                }
                 let instances = e.extraction.instances.iter().map(|i| InstanceRecord::new(i, None)).collect();
-                reports.push(ExtractedFrameReport {
+                w.reports.push(ExtractedFrameReport {
                     frame: e.name,
                     detections: e.detections,
                     instances,
                     files,
                 });
-                progress.advance(reports.len() as u64);
+                progress.advance(w.reports.len() as u64);
             }
-            Ok((reports, recorder))
+            w.recorder = recorder;
+            Ok(w)
         });
         let (mut detect_s, mut cloud_s) = (0.0, 0.0);
+        let mut compute_ms = Vec::new();
+        let mut detector: Option<(Detector, Vec<String>)> = None;
         let mut backprojector: Option<Backprojector> = None;
         let detected = (|| -> Result<()> {
             for loaded in load_rx {
-                let LoadedFrame { name, intrinsics_path, k, color, depth } = loaded?;
+                let LoadedFrame { name, intrinsics_path, k, color, depth, read_at, time_ns } = loaded?;
+                if detector.is_none() {
+                    detector = Some(load_detector(options, &color)?);
+                }
+                let Some((detector, names)) = detector.as_ref() else { continue };
                 if backprojector.as_ref().is_none_or(|b| b.intrinsics() != &k) {
                     backprojector = Some(
                         Backprojector::new(&k)
@@ -352,7 +338,7 @@ pub fn run_extract(options: &ExtractOptions, progress: &dyn Progress) -> Result<
                 let t = Instant::now();
                 let masks = instance_masks(
                     &dets,
-                    &names,
+                    names,
                     options.score_threshold,
                     detector.options().mask_threshold,
                     color.width(),
@@ -360,10 +346,12 @@ pub fn run_extract(options: &ExtractOptions, progress: &dyn Progress) -> Result<
                 );
                 let extraction = extract_depth_frame(&depth, b, Some(&color), &masks, &cloud_options)?;
                 cloud_s += t.elapsed().as_secs_f64();
+                compute_ms.push(read_at.elapsed().as_secs_f64() * 1e3);
                 for w in &extraction.warnings {
                     progress.warn(&format!("{name}: {w}"));
                 }
-                if write_tx.send(ExtractedFrame { name, detections: dets.len(), extraction }).is_err() {
+                let e = ExtractedFrame { name, detections: dets.len(), extraction, color, read_at, time_ns };
+                if write_tx.send(e).is_err() {
                     // The writer stopped on an error, which its join reports.
                     break;
                 }
@@ -372,28 +360,46 @@ pub fn run_extract(options: &ExtractOptions, progress: &dyn Progress) -> Result<
         })();
         drop(write_tx);
         let written = writer.join().map_err(|_| Error::option("extract", "the writer thread panicked"))?;
+        let skipped = reader.join().map_err(|_| Error::option("extract", "the reader thread panicked"))?;
         detected?;
-        let (reports, recorder) = written?;
-        Ok((reports, recorder, detect_s, cloud_s))
+        Ok((written?, skipped, detect_s, cloud_s, compute_ms))
     })?;
+    let (written, skipped, detect_s, cloud_s, compute_ms) = done;
     progress.end();
     let wall = started.elapsed().as_secs_f64();
-    if let Some(r) = recorder {
+    if let Some(r) = written.recorder {
         r.finish()?;
     }
-    let n = frames.len() as f64;
+    let frames = written.reports.len();
+    if frames == 0 {
+        return Err(Error::bad_input(&options.out, "no frame was extracted: the source gave none"));
+    }
+    let n = frames as f64;
     let report = ExtractReport {
         model: options.model.clone(),
-        frames: frames.len(),
+        frames,
         fps: n / wall.max(1e-9),
         ms_per_frame: FrameTimes {
             detect: 1e3 * detect_s / n,
             clouds: 1e3 * cloud_s / n,
             total: 1e3 * wall / n,
+            messages: 1e3 * written.messages_s / n,
         },
-        per_frame: reports,
+        per_frame: written.reports,
         mcap: options.mcap.clone(),
+        skipped,
+        compute_ms: Latency::of(&compute_ms),
+        read_to_published_ms: sink.map(|_| Latency::of(&written.published_ms)),
     };
     crate::volume::write_json(&out.join("report.json"), &report)?;
     Ok(report)
+}
+
+/// What the writer thread did.
+#[derive(Default)]
+struct Written {
+    reports: Vec<ExtractedFrameReport>,
+    recorder: Option<McapRecorder>,
+    messages_s: f64,
+    published_ms: Vec<f64>,
 }

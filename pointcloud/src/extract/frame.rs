@@ -137,7 +137,8 @@ impl InstanceCloud {
     }
 }
 
-fn class_colour(class_id: u32) -> [u8; 3] {
+/// The palette colour of a class id (1-based; 0 is taken as 1).
+pub fn class_colour(class_id: u32) -> [u8; 3] {
     CLASS_PALETTE[(class_id.max(1) as usize - 1) % CLASS_PALETTE.len()]
 }
 

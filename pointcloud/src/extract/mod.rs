@@ -18,7 +18,7 @@ pub use cleanup::{erode, reject_flying_pixels};
 pub use cloud_route::{extract_cloud_frame, extract_from_organized, extract_through_contour};
 pub use contour::{Polygon, largest_contour};
 pub use frame::{
-    CLASS_PALETTE, ClassCloud, ExtractOptions, FrameExtraction, InstanceCloud, InstanceReport,
+    CLASS_PALETTE, ClassCloud, ExtractOptions, FrameExtraction, InstanceCloud, InstanceReport, class_colour,
     extract_depth_frame, gather_classes,
 };
 pub use masks::{InstanceMask, masks_from_coco, masks_from_labels};

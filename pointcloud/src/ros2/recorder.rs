@@ -1,5 +1,6 @@
-//! An MCAP recording of frames: one `PointCloud2` topic per class (`/pointcloud_<class id>`, the paper's
-//! naming) and `/centroids` (`MarkerArray`), written to a temporary file and renamed into place on `finish`.
+//! An MCAP recording of the robot stream ([`crate::ros2::stream`]: `/tf`, one `PointCloud2` topic per class,
+//! `/centroids`, `/grasp_poses` and, when the colour frame is given, `/overlay`), written to a temporary file and
+//! renamed into place on `finish`.
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
@@ -9,29 +10,23 @@ use std::path::{Path, PathBuf};
 use mcap::records::MessageHeader;
 
 use crate::error::{Error, Result};
-use crate::extract::{CLASS_PALETTE, FrameExtraction};
-use crate::ros2::marker::{CentroidMarker, encode_marker_array};
-use crate::ros2::pointcloud2::{Stamp, encode_pointcloud2};
-use crate::ros2::schemas::{MARKER_ARRAY_SCHEMA, POINTCLOUD2_SCHEMA};
+use crate::extract::FrameExtraction;
+use crate::ros2::stream::{FrameMessages, StreamOptions, frame_messages};
 
 /// Options of an MCAP recording.
 #[derive(Debug, Clone)]
 pub struct RecorderOptions {
-    /// `frame_id` of every message.
-    pub frame_id: String,
-    /// Time of the first frame (ns since the epoch).
+    /// Frames and names of the messages.
+    pub stream: StreamOptions,
+    /// Time of the first frame (ns since the epoch) for [`McapRecorder::add_frame`].
     pub start_ns: u64,
-    /// Time between frames (ns).
+    /// Time between frames (ns) for [`McapRecorder::add_frame`].
     pub period_ns: u64,
 }
 
 impl Default for RecorderOptions {
     fn default() -> Self {
-        Self {
-            frame_id: "camera_color_optical_frame".into(),
-            start_ns: 1_700_000_000_000_000_000,
-            period_ns: 33_333_333,
-        }
+        Self { stream: StreamOptions::default(), start_ns: 1_700_000_000_000_000_000, period_ns: 33_333_333 }
     }
 }
 
@@ -40,9 +35,8 @@ pub struct McapRecorder {
     path: PathBuf,
     tmp: Option<tempfile::TempPath>,
     writer: mcap::Writer<BufWriter<File>>,
-    cloud_schema: u16,
-    marker_channel: u16,
-    class_channels: HashMap<u32, u16>,
+    schemas: HashMap<&'static str, u16>,
+    channels: HashMap<String, u16>,
     options: RecorderOptions,
     frames: u64,
     sequence: u32,
@@ -60,80 +54,74 @@ impl McapRecorder {
     pub fn create(path: &Path, options: RecorderOptions) -> Result<Self> {
         let tmp = crate::io::temp_beside(path)?;
         let file = tmp.reopen().map_err(|e| Error::io(path, e))?;
-        let mut writer = mcap::WriteOptions::new()
+        let writer = mcap::WriteOptions::new()
             .compression(None)
             .profile("ros2")
             .create(BufWriter::new(file))
-            .map_err(|e| mcap_err(path, e))?;
-        let cloud_schema = writer
-            .add_schema("sensor_msgs/msg/PointCloud2", "ros2msg", POINTCLOUD2_SCHEMA.as_bytes())
-            .map_err(|e| mcap_err(path, e))?;
-        let marker_schema = writer
-            .add_schema("visualization_msgs/msg/MarkerArray", "ros2msg", MARKER_ARRAY_SCHEMA.as_bytes())
-            .map_err(|e| mcap_err(path, e))?;
-        let marker_channel = writer
-            .add_channel(marker_schema, "/centroids", "cdr", &BTreeMap::new())
             .map_err(|e| mcap_err(path, e))?;
         Ok(Self {
             path: path.to_path_buf(),
             tmp: Some(tmp.into_temp_path()),
             writer,
-            cloud_schema,
-            marker_channel,
-            class_channels: HashMap::new(),
+            schemas: HashMap::new(),
+            channels: HashMap::new(),
             options,
             frames: 0,
             sequence: 0,
         })
     }
 
-    fn write(&mut self, channel_id: u16, time: u64, data: &[u8]) -> Result<()> {
-        self.sequence += 1;
-        let header =
-            MessageHeader { channel_id, sequence: self.sequence, log_time: time, publish_time: time };
-        self.writer.write_to_known_channel(&header, data).map_err(|e| mcap_err(&self.path, e))
+    /// Appends one frame's messages, each on its topic (channels and schemas are added as topics first appear).
+    ///
+    /// # Errors
+    /// [`Error::Io`] when writing fails.
+    pub fn add_messages(&mut self, frame: &FrameMessages) -> Result<()> {
+        for m in &frame.messages {
+            let channel_id = match self.channels.get(&m.topic.name) {
+                Some(&c) => c,
+                None => {
+                    let schema = match self.schemas.get(m.topic.schema_name) {
+                        Some(&s) => s,
+                        None => {
+                            let s = self
+                                .writer
+                                .add_schema(m.topic.schema_name, "ros2msg", m.topic.schema.as_bytes())
+                                .map_err(|e| mcap_err(&self.path, e))?;
+                            self.schemas.insert(m.topic.schema_name, s);
+                            s
+                        }
+                    };
+                    let meta: BTreeMap<String, String> =
+                        m.topic.class.iter().map(|c| ("class".to_string(), c.clone())).collect();
+                    let c = self
+                        .writer
+                        .add_channel(schema, &m.topic.name, "cdr", &meta)
+                        .map_err(|e| mcap_err(&self.path, e))?;
+                    self.channels.insert(m.topic.name.clone(), c);
+                    c
+                }
+            };
+            self.sequence += 1;
+            let header = MessageHeader {
+                channel_id,
+                sequence: self.sequence,
+                log_time: frame.time_ns,
+                publish_time: frame.time_ns,
+            };
+            self.writer.write_to_known_channel(&header, &m.data).map_err(|e| mcap_err(&self.path, e))?;
+        }
+        self.frames += 1;
+        Ok(())
     }
 
-    /// Appends one frame: each class cloud on its topic, then the centroid markers.
+    /// Appends one frame without its colour image, stamped `start_ns + k · period_ns` for the k-th frame.
     ///
     /// # Errors
     /// [`Error::Io`] when writing fails.
     pub fn add_frame(&mut self, frame: &FrameExtraction) -> Result<()> {
         let time = self.options.start_ns + self.frames * self.options.period_ns;
-        let stamp = Stamp::from_nanos(time);
-        for class in &frame.classes {
-            let channel = match self.class_channels.get(&class.class_id) {
-                Some(&c) => c,
-                None => {
-                    let topic = format!("/pointcloud_{}", class.class_id);
-                    let meta = BTreeMap::from([("class".to_string(), class.class_name.clone())]);
-                    let c = self
-                        .writer
-                        .add_channel(self.cloud_schema, &topic, "cdr", &meta)
-                        .map_err(|e| mcap_err(&self.path, e))?;
-                    self.class_channels.insert(class.class_id, c);
-                    c
-                }
-            };
-            let msg = encode_pointcloud2(&class.cloud, stamp, &self.options.frame_id);
-            self.write(channel, time, &msg)?;
-        }
-        let markers: Vec<CentroidMarker> = frame
-            .instances
-            .iter()
-            .filter_map(|i| {
-                i.summary.map(|s| CentroidMarker {
-                    id: i.id,
-                    centroid: s.centroid,
-                    normal: s.normal,
-                    color: CLASS_PALETTE[(i.class_id.max(1) as usize - 1) % CLASS_PALETTE.len()],
-                })
-            })
-            .collect();
-        let msg = encode_marker_array(&markers, stamp, &self.options.frame_id);
-        self.write(self.marker_channel, time, &msg)?;
-        self.frames += 1;
-        Ok(())
+        let messages = frame_messages(frame, None, time, &self.options.stream);
+        self.add_messages(&messages)
     }
 
     /// Finishes the file and renames it into place.
@@ -235,11 +223,13 @@ mod tests {
                     let action = r.i32().map_err(|e| Error::malformed(&path, e))?;
                     markers.push((count, action));
                 }
+                "/tf" => assert_eq!(schema, "tf2_msgs/msg/TFMessage"),
+                "/grasp_poses" => assert_eq!(schema, "geometry_msgs/msg/PoseArray"),
                 other => panic!("unexpected topic {other}"),
             }
         }
         assert_eq!(clouds, 2);
-        assert_eq!(markers, vec![(3, 3), (3, 3)], "DELETEALL then sphere and arrow per instance");
+        assert_eq!(markers, vec![(4, 3), (4, 3)], "DELETEALL, then sphere, arrow and box per instance");
         Ok(())
     }
 }
