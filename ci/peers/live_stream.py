@@ -72,8 +72,8 @@ async def client(addr, stop_after=None, heard=None):
     return n
 
 
-def run_extract(out, live, clients):
-    args = [hs, "--json", "extract", "--model", model, "--replay", str(work / "rgbd.mcap"), "--rate", "0",
+def run_extract(out, live, clients, rate="0"):
+    args = [hs, "--json", "extract", "--model", model, "--replay", str(work / "rgbd.mcap"), "--rate", rate,
             "--out", str(work / out), "--score-threshold", "0.3"]
     if live:
         args += ["--live", "127.0.0.1:0", "--wait-clients", str(len(clients))]
@@ -134,7 +134,8 @@ def row(name, r):
     live = r.get("live") or {}
     rs, ps = live.get("read_to_sent_ms", {}), live.get("publish_to_sent_ms", {})
     c = r["compute_ms"]
-    clients = "; ".join(f"client {x['id']}: {x['frames_sent']} sent, {x['frames_dropped']} dropped"
+    clients = "; ".join(f"client {x['id']}: {x['frames_sent']} sent, {x['frames_dropped']} dropped, read->sent "
+                        f"p50 {x['read_to_sent_ms']['p50']:.1f} p99 {x['read_to_sent_ms']['p99']:.1f} ms"
                         for x in live.get("clients", []))
     print(f"{name:<28} {r['fps']:6.2f} frames/s  compute p50 {c['p50']:7.1f} p99 {c['p99']:7.1f} ms  "
           f"messages {r['ms_per_frame']['messages']:5.2f} ms"
@@ -142,11 +143,20 @@ def row(name, r):
              f"p99 {ps['p99']:5.2f} ms  {clients}" if live else ""))
 
 
-print(f"{alone['frames']} frames of 640 x 480, replayed as fast as processed:")
+# Paced below the throughput, so that no frame waits for the one before it: the latency of a live camera.
+rate = 0.4 * alone["fps"] / 30.0
+paced_alone = run_extract("paced_alone", False, [], rate=f"{rate:.4f}")
+paced = run_extract("paced", True, [client], rate=f"{rate:.4f}")
+print(f"{alone['frames']} frames of 640 x 480 replayed as fast as processed ('compute': read to clouds made, "
+      f"with the wait behind the frames before):")
 row("no live stream", alone)
 row("live, one client", one)
 row("live, one of two stopped", stall)
+print(f"the same paced at {30 * rate:.2f} frames/s, 0.4 of the throughput (no wait: a live camera's latency):")
+row("no live stream", paced_alone)
+row("live, one client", paced)
 check(one["frames"] == alone["frames"] == stall["frames"], "every frame extracted in every run")
+check(paced["skipped"] == 0 and paced["frames"] == alone["frames"], "paced below the throughput: no frame skipped")
 cs = stall["live"]["clients"]
 check(any(x["frames_dropped"] > 0 for x in cs) and max(x["frames_sent"] for x in cs) >= stall["frames"] - 1,
       "the stopped client loses frames, the reading one gets them all")

@@ -39,6 +39,8 @@ use protocol::{Channel, ClientMessage, SUBPROTOCOL, ServerMessage, message_data}
 
 /// Latency samples kept (the most recent).
 const LATENCY_SAMPLES: usize = 100_000;
+/// The same per client.
+const CLIENT_LATENCY_SAMPLES: usize = 10_000;
 
 /// How the live server runs.
 #[derive(Debug, Clone)]
@@ -71,7 +73,7 @@ impl LiveOptions {
 }
 
 /// One client's figures.
-#[derive(Debug, Clone, Serialize, PartialEq, Eq)]
+#[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct ClientStats {
     /// The server's number for it, from 1 in order of connection.
     pub id: u64,
@@ -85,6 +87,10 @@ pub struct ClientStats {
     pub messages_sent: u64,
     /// Still connected.
     pub connected: bool,
+    /// Its frames, from being read to the last message on its socket (a slow client's include its queue).
+    pub read_to_sent_ms: Latency,
+    /// Its frames, from [`LiveServer::publish`] to the last message on its socket.
+    pub publish_to_sent_ms: Latency,
 }
 
 /// What the server has done.
@@ -115,6 +121,20 @@ struct ClientQueue {
     frames: VecDeque<Arc<QueuedFrame>>,
     control: VecDeque<ServerMessage>,
     stats: ClientStats,
+    /// (read → sent, publish → sent) of its latest frames (ms).
+    latency: VecDeque<(f64, f64)>,
+}
+
+impl ClientQueue {
+    fn stats(&self) -> ClientStats {
+        let read: Vec<f64> = self.latency.iter().map(|l| l.0).collect();
+        let publish: Vec<f64> = self.latency.iter().map(|l| l.1).collect();
+        ClientStats {
+            read_to_sent_ms: Latency::of(&read),
+            publish_to_sent_ms: Latency::of(&publish),
+            ..self.stats.clone()
+        }
+    }
 }
 
 struct Client {
@@ -281,7 +301,7 @@ impl LiveServer {
     pub fn stats(&self) -> LiveStats {
         let shared = &self.shared;
         let mut clients: Vec<ClientStats> = lock(&shared.gone).clone();
-        clients.extend(lock(&shared.clients).values().map(|c| lock(&c.queue).stats.clone()));
+        clients.extend(lock(&shared.clients).values().map(|c| lock(&c.queue).stats()));
         clients.sort_by_key(|c| c.id);
         let (read, publish) = &*lock(&shared.latency);
         let read: Vec<f64> = read.iter().copied().collect();
@@ -415,7 +435,10 @@ async fn serve_client(
                 frames_dropped: 0,
                 messages_sent: 0,
                 connected: true,
+                read_to_sent_ms: Latency::default(),
+                publish_to_sent_ms: Latency::default(),
             },
+            latency: VecDeque::new(),
         }),
     });
     lock(&shared.clients).insert(id, client.clone());
@@ -473,18 +496,23 @@ async fn serve_client(
                     }
                     if sent > 0 {
                         let (read, publish) = (frame.read_at.elapsed(), frame.published_at.elapsed());
+                        let sample = (read.as_secs_f64() * 1e3, publish.as_secs_f64() * 1e3);
                         {
                             let mut q = lock(&client.queue);
                             q.stats.frames_sent += 1;
                             q.stats.messages_sent += sent;
+                            if q.latency.len() >= CLIENT_LATENCY_SAMPLES {
+                                q.latency.pop_front();
+                            }
+                            q.latency.push_back(sample);
                         }
                         let mut l = lock(&shared.latency);
                         if l.0.len() >= LATENCY_SAMPLES {
                             l.0.pop_front();
                             l.1.pop_front();
                         }
-                        l.0.push_back(read.as_secs_f64() * 1e3);
-                        l.1.push_back(publish.as_secs_f64() * 1e3);
+                        l.0.push_back(sample.0);
+                        l.1.push_back(sample.1);
                     }
                 }
             }
@@ -496,7 +524,7 @@ async fn serve_client(
         _ = stop.wait_for(|s| *s) => {}
     }
     if let Some(c) = lock(&shared.clients).remove(&id) {
-        let mut stats = lock(&c.queue).stats.clone();
+        let mut stats = lock(&c.queue).stats();
         stats.connected = false;
         lock(&shared.gone).push(stats);
     }
