@@ -292,66 +292,8 @@ fn detect_takes_image_ids_from_the_coco_file_by_path() {
     assert!(results.iter().all(|r| r.image_id == 9 && (11..=13).contains(&r.category_id)));
 }
 
-/// A client of the live stream that subscribes to every channel as it is advertised: per frame stamp, per
-/// topic, the decoded cloud when the topic carries clouds.
-fn listen(
-    addr: &str,
-) -> std::collections::BTreeMap<
-    u64,
-    std::collections::BTreeMap<String, Option<heapscan_pointcloud::PointCloud>>,
-> {
-    use futures_util::{SinkExt, StreamExt};
-    use tokio_tungstenite::tungstenite::Message;
-    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
-    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
-    rt.block_on(async {
-        let mut request = format!("ws://{addr}/").into_client_request().unwrap();
-        request.headers_mut().insert("Sec-WebSocket-Protocol", "foxglove.websocket.v1".parse().unwrap());
-        let (mut ws, _) = tokio_tungstenite::connect_async(request).await.unwrap();
-        let mut topics = std::collections::BTreeMap::new();
-        let mut heard: std::collections::BTreeMap<u64, std::collections::BTreeMap<String, _>> =
-            Default::default();
-        while let Ok(Some(Ok(m))) = tokio::time::timeout(std::time::Duration::from_secs(60), ws.next()).await
-        {
-            match m {
-                Message::Text(t) => {
-                    let v: serde_json::Value = serde_json::from_str(t.as_str()).unwrap();
-                    if v["op"] == "advertise" {
-                        let mut subs = Vec::new();
-                        for c in v["channels"].as_array().unwrap() {
-                            let id = c["id"].as_u64().unwrap();
-                            topics.insert(
-                                id as u32,
-                                (
-                                    c["topic"].as_str().unwrap().to_string(),
-                                    c["schemaName"].as_str().unwrap().to_string(),
-                                ),
-                            );
-                            subs.push(serde_json::json!({"id": id, "channelId": id}));
-                        }
-                        let s = serde_json::json!({"op": "subscribe", "subscriptions": subs});
-                        ws.send(Message::Text(s.to_string().into())).await.unwrap();
-                    }
-                }
-                Message::Binary(b) => {
-                    let sub = u32::from_le_bytes(b[1..5].try_into().unwrap());
-                    let time = u64::from_le_bytes(b[5..13].try_into().unwrap());
-                    let (topic, schema) = &topics[&sub];
-                    let cloud = (schema == "sensor_msgs/msg/PointCloud2")
-                        .then(|| heapscan_pointcloud::ros2::decode_pointcloud2(&b[13..]).unwrap().0);
-                    heard.entry(time).or_default().insert(topic.clone(), cloud);
-                }
-                Message::Close(_) => break,
-                _ => {}
-            }
-        }
-        heard
-    })
-}
-
 #[test]
 fn extract_replays_a_recording_live_to_a_client_and_watches_a_folder() {
-    use std::io::BufRead;
     let tmp = tempfile::tempdir().unwrap();
     let frames = tmp.path().join("frames");
     let recording = tmp.path().join("rgbd.mcap");
@@ -373,37 +315,25 @@ fn extract_replays_a_recording_live_to_a_client_and_watches_a_folder() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let model = s(&goldens().join("mmdet_cascade.pth"));
     let out = tmp.path().join("live");
-    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_heapscan"))
-        .args([
-            "--json",
-            "extract",
-            "--model",
-            &model,
-            "--replay",
-            &s(&recording),
-            "--rate",
-            "0",
-            "--out",
-            &s(&out),
-            "--score-threshold",
-            "0.3",
-            "--live",
-            "127.0.0.1:0",
-            "--wait-clients",
-            "1",
-        ])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut stderr = std::io::BufReader::new(child.stderr.take().unwrap());
-    let mut line = String::new();
-    while !line.contains("ws://") {
-        line.clear();
-        assert!(stderr.read_line(&mut line).unwrap() > 0, "heapscan ended before it listened");
-    }
-    let addr = line.split("ws://").nth(1).unwrap().split_whitespace().next().unwrap().to_string();
-    let heard = listen(&addr);
+    let (child, addr) = common::spawn_live(&[
+        "--json",
+        "extract",
+        "--model",
+        &model,
+        "--replay",
+        &s(&recording),
+        "--rate",
+        "0",
+        "--out",
+        &s(&out),
+        "--score-threshold",
+        "0.3",
+        "--live",
+        "127.0.0.1:0",
+        "--wait-clients",
+        "1",
+    ]);
+    let heard = common::listen(&addr);
     let o = child.wait_with_output().unwrap();
     assert!(o.status.success());
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
@@ -411,7 +341,7 @@ fn extract_replays_a_recording_live_to_a_client_and_watches_a_folder() {
     let client = &v["live"]["clients"][0];
     // The first frame advertises the channels; the client has subscribed by the next.
     assert!(client["frames_sent"].as_u64().unwrap() >= 2 && client["frames_dropped"] == 0, "{v}");
-    assert!(heard.len() >= 2, "{heard:?}");
+    assert!(heard.len() >= 2, "{:?}", heard.keys());
     let mut clouds = 0;
     for (k, (time, topics)) in heard.iter().enumerate() {
         assert!(
@@ -421,8 +351,11 @@ fn extract_replays_a_recording_live_to_a_client_and_watches_a_folder() {
         );
         let frame = (time - 1_700_000_000_000_000_000) / 33_333_333;
         assert!(frame <= 2 && (k == 0 || frame > 0), "{time}");
-        for (topic, cloud) in topics {
-            let Some(cloud) = cloud else { continue };
+        for (topic, (schema, payload)) in topics {
+            if schema != "sensor_msgs/msg/PointCloud2" {
+                continue;
+            }
+            let cloud = heapscan_pointcloud::ros2::decode_pointcloud2(payload).unwrap().0;
             let prefix = format!("class_{}_", topic.rsplit('_').next().unwrap());
             let dir = out.join(format!("frame_{frame:06}"));
             let file = std::fs::read_dir(&dir)
@@ -438,7 +371,7 @@ fn extract_replays_a_recording_live_to_a_client_and_watches_a_folder() {
             clouds += 1;
         }
     }
-    assert!(clouds > 0, "{heard:?}");
+    assert!(clouds > 0, "{:?}", heard.keys());
 
     // A watched folder: frames moved in one by one while extract runs, each taken once, in order.
     let watched = tmp.path().join("watched");

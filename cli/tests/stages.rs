@@ -124,6 +124,50 @@ fn geodesic_trains_segments_evaluates_and_names_bad_files() {
     for f in ["labels.png", "instances.json", "overlay.png"] {
         assert!(out.join(f).exists(), "{f}");
     }
+    // Over the frames with the picks streamed live: the first pose of each frame's /grasp_poses is that frame's
+    // first pick point, and the recording holds the same messages.
+    let picked = tmp.path().join("picked");
+    let mcap = tmp.path().join("picks.mcap");
+    let (child, addr) = common::spawn_live(&[
+        "--json",
+        "geodesic",
+        "segment",
+        "--model",
+        &s(&model),
+        "--frames",
+        &s(&scenes),
+        "--out",
+        &s(&picked),
+        "--mcap",
+        &s(&mcap),
+        "--live",
+        "127.0.0.1:0",
+        "--wait-clients",
+        "1",
+    ]);
+    let heard = common::listen(&addr);
+    let o = child.wait_with_output().expect("wait");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    assert_eq!(v["frames"], 3, "{v}");
+    assert!(heard.len() >= 2 && v["live"]["clients"][0]["frames_sent"].as_u64() >= Some(2), "{v}");
+    for (k, topics) in heard.values().enumerate() {
+        let (schema, poses) = &topics["/grasp_poses"];
+        assert_eq!(schema, "geometry_msgs/msg/PoseArray");
+        let mut r = heapscan_pointcloud::ros2::CdrReader::new(poses).expect("CDR");
+        let (_, _, _) = (r.i32().expect("sec"), r.u32().expect("nanosec"), r.string().expect("frame"));
+        assert!(r.u32().expect("count") > 0);
+        let first = [r.f64().expect("x"), r.f64().expect("y"), r.f64().expect("z")];
+        // The frames heard are the last ones (the first advertises the channels).
+        let frame = &v["per_frame"][3 - heard.len() + k];
+        let pick: Vec<f64> =
+            frame["pick_point_cam"].as_array().expect("pick").iter().filter_map(|x| x.as_f64()).collect();
+        assert_eq!(first.to_vec(), pick, "{frame}");
+        assert!(topics.contains_key("/overlay") && topics.keys().any(|t| t.starts_with("/pointcloud_")));
+        let dir = picked.join(frame["frame"].as_str().expect("name"));
+        assert!(dir.join("labels.png").exists() && dir.join("instances.json").exists());
+    }
+    assert_eq!(&std::fs::read(&mcap).expect("recording")[..5], b"\x89MCAP");
     let o = heapscan(&["--json", "geodesic", "eval", "--model", &s(&model), "--scenes", &s(&scene)]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");

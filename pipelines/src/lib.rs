@@ -41,6 +41,7 @@ pub mod extract;
 pub mod fixtures;
 pub mod live;
 pub mod outputs;
+pub mod picking;
 pub mod progress;
 pub mod scenes;
 pub mod store;

@@ -4,18 +4,16 @@
 //! Foxglove or a robot over the Foxglove WebSocket protocol; frames per second and latency reported (the library
 //! calls are `heapscan_pipelines::extract::run_extract_to` and `heapscan_serve::live::LiveServer`).
 
-use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::time::Duration;
 
 use anyhow::{Result, bail};
 use clap::Args;
 use heapscan_pipelines::extract::{
     EXTRACT_PROPOSALS, ExtractOptions, ExtractReport, FrameSource, run_extract_to,
 };
-use heapscan_pipelines::live::RgbdTopics;
-use heapscan_serve::live::{LiveOptions, LiveServer, LiveStats};
+use heapscan_serve::live::LiveStats;
 
+use super::live_args::{LiveArgs, SourceArgs, finish, print_live};
 use crate::progress::Bars;
 
 /// Arguments of `heapscan extract`.
@@ -25,63 +23,25 @@ pub struct ExtractArgs {
     #[arg(long)]
     model: PathBuf,
     /// Colour frame registered to the depth frame (one frame), or use `--frames`, `--watch` or `--replay`.
-    #[arg(long, required_unless_present_any = ["frames", "watch", "replay"])]
+    #[arg(long, required_unless_present_any = ["frames", "watch", "replay"], conflicts_with_all = ["watch", "replay"])]
     color: Option<PathBuf>,
     /// Depth PNG (16-bit) of the same frame.
-    #[arg(long, required_unless_present_any = ["frames", "watch", "replay"])]
+    #[arg(long, required_unless_present_any = ["frames", "watch", "replay"], conflicts_with_all = ["watch", "replay"])]
     depth: Option<PathBuf>,
     /// Intrinsics (.json Open3D or .yaml ROS camera_info) of the depth frame.
-    #[arg(long, required_unless_present_any = ["frames", "watch", "replay"])]
+    #[arg(long, required_unless_present_any = ["frames", "watch", "replay"], conflicts_with_all = ["watch", "replay"])]
     intrinsics: Option<PathBuf>,
     /// A folder of frames `*/` each with color.png, depth.png and intrinsics.json (the `rgbd` fixtures' layout).
     #[arg(long, conflicts_with_all = ["color", "depth", "intrinsics", "watch", "replay"])]
     frames: Option<PathBuf>,
-    /// A folder watched for new frame folders (the `--frames` layout), each taken once its files read whole.
-    #[arg(long, conflicts_with_all = ["color", "depth", "intrinsics", "replay"])]
-    watch: Option<PathBuf>,
-    /// How often the watched folder is looked at (ms).
-    #[arg(long, default_value_t = 50, requires = "watch")]
-    poll_ms: u64,
-    /// Stop watching when no new frame has come for this many seconds (default: run until interrupted).
-    #[arg(long, requires = "watch")]
-    idle_exit: Option<f64>,
-    /// An RGB-D MCAP recording to replay: colour and registered depth `sensor_msgs/msg/Image` topics and the
-    /// depth's `sensor_msgs/msg/CameraInfo`, as the RealSense ROS 2 driver records them.
-    #[arg(long, conflicts_with_all = ["color", "depth", "intrinsics"])]
-    replay: Option<PathBuf>,
-    /// Replay speed against the recording's clock (1: its own rate, skipping frames that come while the detector
-    /// is busy; 0: every frame, as fast as they are processed).
-    #[arg(long, default_value_t = 1.0, requires = "replay")]
-    rate: f64,
-    /// Colour topic of the recording (default: the one colour `Image` topic).
-    #[arg(long, requires = "replay")]
-    color_topic: Option<String>,
-    /// Depth topic of the recording (default: the one depth `Image` topic).
-    #[arg(long, requires = "replay")]
-    depth_topic: Option<String>,
-    /// Camera-info topic of the depth (default: the one beside the depth topic).
-    #[arg(long, requires = "replay")]
-    camera_info_topic: Option<String>,
-    /// Stop after this many frames.
-    #[arg(long)]
-    max_frames: Option<u64>,
-    /// Stream every frame live (Foxglove WebSocket protocol, ROS 2 CDR messages) on this address; without a
-    /// value on Foxglove's default, 127.0.0.1:8765.
-    #[arg(long, num_args = 0..=1, default_missing_value = "127.0.0.1:8765")]
-    live: Option<SocketAddr>,
-    /// Whole frames queued for each live client before its oldest is dropped.
-    #[arg(long, default_value_t = 4, requires = "live")]
-    queue_frames: usize,
-    /// Wait for this many live clients to connect before the first frame.
-    #[arg(long, default_value_t = 0, requires = "live")]
-    wait_clients: usize,
-    /// Longest wait for them (s).
-    #[arg(long, default_value_t = 60.0, requires = "live")]
-    wait_timeout: f64,
+    #[command(flatten)]
+    source: SourceArgs,
+    #[command(flatten)]
+    live: LiveArgs,
     /// Output folder: clouds per frame, detections, report.json.
     #[arg(long)]
     out: PathBuf,
-    /// Also write an MCAP recording of PointCloud2 per class and markers for the centroids to this file.
+    /// Also write an MCAP recording of the frames' ROS 2 messages (the ones `--live` streams) to this file.
     #[arg(long)]
     mcap: Option<PathBuf>,
     /// Class names in the checkpoint's order, comma-separated.
@@ -111,7 +71,7 @@ pub struct ExtractArgs {
 impl ExtractArgs {
     fn options(&self) -> Result<ExtractOptions> {
         let frames = match (&self.frames, &self.color, &self.depth, &self.intrinsics) {
-            _ if self.watch.is_some() || self.replay.is_some() => self.live_source()?,
+            _ if self.source.given() => self.source.source()?,
             (Some(dir), ..) => FrameSource::Folder(dir.clone()),
             (None, Some(color), Some(depth), Some(intrinsics)) => FrameSource::Files {
                 color: color.clone(),
@@ -132,40 +92,9 @@ impl ExtractArgs {
             depth_scale: self.depth_scale,
             erode_px: self.erode,
             class_colours: self.class_colours,
-            max_frames: self.max_frames,
+            max_frames: self.source.max_frames,
             stream: Default::default(),
         })
-    }
-
-    /// A watched folder or a replayed recording, its options checked.
-    fn live_source(&self) -> Result<FrameSource> {
-        let seconds = |what: &str, s: f64| -> Result<Duration> {
-            if !(s.is_finite() && s > 0.0 && s <= 86_400.0) {
-                bail!("--{what} {s}: must be a number of seconds in (0, 86400]");
-            }
-            Ok(Duration::from_secs_f64(s))
-        };
-        if let Some(dir) = &self.watch {
-            if !(1..=60_000).contains(&self.poll_ms) {
-                bail!("--poll-ms {}: must be in 1..=60000", self.poll_ms);
-            }
-            let idle_exit = self.idle_exit.map(|s| seconds("idle-exit", s)).transpose()?;
-            return Ok(FrameSource::Watch {
-                dir: dir.clone(),
-                poll: Duration::from_millis(self.poll_ms),
-                idle_exit,
-            });
-        }
-        let Some(path) = &self.replay else { bail!("extract needs --frames, --watch or --replay") };
-        if !(self.rate.is_finite() && (0.0..=1000.0).contains(&self.rate)) {
-            bail!("--rate {}: must be a speed in [0, 1000] (0: as fast as frames are processed)", self.rate);
-        }
-        let topics = RgbdTopics {
-            color: self.color_topic.clone(),
-            depth: self.depth_topic.clone(),
-            camera_info: self.camera_info_topic.clone(),
-        };
-        Ok(FrameSource::Mcap { path: path.clone(), topics, rate: (self.rate > 0.0).then_some(self.rate) })
     }
 }
 
@@ -173,28 +102,12 @@ impl ExtractArgs {
 pub fn run(args: &ExtractArgs, json_out: bool) -> Result<()> {
     let options = args.options()?;
     options.validate()?;
-    let Some(listen) = args.live else {
+    let Some(server) = args.live.start()? else {
         let report = run_extract_to(&options, &Bars::default(), None)?;
         return print(&report, None, json_out, args);
     };
-    let live = LiveOptions { listen, queue_frames: args.queue_frames, ..LiveOptions::default() };
-    if !(args.wait_timeout.is_finite() && args.wait_timeout > 0.0) {
-        bail!("--wait-timeout {}: must be a positive number of seconds", args.wait_timeout);
-    }
-    let server = LiveServer::start_blocking(live)?;
-    // On stderr at once, so that a program starting heapscan can read the port it was given.
-    eprintln!("live stream on ws://{} (Foxglove: Open connection, Foxglove WebSocket)", server.addr());
-    if args.wait_clients > 0
-        && !server.wait_for_clients(args.wait_clients, Duration::from_secs_f64(args.wait_timeout))
-    {
-        server.stop_blocking();
-        bail!("{} live client(s) did not connect within {} s", args.wait_clients, args.wait_timeout);
-    }
     let report = run_extract_to(&options, &Bars::default(), Some(&server));
-    // Frames still queued go out before the server stops (a client that stopped reading is not waited for).
-    server.wait_until_sent(Duration::from_secs(5));
-    let stats = server.stats();
-    server.stop_blocking();
+    let stats = finish(server);
     print(&report?, Some(&stats), json_out, args)
 }
 
@@ -223,26 +136,7 @@ fn print(report: &ExtractReport, live: Option<&LiveStats>, json_out: bool, args:
         outln!("{} frame(s) of the source skipped while the detector was busy", report.skipped);
     }
     if let Some(l) = live {
-        outln!(
-            "live: {} frame(s) published, messages {:.2} ms per frame; read to sent p50 {:.1} ms, p99 {:.1} ms; \
-             publish to sent p50 {:.2} ms, p99 {:.2} ms",
-            l.frames_published,
-            t.messages,
-            l.read_to_sent_ms.p50,
-            l.read_to_sent_ms.p99,
-            l.publish_to_sent_ms.p50,
-            l.publish_to_sent_ms.p99
-        );
-        for c in &l.clients {
-            outln!(
-                "  client {} ({}): {} frame(s) sent, {} dropped{}",
-                c.id,
-                c.addr,
-                c.frames_sent,
-                c.frames_dropped,
-                if c.connected { "" } else { ", left" }
-            );
-        }
+        print_live(l, t.messages);
     }
     Ok(())
 }

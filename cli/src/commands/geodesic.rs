@@ -1,4 +1,5 @@
-//! `heapscan geodesic train|segment|eval`: few-shot instance segmentation of convex items in depth images.
+//! `heapscan geodesic train|segment|eval`: few-shot instance segmentation of convex items in depth images; over
+//! frames, the picking loop with its picks streamed live (`heapscan_pipelines::picking::run_picking`).
 
 use heapscan_pointcloud::io::path_json::shown;
 use std::path::{Path, PathBuf};
@@ -11,12 +12,16 @@ use heapscan_geodesic::{
     AnnotatedDepth, EndpointSampler, FeatureOptions, GeodesicNet, MaskShape, Method, Normalisation,
     PairOptions, SegmentOptions, TrainOptions, evaluate, segment, train,
 };
+use heapscan_pipelines::extract::FrameSource;
+use heapscan_pipelines::live::FrameSink;
+use heapscan_pipelines::picking::{PickingOptions, PickingReport, run_picking};
 use heapscan_pointcloud::io::png::write_rgb8;
 use heapscan_pointcloud::io::write_atomic;
 use heapscan_pointcloud::{CameraIntrinsics, DepthImage, DepthPngOptions, LabelImage, Mask};
 use serde_json::json;
 
-use crate::progress::bar;
+use super::live_args::{LiveArgs, SourceArgs, finish, print_live};
+use crate::progress::{Bars, bar};
 
 /// `heapscan geodesic` subcommands.
 #[derive(Subcommand)]
@@ -24,7 +29,7 @@ pub enum GeodesicCommand {
     /// Train the geodesic classifier on a few annotated depth images (depth.png + labels.png folders).
     Train(TrainArgs),
     /// Segment the pickable items of a depth image, tallest first.
-    Segment(SegmentArgs),
+    Segment(Box<SegmentArgs>),
     /// Evaluate on annotated depth images: the paper's mean IoU, matched IoU, mask AP, time; baselines alongside.
     Eval(EvalArgs),
     /// The paper's ablations: train and evaluate once per value of bins, training images, β or normalisation
@@ -205,9 +210,20 @@ pub struct SegmentArgs {
     /// Model file from `heapscan geodesic train`.
     #[arg(long)]
     model: PathBuf,
-    /// Depth image (16-bit PNG, mm).
+    /// Depth image (16-bit PNG, mm), or use `--frames`, `--watch` or `--replay`.
+    #[arg(long, required_unless_present_any = ["frames", "watch", "replay"], conflicts_with_all = ["frames", "watch", "replay"])]
+    depth: Option<PathBuf>,
+    /// A folder of depth frames `*/` each with depth.png and intrinsics.json (the `bin` fixtures' layout; a
+    /// roi.png or scene.json beside sets the workspace): segmented in order, the picks streamed with `--live`.
+    #[arg(long, conflicts_with_all = ["watch", "replay"])]
+    frames: Option<PathBuf>,
+    #[command(flatten)]
+    source: SourceArgs,
+    #[command(flatten)]
+    live: LiveArgs,
+    /// With frames: also record the messages `--live` streams to this MCAP file.
     #[arg(long)]
-    depth: PathBuf,
+    mcap: Option<PathBuf>,
     /// Intrinsics (ROS YAML or Open3D JSON): metric pick radius, height above the floor, pick points.
     #[arg(long)]
     intrinsics: Option<PathBuf>,
@@ -215,7 +231,8 @@ pub struct SegmentArgs {
     /// opening of a `heapscan fixtures bin` scene.json there.
     #[arg(long)]
     roi: Option<PathBuf>,
-    /// Output folder: labels.png, instances.json, overlay.png.
+    /// Output folder: labels.png, instances.json, overlay.png (with frames: labels.png and instances.json per
+    /// frame, report.json).
     #[arg(long)]
     out: PathBuf,
     #[command(flatten)]
@@ -321,13 +338,19 @@ fn run_train(a: &TrainArgs, json_out: bool) -> Result<()> {
 }
 
 fn run_segment(a: &SegmentArgs, json_out: bool) -> Result<()> {
+    if a.frames.is_some() || a.source.given() {
+        return run_picking_frames(a, json_out);
+    }
+    let Some(depth_path) = &a.depth else {
+        bail!("geodesic segment needs --depth, --frames, --watch or --replay")
+    };
     let net = GeodesicNet::load(&a.model)?;
-    let depth = DepthImage::read_png(&a.depth, &DepthPngOptions::default())?;
+    let depth = DepthImage::read_png(depth_path, &DepthPngOptions::default())?;
     let intrinsics = a.intrinsics.as_deref().map(read_intrinsics).transpose()?;
     // The workspace: --roi, else a roi.png or a fixture's scene.json beside the depth.
     let roi = match &a.roi {
         Some(p) => Some(Mask::read_png(p)?),
-        None => match a.depth.parent() {
+        None => match depth_path.parent() {
             Some(dir) => heapscan_pipelines::scenes::workspace(
                 dir,
                 intrinsics.as_ref(),
@@ -339,13 +362,13 @@ fn run_segment(a: &SegmentArgs, json_out: bool) -> Result<()> {
     };
     let t = Instant::now();
     let seg = segment(&net, &depth, intrinsics.as_ref(), roi.as_ref(), &a.inference.options())
-        .with_context(|| format!("segmenting {}", a.depth.display()))?;
+        .with_context(|| format!("segmenting {}", depth_path.display()))?;
     let seconds = t.elapsed().as_secs_f64();
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     LabelImage::from_ids(seg.width, seg.height, seg.labels.clone())?.write_png(&a.out.join("labels.png"))?;
     let rgb = heapscan_geodesic::overlay::overlay(&depth, &seg);
     write_rgb8(&a.out.join("overlay.png"), seg.width, seg.height, &rgb)?;
-    let report = json!({ "depth": shown(&a.depth), "seconds": seconds, "instances": seg.instances });
+    let report = json!({ "depth": shown(depth_path), "seconds": seconds, "instances": seg.instances });
     let text = serde_json::to_string_pretty(&report)?;
     write_atomic(&a.out.join("instances.json"), |w| w.write_all(text.as_bytes()))?;
     if json_out {
@@ -353,7 +376,7 @@ fn run_segment(a: &SegmentArgs, json_out: bool) -> Result<()> {
     } else {
         outln!(
             "{}: {} instances in {:.1} ms → {}",
-            a.depth.display(),
+            depth_path.display(),
             seg.instances.len(),
             1e3 * seconds,
             a.out.display()
@@ -371,6 +394,56 @@ fn run_segment(a: &SegmentArgs, json_out: bool) -> Result<()> {
                 i.score
             );
         }
+    }
+    Ok(())
+}
+
+/// `geodesic segment` over frames: the picking loop, streamed live with `--live`.
+fn run_picking_frames(a: &SegmentArgs, json_out: bool) -> Result<()> {
+    let frames = match &a.frames {
+        Some(dir) => FrameSource::Folder(dir.clone()),
+        None => a.source.source()?,
+    };
+    let options = PickingOptions {
+        model: a.model.clone(),
+        frames,
+        out: a.out.clone(),
+        segment: a.inference.options(),
+        depth_scale: heapscan_pointcloud::DEFAULT_DEPTH_SCALE,
+        max_frames: a.source.max_frames,
+        stream: Default::default(),
+        mcap: a.mcap.clone(),
+    };
+    let server = a.live.start()?;
+    let report = run_picking(&options, &Bars::default(), server.as_ref().map(|s| s as &dyn FrameSink));
+    let stats = server.map(finish);
+    let report = report?;
+    if json_out {
+        #[derive(serde::Serialize)]
+        struct Out<'a> {
+            #[serde(flatten)]
+            report: &'a PickingReport,
+            live: Option<&'a heapscan_serve::live::LiveStats>,
+        }
+        outln!("{}", serde_json::to_string_pretty(&Out { report: &report, live: stats.as_ref() })?);
+        return Ok(());
+    }
+    outln!(
+        "{} frame(s): {:.2} frames/s, {:.1} ms per frame in the classifier; labels and instances in {}",
+        report.frames,
+        report.fps,
+        report.per_frame.iter().map(|f| f.segment_ms).sum::<f64>() / report.frames as f64,
+        a.out.display()
+    );
+    if report.skipped > 0 {
+        outln!("{} frame(s) of the source skipped while the classifier was busy", report.skipped);
+    }
+    for f in &report.per_frame {
+        let pick = f.pick_point_cam.map_or("-".into(), |p| format!("{:.3} {:.3} {:.3}", p[0], p[1], p[2]));
+        outln!("  {}: {} item(s), pick first at {pick} m", f.frame, f.instances);
+    }
+    if let Some(l) = &stats {
+        print_live(l, report.messages_ms);
     }
     Ok(())
 }
@@ -476,7 +549,10 @@ impl GeodesicArgs {
     pub fn outputs(&self) -> super::Outputs<'_> {
         match &self.command {
             GeodesicCommand::Train(a) => super::Outputs::files(&[("--out", Some(&a.out))]),
-            GeodesicCommand::Segment(a) => super::Outputs::folder(&a.out, "geodesic segment"),
+            GeodesicCommand::Segment(a) => super::Outputs {
+                folder: Some((&a.out, "geodesic segment")),
+                files: a.mcap.as_deref().map(|m| ("--mcap", m)).into_iter().collect(),
+            },
             GeodesicCommand::Eval(_) | GeodesicCommand::Ablate(_) => super::Outputs::default(),
         }
     }

@@ -14,6 +14,7 @@ pub mod fixtures;
 pub mod geodesic;
 pub mod heap_region;
 pub mod info;
+pub mod live_args;
 pub mod measure;
 pub mod mesh;
 pub mod serve;

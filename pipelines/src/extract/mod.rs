@@ -4,7 +4,7 @@
 //! and the latency. Reading, detection and writing overlap on three threads, so the frame rate is the
 //! detector's.
 
-mod source;
+pub(crate) mod source;
 
 pub use source::FrameSource;
 
@@ -256,7 +256,7 @@ pub fn run_extract_to(
 ) -> Result<ExtractReport> {
     options.validate()?;
     let depth_options = DepthPngOptions { depth_scale: options.depth_scale, ..DepthPngOptions::default() };
-    let (recording, count) = source::check(&options.frames, options.depth_scale)?;
+    let (recording, count) = source::check(&options.frames, options.depth_scale, true)?;
     let count = match (count, options.max_frames) {
         (Some(c), Some(m)) => Some((c as u64).min(m)),
         (c, m) => c.map(|c| c as u64).or(m),
@@ -281,8 +281,9 @@ pub fn run_extract_to(
         let (load_tx, load_rx) = sync_channel::<Result<LoadedFrame>>(PIPELINE_DEPTH);
         let (write_tx, write_rx) = sync_channel::<ExtractedFrame>(PIPELINE_DEPTH);
         let (frames, max_frames) = (&options.frames, options.max_frames);
-        let reader =
-            scope.spawn(move || source::read_frames(frames, recording, &depth_options, max_frames, &load_tx));
+        let reader = scope.spawn(move || {
+            source::read_frames(frames, recording, true, &depth_options, max_frames, &load_tx)
+        });
         let stream = &options.stream;
         let writer = scope.spawn(move || -> Result<Written> {
             let mut recorder = recorder;
@@ -321,6 +322,8 @@ pub fn run_extract_to(
         let detected = (|| -> Result<()> {
             for loaded in load_rx {
                 let LoadedFrame { name, intrinsics_path, k, color, depth, read_at, time_ns } = loaded?;
+                // Colour frames are asked of the source.
+                let Some(color) = color else { continue };
                 if detector.is_none() {
                     detector = Some(load_detector(options, &color)?);
                 }

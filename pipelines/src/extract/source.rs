@@ -17,7 +17,7 @@ use crate::{Error, Result};
 #[derive(Debug, Clone, PartialEq)]
 pub enum FrameSource {
     /// A folder of frame folders, each with `color.png`, `depth.png` and `intrinsics.json` (the `rgbd` fixtures'
-    /// layout), in name order.
+    /// layout; `color.png` only where the colour is used), in name order.
     Folder(PathBuf),
     /// One frame.
     Files {
@@ -82,7 +82,8 @@ pub(crate) struct LoadedFrame {
     /// What a bad intrinsics file is named by.
     pub intrinsics_path: PathBuf,
     pub k: CameraIntrinsics,
-    pub color: ColorImage,
+    /// The colour frame, where one is read.
+    pub color: Option<ColorImage>,
     pub depth: DepthImage,
     /// When reading it began.
     pub read_at: Instant,
@@ -92,7 +93,7 @@ pub(crate) struct LoadedFrame {
 
 struct FrameFiles {
     name: String,
-    color: PathBuf,
+    color: Option<PathBuf>,
     depth: PathBuf,
     intrinsics: PathBuf,
 }
@@ -104,8 +105,14 @@ fn now_ns() -> u64 {
 fn read_files(f: &FrameFiles, depth_options: &DepthPngOptions) -> Result<LoadedFrame> {
     let read_at = Instant::now();
     let k = CameraIntrinsics::read(&f.intrinsics)?;
-    let color = ColorImage::read(&f.color)?;
-    k.check_image_size(color.width(), color.height(), &f.color.display().to_string())?;
+    let color = match &f.color {
+        Some(p) => {
+            let color = ColorImage::read(p)?;
+            k.check_image_size(color.width(), color.height(), &p.display().to_string())?;
+            Some(color)
+        }
+        None => None,
+    };
     let depth = DepthImage::read_png_for(&f.depth, depth_options, &k)?;
     Ok(LoadedFrame {
         name: f.name.clone(),
@@ -118,11 +125,14 @@ fn read_files(f: &FrameFiles, depth_options: &DepthPngOptions) -> Result<LoadedF
     })
 }
 
-fn complete_frames(dir: &Path) -> Result<Vec<FrameFiles>> {
+/// The frame folders of `dir` with depth and intrinsics, and with a colour frame when `color` asks for one.
+fn complete_frames(dir: &Path, color: bool) -> Result<Vec<FrameFiles>> {
     Ok(list_frames(std::slice::from_ref(&dir.to_path_buf()))?
         .into_iter()
+        .filter(|f| !color || f.color.is_some())
         .filter_map(|f| {
-            Some(FrameFiles { name: f.name, color: f.color?, depth: f.depth, intrinsics: f.intrinsics? })
+            let color = if color { f.color } else { None };
+            Some(FrameFiles { name: f.name, color, depth: f.depth, intrinsics: f.intrinsics? })
         })
         .collect())
 }
@@ -135,15 +145,17 @@ fn complete_frames(dir: &Path) -> Result<Vec<FrameFiles>> {
 pub(crate) fn check(
     source: &FrameSource,
     depth_scale: f32,
+    color: bool,
 ) -> Result<(Option<RgbdRecording>, Option<usize>)> {
     source.validate()?;
     match source {
         FrameSource::Folder(dir) => {
-            let n = complete_frames(dir)?.len();
+            let n = complete_frames(dir, color)?.len();
             if n == 0 {
+                let files = if color { "color.png, depth.png" } else { "depth.png" };
                 return Err(Error::bad_input(
                     dir,
-                    "no frame folders with color.png, depth.png and intrinsics.json",
+                    format!("no frame folders with {files} and intrinsics.json"),
                 ));
             }
             Ok((None, Some(n)))
@@ -168,6 +180,7 @@ pub(crate) fn check(
 pub(crate) fn read_frames(
     source: &FrameSource,
     recording: Option<RgbdRecording>,
+    color: bool,
     depth_options: &DepthPngOptions,
     max_frames: Option<u64>,
     tx: &SyncSender<Result<LoadedFrame>>,
@@ -194,7 +207,7 @@ pub(crate) fn read_frames(
     };
     match source {
         FrameSource::Folder(dir) => {
-            let frames = match complete_frames(dir) {
+            let frames = match complete_frames(dir, color) {
                 Ok(f) => f,
                 Err(e) => {
                     send(Err(e));
@@ -207,17 +220,17 @@ pub(crate) fn read_frames(
                 }
             }
         }
-        FrameSource::Files { color, depth, intrinsics } => {
+        FrameSource::Files { color: c, depth, intrinsics } => {
             let f = FrameFiles {
                 name: "frame".into(),
-                color: color.clone(),
+                color: Some(c.clone()),
                 depth: depth.clone(),
                 intrinsics: intrinsics.clone(),
             };
             send(read_files(&f, depth_options));
         }
         FrameSource::Watch { dir, poll, idle_exit } => {
-            watch(dir, *poll, *idle_exit, depth_options, &mut send);
+            watch(dir, *poll, *idle_exit, color, depth_options, &mut send);
         }
         FrameSource::Mcap { path, rate, .. } => {
             let Some(rec) = recording else { return 0 };
@@ -229,11 +242,11 @@ pub(crate) fn read_frames(
                     std::thread::sleep(due.saturating_duration_since(Instant::now()));
                 }
                 let read_at = Instant::now();
-                let frame = rec.frame(f).map_err(Error::from).map(|(k, color, depth)| LoadedFrame {
+                let frame = rec.frame(f).map_err(Error::from).map(|(k, c, depth)| LoadedFrame {
                     name: format!("frame_{i:06}"),
                     intrinsics_path: path.clone(),
                     k,
-                    color,
+                    color: Some(c),
                     depth,
                     read_at,
                     time_ns: f.time_ns,
@@ -255,6 +268,7 @@ fn watch(
     dir: &Path,
     poll: Duration,
     idle_exit: Option<Duration>,
+    color: bool,
     depth_options: &DepthPngOptions,
     send: &mut dyn FnMut(Result<LoadedFrame>) -> bool,
 ) {
@@ -262,7 +276,7 @@ fn watch(
     let mut attempts: BTreeMap<String, u32> = BTreeMap::new();
     let mut last_new = Instant::now();
     loop {
-        let frames = match complete_frames(dir) {
+        let frames = match complete_frames(dir, color) {
             Ok(f) => f,
             // A folder that can be read but holds no frame yet.
             Err(_) if std::fs::read_dir(dir).is_ok() => Vec::new(),

@@ -13,7 +13,7 @@ use nalgebra::Isometry3;
 use crate::color::ColorImage;
 use crate::draw::Canvas;
 use crate::extract::{FrameExtraction, class_colour};
-use crate::ros2::geometry::{encode_pose_array, encode_tf, grasp_pose};
+use crate::ros2::geometry::{Pose, encode_pose_array, encode_tf, grasp_pose};
 use crate::ros2::image::{RosImage, encode_image};
 use crate::ros2::marker::{CentroidMarker, encode_marker_array};
 use crate::ros2::pointcloud2::{Stamp, encode_pointcloud2};
@@ -114,10 +114,26 @@ pub fn overlay_image(color: &ColorImage, frame: &FrameExtraction) -> ColorImage 
     canvas.into_image().unwrap_or_else(|_| color.clone())
 }
 
-/// One frame's messages (see the module's table); `/overlay` only when the colour frame is given.
+/// One frame's messages (see the module's table); `/overlay` (the colour frame tinted by
+/// [`overlay_image`]) only when the colour frame is given; a grasp pose per instance from its summary.
 pub fn frame_messages(
     frame: &FrameExtraction,
     color: Option<&ColorImage>,
+    time_ns: u64,
+    options: &StreamOptions,
+) -> FrameMessages {
+    let overlay = color.map(|c| overlay_image(c, frame));
+    let grasps: Vec<Pose> =
+        frame.instances.iter().filter_map(|i| i.summary.as_ref().and_then(grasp_pose)).collect();
+    frame_messages_with(frame, overlay.as_ref(), &grasps, time_ns, options)
+}
+
+/// As [`frame_messages`] with an overlay already drawn and the grasp poses given (the geodesic picker sends its
+/// own pick order and points).
+pub fn frame_messages_with(
+    frame: &FrameExtraction,
+    overlay: Option<&ColorImage>,
+    grasps: &[Pose],
     time_ns: u64,
     options: &StreamOptions,
 ) -> FrameMessages {
@@ -149,17 +165,14 @@ pub fn frame_messages(
         topic: topic(CENTROIDS_TOPIC, "visualization_msgs/msg/MarkerArray", MARKER_ARRAY_SCHEMA),
         data: encode_marker_array(&markers, stamp, camera),
     });
-    let poses: Vec<_> =
-        frame.instances.iter().filter_map(|i| i.summary.as_ref().and_then(grasp_pose)).collect();
     messages.push(StreamMessage {
         topic: topic(GRASPS_TOPIC, "geometry_msgs/msg/PoseArray", POSE_ARRAY_SCHEMA),
-        data: encode_pose_array(&poses, stamp, camera),
+        data: encode_pose_array(grasps, stamp, camera),
     });
-    if let Some(color) = color {
-        let image = RosImage::from_color(&overlay_image(color, frame), stamp, camera);
+    if let Some(image) = overlay {
         messages.push(StreamMessage {
             topic: topic(OVERLAY_TOPIC, "sensor_msgs/msg/Image", IMAGE_SCHEMA),
-            data: encode_image(&image),
+            data: encode_image(&RosImage::from_color(image, stamp, camera)),
         });
     }
     FrameMessages { time_ns, messages }
