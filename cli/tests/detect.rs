@@ -339,7 +339,8 @@ fn extract_replays_a_recording_live_to_a_client_and_watches_a_folder() {
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!((v["frames"].as_u64(), v["skipped"].as_u64()), (Some(3), Some(0)), "{v}");
     let client = &v["live"]["clients"][0];
-    // The first frame advertises the channels; the client has subscribed by the next.
+    // The fixed topics are advertised before the first frame (the client, subscribing as soon as it hears of
+    // them, usually gets all three frames); the clouds' topics come with the first frame.
     assert!(client["frames_sent"].as_u64().unwrap() >= 2 && client["frames_dropped"] == 0, "{v}");
     assert!(heard.len() >= 2, "{:?}", heard.keys());
     let mut clouds = 0;

@@ -10,13 +10,17 @@ use serde::{Deserialize, Serialize};
 pub use heapscan_pointcloud::ros2::rgbd::RgbdTopics;
 pub use heapscan_pointcloud::ros2::stream::{
     CENTROIDS_TOPIC, FrameMessages, GRASPS_TOPIC, OVERLAY_TOPIC, StreamMessage, StreamOptions, TF_TOPIC,
-    Topic, cloud_topic,
+    Topic, cloud_topic, fixed_topics,
 };
 
 /// Takes each frame's messages as they are made; must never wait for its consumers.
 pub trait FrameSink: Send + Sync {
     /// One frame's messages; `read_at` is when the frame was read, for latency.
     fn publish(&self, frame: FrameMessages, read_at: Instant);
+
+    /// Topics known before the first frame ([`fixed_topics`]), so that a consumer can subscribe to them before
+    /// it comes; nothing by default.
+    fn announce(&self, _topics: &[Topic]) {}
 }
 
 /// Latency of a frame (ms): median, 99th percentile, largest.

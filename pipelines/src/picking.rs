@@ -132,6 +132,9 @@ pub fn run_picking(
     };
     // Every item gets the default class: the method is class-agnostic.
     let classes: BTreeMap<u16, (u32, String)> = BTreeMap::new();
+    if let Some(s) = sink {
+        s.announce(&crate::live::fixed_topics(true));
+    }
     progress.begin("pick", count.map(|c| c as u64).or(options.max_frames));
     let started = Instant::now();
     let (mut per_frame, mut compute_ms, mut published_ms, mut messages_s) =

@@ -20,7 +20,7 @@ use heapscan_pipelines::progress::Silent;
 use heapscan_pointcloud::extract::{
     Backprojector, ExtractOptions, FrameExtraction, extract_depth_frame, masks_from_labels,
 };
-use heapscan_pointcloud::ros2::stream::frame_messages;
+use heapscan_pointcloud::ros2::stream::{fixed_topics, frame_messages};
 use heapscan_pointcloud::{
     CameraIntrinsics, CloudFormat, ColorImage, DepthImage, DepthPngOptions, LabelImage, PointCloud,
 };
@@ -489,10 +489,16 @@ async fn clients_come_and_go_and_requests_it_does_not_take_get_a_status() {
         assert_eq!((s["op"].as_str(), s["level"].as_u64()), (Some("status"), Some(level)), "{s}");
         assert!(s["message"].as_str().unwrap().contains(words), "{s}");
     }
+    // The topics every frame has are advertised before the first frame, the clouds' with it.
+    server.announce(&fixed_topics(true));
+    let fixed = next_json(&mut a).await;
+    let topics: Vec<&str> =
+        fixed["channels"].as_array().unwrap().iter().map(|c| c["topic"].as_str().unwrap()).collect();
+    assert_eq!(topics, ["/tf", "/centroids", "/grasp_poses", "/overlay"]);
     let m = messages(&frames[0], 0);
     let n = m.messages.len();
     server.publish(m, Instant::now());
-    assert_eq!(next_json(&mut a).await["channels"].as_array().map(Vec::len), Some(n));
+    assert_eq!(next_json(&mut a).await["channels"].as_array().map(Vec::len), Some(n - 4));
     a.close(None).await.unwrap();
     drop(a);
     let until = Instant::now() + WAIT;

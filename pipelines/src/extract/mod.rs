@@ -274,6 +274,9 @@ pub fn run_extract_to(
         colour_by_class: options.class_colours,
         ..CloudOptions::default()
     };
+    if let Some(s) = sink {
+        s.announce(&crate::live::fixed_topics(true));
+    }
     progress.begin("extract", count);
     let started = Instant::now();
     // Three stages overlap: frame i + 1 is read and frame i − 1 sent and written while frame i is detected.

@@ -25,4 +25,6 @@ pub use schemas::{
     CAMERA_INFO_SCHEMA, IMAGE_SCHEMA, MARKER_ARRAY_SCHEMA, POINTCLOUD2_SCHEMA, POSE_ARRAY_SCHEMA,
     TF_MESSAGE_SCHEMA,
 };
-pub use stream::{FrameMessages, StreamMessage, StreamOptions, Topic, frame_messages, frame_messages_with};
+pub use stream::{
+    FrameMessages, StreamMessage, StreamOptions, Topic, fixed_topics, frame_messages, frame_messages_with,
+};

@@ -100,6 +100,32 @@ fn topic(name: &str, schema_name: &'static str, schema: &'static str) -> Topic {
     Topic { name: name.into(), schema_name, schema, class: None }
 }
 
+fn tf_topic() -> Topic {
+    topic(TF_TOPIC, "tf2_msgs/msg/TFMessage", TF_MESSAGE_SCHEMA)
+}
+
+fn centroids_topic() -> Topic {
+    topic(CENTROIDS_TOPIC, "visualization_msgs/msg/MarkerArray", MARKER_ARRAY_SCHEMA)
+}
+
+fn grasps_topic() -> Topic {
+    topic(GRASPS_TOPIC, "geometry_msgs/msg/PoseArray", POSE_ARRAY_SCHEMA)
+}
+
+fn overlay_topic() -> Topic {
+    topic(OVERLAY_TOPIC, "sensor_msgs/msg/Image", IMAGE_SCHEMA)
+}
+
+/// The topics every frame has, known before the first frame (the clouds' topics depend on the classes seen):
+/// `/tf`, `/centroids`, `/grasp_poses` and, when frames carry one, `/overlay`.
+pub fn fixed_topics(overlay: bool) -> Vec<Topic> {
+    let mut t = vec![tf_topic(), centroids_topic(), grasps_topic()];
+    if overlay {
+        t.push(overlay_topic());
+    }
+    t
+}
+
 /// The colour frame with each instance's pixels tinted by its class colour.
 pub fn overlay_image(color: &ColorImage, frame: &FrameExtraction) -> ColorImage {
     let mut canvas = Canvas::from_image(color);
@@ -140,7 +166,7 @@ pub fn frame_messages_with(
     let stamp = Stamp::from_nanos(time_ns);
     let camera = options.frame_id.as_str();
     let mut messages = vec![StreamMessage {
-        topic: topic(TF_TOPIC, "tf2_msgs/msg/TFMessage", TF_MESSAGE_SCHEMA),
+        topic: tf_topic(),
         data: encode_tf(&options.parent_from_camera, stamp, &options.parent_frame_id, camera),
     }];
     for class in &frame.classes {
@@ -161,17 +187,12 @@ pub fn frame_messages_with(
             })
         })
         .collect();
-    messages.push(StreamMessage {
-        topic: topic(CENTROIDS_TOPIC, "visualization_msgs/msg/MarkerArray", MARKER_ARRAY_SCHEMA),
-        data: encode_marker_array(&markers, stamp, camera),
-    });
-    messages.push(StreamMessage {
-        topic: topic(GRASPS_TOPIC, "geometry_msgs/msg/PoseArray", POSE_ARRAY_SCHEMA),
-        data: encode_pose_array(grasps, stamp, camera),
-    });
+    messages
+        .push(StreamMessage { topic: centroids_topic(), data: encode_marker_array(&markers, stamp, camera) });
+    messages.push(StreamMessage { topic: grasps_topic(), data: encode_pose_array(grasps, stamp, camera) });
     if let Some(image) = overlay {
         messages.push(StreamMessage {
-            topic: topic(OVERLAY_TOPIC, "sensor_msgs/msg/Image", IMAGE_SCHEMA),
+            topic: overlay_topic(),
             data: encode_image(&RosImage::from_color(image, stamp, camera)),
         });
     }

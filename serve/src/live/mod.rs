@@ -30,7 +30,7 @@ use axum::http::{HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use futures_util::{SinkExt, StreamExt};
-use heapscan_pipelines::live::{FrameMessages, FrameSink, Latency};
+use heapscan_pipelines::live::{FrameMessages, FrameSink, Latency, Topic};
 use serde::Serialize;
 use tokio::sync::{Notify, watch};
 
@@ -246,6 +246,30 @@ impl LiveServer {
         lock(&self.shared.clients).len()
     }
 
+    /// Advertises topics before any frame carries them, so that clients can subscribe first; topics already
+    /// known are left as they are.
+    pub fn announce(&self, topics: &[Topic]) {
+        let mut advertised = Vec::new();
+        {
+            let mut ch = lock(&self.shared.channels);
+            for t in topics {
+                channel_of(&mut ch, t, &mut advertised);
+            }
+        }
+        self.advertise(advertised);
+    }
+
+    /// Tells every client of new channels.
+    fn advertise(&self, channels: Vec<Channel>) {
+        if channels.is_empty() {
+            return;
+        }
+        for client in lock(&self.shared.clients).values() {
+            lock(&client.queue).control.push_back(ServerMessage::Advertise { channels: channels.clone() });
+            client.notify.notify_one();
+        }
+    }
+
     /// Queues one frame for every client; never waits. `read_at` is when the frame was read, for the latency.
     pub fn publish(&self, frame: FrameMessages, read_at: Instant) {
         let shared = &self.shared;
@@ -255,27 +279,7 @@ impl LiveServer {
             frame
                 .messages
                 .into_iter()
-                .map(|m| {
-                    let id = match ch.by_topic.get(&m.topic.name) {
-                        Some(&id) => id,
-                        None => {
-                            let id = ch.list.len() as u32 + 1;
-                            let c = Channel {
-                                id,
-                                topic: m.topic.name.clone(),
-                                encoding: "cdr".into(),
-                                schema_name: m.topic.schema_name.into(),
-                                schema: m.topic.schema.into(),
-                                schema_encoding: "ros2msg".into(),
-                            };
-                            ch.list.push(c.clone());
-                            ch.by_topic.insert(m.topic.name, id);
-                            advertised.push(c);
-                            id
-                        }
-                    };
-                    (id, m.data)
-                })
+                .map(|m| (channel_of(&mut ch, &m.topic, &mut advertised), m.data))
                 .collect()
         };
         let queued =
@@ -377,6 +381,30 @@ impl FrameSink for LiveServer {
     fn publish(&self, frame: FrameMessages, read_at: Instant) {
         LiveServer::publish(self, frame, read_at);
     }
+
+    fn announce(&self, topics: &[Topic]) {
+        LiveServer::announce(self, topics);
+    }
+}
+
+/// The channel of a topic, made (and listed in `advertised`) the first time the topic is seen.
+fn channel_of(ch: &mut Channels, t: &Topic, advertised: &mut Vec<Channel>) -> u32 {
+    if let Some(&id) = ch.by_topic.get(&t.name) {
+        return id;
+    }
+    let id = ch.list.len() as u32 + 1;
+    let c = Channel {
+        id,
+        topic: t.name.clone(),
+        encoding: "cdr".into(),
+        schema_name: t.schema_name.into(),
+        schema: t.schema.into(),
+        schema_encoding: "ros2msg".into(),
+    };
+    ch.list.push(c.clone());
+    ch.by_topic.insert(t.name.clone(), id);
+    advertised.push(c);
+    id
 }
 
 type AppState = (Arc<Shared>, watch::Receiver<bool>);
