@@ -122,6 +122,97 @@ async fn unlabelled(c: &Client) -> Vec<String> {
     serde_json::from_value(v).unwrap()
 }
 
+/// WCAG 2.1 AA: normal text needs a contrast ratio of 4.5:1 with its background, large text (24 px, or 18.66 px
+/// bold) 3:1.
+const CONTRAST_TEXT: f64 = 4.5;
+const CONTRAST_LARGE_TEXT: f64 = 3.0;
+
+/// Visible elements whose own text falls short of its contrast ratio (WCAG's relative luminance of the
+/// computed colour against the first opaque background up the tree, white at the top): "text (ratio)".
+async fn low_contrast(c: &Client) -> Vec<String> {
+    let script = format!(
+        "const lin = v => (v /= 255) <= 0.04045 ? v / 12.92 : Math.pow((v + 0.055) / 1.055, 2.4);
+         const rgb = s => (s.match(/[\\d.]+/g) || []).map(Number);
+         const lum = c => 0.2126 * lin(c[0]) + 0.7152 * lin(c[1]) + 0.0722 * lin(c[2]);
+         const background = e => {{
+           for (; e; e = e.parentElement) {{
+             const c = rgb(getComputedStyle(e).backgroundColor);
+             if (c.length >= 3 && (c.length < 4 || c[3] > 0.99)) return c;
+           }}
+           return [255, 255, 255];
+         }};
+         const out = [];
+         for (const e of document.querySelectorAll('body *')) {{
+           const own = [...e.childNodes].filter(n => n.nodeType === 3).map(n => n.textContent).join('').trim();
+           const st = getComputedStyle(e);
+           if (!own || st.visibility === 'hidden' || e.getClientRects().length === 0) continue;
+           const fg = rgb(st.color), bg = background(e);
+           const [a, b] = [lum(fg), lum(bg)].sort((x, y) => y - x);
+           const ratio = (a + 0.05) / (b + 0.05);
+           const px = parseFloat(st.fontSize), bold = parseInt(st.fontWeight) >= 700;
+           const need = px >= 24 || (bold && px >= 18.66) ? {CONTRAST_LARGE_TEXT} : {CONTRAST_TEXT};
+           if (ratio < need) out.push(own.slice(0, 40) + ' (' + ratio.toFixed(2) + ')');
+         }}
+         return out;"
+    );
+    let v = c.execute(&script, vec![]).await.unwrap();
+    serde_json::from_value(v).unwrap()
+}
+
+/// Walks the page with the Tab key from the top: the visible controls that never got the focus, and those that
+/// got it without a visible focus outline (each named by its id, else its tag and text).
+async fn keyboard_gaps(c: &Client) -> (Vec<String>, Vec<String>) {
+    let controls = "return [...document.querySelectorAll('a[href], input, select, button, textarea')]\
+        .filter(e => !e.disabled && e.getClientRects().length > 0 && getComputedStyle(e).visibility !== 'hidden')\
+        .map((e, i) => { e.dataset.kb = String(i); \
+          return e.id || (e.tagName + ' ' + (e.textContent || e.getAttribute('aria-label') || '').trim().slice(0, 30)); });";
+    let all: Vec<String> = serde_json::from_value(c.execute(controls, vec![]).await.unwrap()).unwrap();
+    // From the first control in the page's order (blurring would leave the walk's start where the last click was).
+    c.execute("document.querySelector('[data-kb=\"0\"]').focus()", vec![]).await.unwrap();
+    let here = "const e = document.activeElement; if (!e || e === document.body) return null; \
+        const st = getComputedStyle(e); \
+        const shown = (st.outlineStyle !== 'none' && parseFloat(st.outlineWidth) > 0) || st.boxShadow !== 'none' \
+          || (e.type === 'file' && e.labels && e.labels.length > 0); \
+        return [e.dataset.kb === undefined ? -1 : Number(e.dataset.kb), shown, 'outline ' + st.outlineStyle + ' ' + st.outlineWidth];";
+    let mut reached = std::collections::BTreeSet::new();
+    let mut unseen = Vec::new();
+    // Key presses to the page (not sent to an element: to a file input WebDriver would hand them as a path).
+    let tab = || {
+        use fantoccini::actions::{InputSource, KeyAction, KeyActions};
+        KeyActions::new("keyboard".into())
+            .then(KeyAction::Down { value: '\u{E004}' })
+            .then(KeyAction::Up { value: '\u{E004}' })
+    };
+    for _ in 0..(4 * all.len() + 20) {
+        let v = c.execute(here, vec![]).await.unwrap();
+        let Some((k, shown, dbg)) = serde_json::from_value::<Option<(i64, bool, String)>>(v).unwrap() else {
+            break;
+        };
+        let name =
+            usize::try_from(k).ok().and_then(|k| all.get(k)).cloned().unwrap_or_else(|| "another".into());
+        let name = format!("{name} [{dbg}]");
+        if !shown && !unseen.contains(&name) {
+            unseen.push(name);
+        }
+        // Back at the first control: round the page. (A date field keeps the focus over its parts' Tabs.)
+        if k == 0 && reached.len() > 1 {
+            break;
+        }
+        reached.insert(k);
+        c.perform_actions(tab()).await.unwrap();
+    }
+    c.execute("document.activeElement && document.activeElement.blur(); window.scrollTo(0, 0)", vec![])
+        .await
+        .unwrap();
+    let missed = all
+        .iter()
+        .enumerate()
+        .filter(|(k, _)| !reached.contains(&(*k as i64)))
+        .map(|(_, n)| n.clone())
+        .collect();
+    (missed, unseen)
+}
+
 async fn screenshot(c: &Client, width: u32, height: u32, name: &str) {
     c.set_window_size(width, height).await.unwrap();
     tokio::time::sleep(Duration::from_millis(300)).await;
@@ -175,6 +266,16 @@ async fn a_citizen_reports_a_heap_from_a_phone_and_the_city_sees_it_on_the_dashb
     assert_eq!(c.find_all(Locator::Css("#thumbs li")).await.unwrap().len(), photos.len());
     c.find(Locator::Id("marker")).await.unwrap().click().await.unwrap();
     assert_eq!(unlabelled(&c).await, Vec::<String>::new(), "controls without an accessible name");
+    assert_eq!(
+        low_contrast(&c).await,
+        Vec::<String>::new(),
+        "text below WCAG AA contrast on the capture page"
+    );
+    let (missed, unseen) = keyboard_gaps(&c).await;
+    assert!(
+        missed.is_empty() && unseen.is_empty(),
+        "by keyboard: not reached {missed:?}, focus not shown {unseen:?}"
+    );
     c.execute("window.scrollTo(0, 0)", vec![]).await.unwrap();
     screenshot(&c, 1280, 800, "capture-1280.png").await;
     screenshot(&c, 360, 800, "capture-360.png").await;
@@ -206,6 +307,12 @@ async fn a_citizen_reports_a_heap_from_a_phone_and_the_city_sees_it_on_the_dashb
     assert!(month.contains(&format!("{page_volume:.2}")), "{month}");
     assert_eq!(c.find_all(Locator::Css("#map circle")).await.unwrap().len(), 1);
     assert_eq!(unlabelled(&c).await, Vec::<String>::new(), "controls without an accessible name");
+    assert_eq!(low_contrast(&c).await, Vec::<String>::new(), "text below WCAG AA contrast on the dashboard");
+    let (missed, unseen) = keyboard_gaps(&c).await;
+    assert!(
+        missed.is_empty() && unseen.is_empty(),
+        "by keyboard: not reached {missed:?}, focus not shown {unseen:?}"
+    );
     screenshot(&c, 1280, 800, "dashboard-1280.png").await;
     screenshot(&c, 360, 800, "dashboard-360.png").await;
     c.goto(&format!("{base}/dashboard?heap={id}")).await.unwrap();
