@@ -12,6 +12,7 @@ use std::time::{Duration, Instant};
 
 use common::*;
 use fantoccini::{Client, ClientBuilder, Locator};
+use heapscan_fixtures::heap::{HeapOptions, write_heap};
 use heapscan_pipelines::progress::Silent;
 use heapscan_pipelines::volume::{VolumeOptions, measure_heap};
 use heapscan_serve::Server;
@@ -330,6 +331,45 @@ async fn a_citizen_reports_a_heap_from_a_phone_and_the_city_sees_it_on_the_dashb
     let geo: Value = reqwest::get(format!("{base}{href}")).await.unwrap().json().await.unwrap();
     assert_eq!(geo["features"][0]["id"], id.as_str());
     assert_eq!(geo["features"][0]["properties"]["volume_m3"].as_f64(), Some(page_volume));
+
+    // Photos without GPS: the page asks the browser where the phone is (here a stub standing in for the
+    // permission prompt and the fix), says so, and the upload carries the position, which places the heap.
+    let no_gps = tmp.path().join("no_gps");
+    let o = HeapOptions { width: 320, height: 240, gps_written: false, ..HeapOptions::default() };
+    write_heap(&no_gps, 6, &o, &|_| {}).unwrap();
+    let mut bare: Vec<String> = std::fs::read_dir(no_gps.join("images"))
+        .unwrap()
+        .map(|e| e.unwrap().path().display().to_string())
+        .collect();
+    bare.sort();
+    c.goto(&format!("{base}/")).await.unwrap();
+    let (lat, lon) = (47.376_9, 8.541_7);
+    let stub = format!(
+        "Object.defineProperty(navigator, 'geolocation', {{ value: {{ getCurrentPosition: (ok) => \
+         ok({{ coords: {{ latitude: {lat}, longitude: {lon}, accuracy: 12 }} }}) }} }});"
+    );
+    c.execute(&stub, vec![]).await.unwrap();
+    c.find(Locator::Id("gallery")).await.unwrap().send_keys(&bare.join("\n")).await.unwrap();
+    let start = Instant::now();
+    loop {
+        let checks = c.find(Locator::Id("checks")).await.unwrap().text().await.unwrap();
+        if checks.contains("your device's position") {
+            assert!(checks.contains("±12 m"), "{checks}");
+            break;
+        }
+        assert!(start.elapsed() < Duration::from_secs(30), "no word of the device's position: {checks}");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    c.find(Locator::Id("send")).await.unwrap().click().await.unwrap();
+    let link = wait_for(&c, "#heap-link[href*='heap=']", Duration::from_secs(60)).await;
+    let href = link.attr("href").await.unwrap().unwrap();
+    let id = href.rsplit('=').next().unwrap();
+    let status: Value = reqwest::get(format!("{base}/api/heaps/{id}")).await.unwrap().json().await.unwrap();
+    assert_eq!(
+        (status["location"]["lat_deg"].as_f64(), status["location"]["lon_deg"].as_f64()),
+        (Some(lat), Some(lon)),
+        "{status}"
+    );
     c.close().await.unwrap();
     server.stop().await;
 }
