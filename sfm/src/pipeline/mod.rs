@@ -29,6 +29,10 @@ use crate::scale::{GpsAlignOptions, align_robust};
 use crate::tracks::build_tracks;
 use crate::two_view::{TwoViewConfig, TwoViewOptions, verify};
 
+mod gps;
+
+use gps::{align_to_gps, gps_options_for};
+
 /// Options of the whole reconstruction.
 #[derive(Debug, Clone)]
 pub struct SfmOptions {
@@ -458,18 +462,6 @@ fn reconstruct_once(
     Ok(SfmResult { reconstruction: rec, photos: reports, pairs, mapper, scale, summary, warnings })
 }
 
-/// The GPS alignment's options with the prior per-photo noise from the photos' `GPSHPositioningError`, when at
-/// least half of them carry one (their median).
-fn gps_options_for(photos: &[Photo], options: &GpsAlignOptions) -> GpsAlignOptions {
-    let mut errors: Vec<f64> = photos.iter().filter_map(|p| p.metadata.gps_h_error_m).collect();
-    let mut o = options.clone();
-    if !errors.is_empty() && 2 * errors.len() >= photos.len() {
-        errors.sort_by(f64::total_cmp);
-        o.prior_noise_m = errors[errors.len() / 2];
-    }
-    o
-}
-
 /// Whether GPS shows a walk that does not come back to its start.
 fn open_walk(rec: &Reconstruction) -> bool {
     let gps: Vec<_> = rec.images.iter().map(|im| im.gps_enu).collect();
@@ -497,62 +489,6 @@ fn colourise(rec: &mut Reconstruction, photos: &[Photo]) {
         }
         let n = p.track.len().max(1) as u32;
         p.rgb = [(sum[0] / n) as u8, (sum[1] / n) as u8, (sum[2] / n) as u8];
-    }
-}
-
-/// Moves the model into metres in the ENU frame at `origin` when enough registered photos carry GPS.
-fn align_to_gps(
-    rec: &mut Reconstruction,
-    origin: Option<GeoPoint>,
-    options: &GpsAlignOptions,
-    warnings: &mut Vec<String>,
-) -> ScaleReport {
-    let none = |origin| ScaleReport {
-        source: ScaleSource::None,
-        scale: 1.0,
-        scale_rel_std: f64::NAN,
-        inliers: 0,
-        rms_m: f64::NAN,
-        origin,
-        marker: None,
-        gps_scale: None,
-        gps_rel_std: None,
-        gps_noise_m: None,
-    };
-    let fitted: Vec<(&str, Point3<f64>, Point3<f64>)> = rec
-        .images
-        .iter()
-        .filter_map(|im| Some((im.name.as_str(), im.centre()?, Point3::from(im.gps_enu?))))
-        .collect();
-    let with_gps: Vec<&str> = fitted.iter().map(|f| f.0).collect();
-    let src: Vec<Point3<f64>> = fitted.iter().map(|f| f.1).collect();
-    let dst: Vec<Point3<f64>> = fitted.iter().map(|f| f.2).collect();
-    match align_robust(&src, &dst, options) {
-        Ok(a) => {
-            for (k, name) in with_gps.iter().enumerate().filter(|(k, _)| !a.inliers[*k]) {
-                let off = (a.similarity.apply(&src[k]) - dst[k]).norm();
-                warnings.push(format!(
-                    "{name}: its GPS position lies {off:.1} m from where the photos place it; left out of the scale"
-                ));
-            }
-            rec.transform(a.similarity.scale, &a.similarity.isometry);
-            ScaleReport {
-                source: ScaleSource::Gps,
-                scale: a.similarity.scale,
-                scale_rel_std: a.scale_rel_std,
-                inliers: a.inliers.iter().filter(|&&b| b).count(),
-                rms_m: a.rms_m,
-                origin,
-                marker: None,
-                gps_scale: None,
-                gps_rel_std: None,
-                gps_noise_m: Some(a.noise_m),
-            }
-        }
-        Err(e) => {
-            warnings.push(format!("no scale from GPS: {e}"));
-            none(origin)
-        }
     }
 }
 
