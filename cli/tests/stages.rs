@@ -158,12 +158,14 @@ fn geodesic_trains_segments_evaluates_and_names_bad_files() {
         let (_, _, _) = (r.i32().expect("sec"), r.u32().expect("nanosec"), r.string().expect("frame"));
         assert!(r.u32().expect("count") > 0);
         let first = [r.f64().expect("x"), r.f64().expect("y"), r.f64().expect("z")];
-        // The frames heard are the last ones (the first advertises the channels).
+        // The frames heard are the last ones (the fixed topics are advertised before the first frame, so
+        // usually all three; the cloud topic comes with the first frame, so its messages from the next).
         let frame = &v["per_frame"][3 - heard.len() + k];
         let pick: Vec<f64> =
             frame["pick_point_cam"].as_array().expect("pick").iter().filter_map(|x| x.as_f64()).collect();
         assert_eq!(first.to_vec(), pick, "{frame}");
-        assert!(topics.contains_key("/overlay") && topics.keys().any(|t| t.starts_with("/pointcloud_")));
+        assert!(topics.contains_key("/overlay"));
+        assert!(k == 0 || topics.keys().any(|t| t.starts_with("/pointcloud_")), "{:?}", topics.keys());
         let dir = picked.join(frame["frame"].as_str().expect("name"));
         assert!(dir.join("labels.png").exists() && dir.join("instances.json").exists());
     }
