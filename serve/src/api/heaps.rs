@@ -176,8 +176,9 @@ fn accepted(status: StatusCode, id: String, state: HeapState, repeated: bool) ->
 /// `POST /api/heaps` (multipart: `photos` files, optional `marker_size_m` and `object` (a4, letter, card);
 /// optional `Idempotency-Key` header): 202 with the new heap's id, or 200 with the earlier heap for a repeated key.
 ///
-/// An answer given before the whole body was read (a refusal, a repeated key) says `Connection: close`: the
-/// server will not read the rest, so the client must not send its next request on this connection.
+/// An answer given before the whole body was read (a refusal) says `Connection: close`: the server will not read
+/// the rest, so the client must not send its next request on this connection. A repeated key's photos are read
+/// (and dropped) before the answer, so that a retrying phone reads its 200 instead of a reset.
 pub async fn submit(
     state: State<Arc<AppState>>,
     connect: ConnectInfo<SocketAddr>,
@@ -195,6 +196,23 @@ pub async fn submit(
     response
 }
 
+/// Reads a multipart body to its end, keeping nothing; whether it ended well.
+async fn drain(mut multipart: Multipart) -> bool {
+    loop {
+        match multipart.next_field().await {
+            Ok(Some(mut field)) => loop {
+                match field.chunk().await {
+                    Ok(Some(_)) => {}
+                    Ok(None) => break,
+                    Err(_) => return false,
+                }
+            },
+            Ok(None) => return true,
+            Err(_) => return false,
+        }
+    }
+}
+
 /// The submission; with whether its body was read to the end.
 async fn receive_submission(
     State(state): State<Arc<AppState>>,
@@ -208,7 +226,10 @@ async fn receive_submission(
     if let Some(k) = &key
         && let Some(existing) = state.store.find_by_key(k).await?
     {
-        return Ok((accepted(StatusCode::OK, existing.id, existing.state, true), false));
+        // The retry's photos are still coming: read them to the end (the body limit still holds), so that the
+        // client, still sending, gets this answer rather than a reset connection.
+        let drained = drain(multipart).await;
+        return Ok((accepted(StatusCode::OK, existing.id, existing.state, true), drained));
     }
     let uploads = state.data.join("uploads");
     let incoming = Incoming::new(&uploads)?;
