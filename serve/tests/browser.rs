@@ -332,8 +332,8 @@ async fn a_citizen_reports_a_heap_from_a_phone_and_the_city_sees_it_on_the_dashb
     assert_eq!(geo["features"][0]["id"], id.as_str());
     assert_eq!(geo["features"][0]["properties"]["volume_m3"].as_f64(), Some(page_volume));
 
-    // Photos without GPS: the page asks the browser where the phone is (here a stub standing in for the
-    // permission prompt and the fix), says so, and the upload carries the position, which places the heap.
+    // Photos without GPS: the page asks the browser where the phone is (the test grants it a fixed position in
+    // place of the permission prompt and the receiver), says so, and the upload carries it, which places the heap.
     let no_gps = tmp.path().join("no_gps");
     let o = HeapOptions { width: 320, height: 240, gps_written: false, ..HeapOptions::default() };
     write_heap(&no_gps, 6, &o, &|_| {}).unwrap();
@@ -344,11 +344,11 @@ async fn a_citizen_reports_a_heap_from_a_phone_and_the_city_sees_it_on_the_dashb
     bare.sort();
     c.goto(&format!("{base}/")).await.unwrap();
     let (lat, lon) = (47.376_9, 8.541_7);
-    let stub = format!(
+    let fixed_position = format!(
         "Object.defineProperty(navigator, 'geolocation', {{ value: {{ getCurrentPosition: (ok) => \
          ok({{ coords: {{ latitude: {lat}, longitude: {lon}, accuracy: 12 }} }}) }} }});"
     );
-    c.execute(&stub, vec![]).await.unwrap();
+    c.execute(&fixed_position, vec![]).await.unwrap();
     c.find(Locator::Id("gallery")).await.unwrap().send_keys(&bare.join("\n")).await.unwrap();
     let start = Instant::now();
     loop {
