@@ -1,6 +1,6 @@
 //! Inference on a 640×480 single-class `bin` scene: one whole `segment` call (5 instances) with each preset —
 //! accurate (star masks, 5 rounds of 4000 random endpoints), fast (hulls, 3 rounds of 1000) and the paper's
-//! (one round of 1000) — and training on three 320×240 scenes.
+//! (one round of 1000) — the classifier's forward pass alone, and training on three 320×240 scenes.
 #![allow(clippy::expect_used, missing_docs)]
 
 use std::hint::black_box;
@@ -48,6 +48,11 @@ fn bench(c: &mut Criterion) {
     let big = scenes(640, 480, 0..5);
     let (net, _) = train(&big[..3], &big[3..4], &TrainOptions::default(), |_| {}).expect("train");
     let test = &big[4];
+    // The classifier alone: 8192 profiles (the geodesics of about two accurate rounds).
+    let rows: Vec<f32> = (0..8192 * 10).map(|i| ((i * 7919) % 1000) as f32 * 1e-5 - 0.005).collect();
+    g.bench_function("classify_8192_profiles", |b| {
+        b.iter(|| net.inside_probability(black_box(&rows)).expect("classify"))
+    });
     for (name, options) in [
         ("segment_640x480_5_instances_accurate", SegmentOptions::default()),
         ("segment_640x480_5_instances_fast", SegmentOptions::fast()),

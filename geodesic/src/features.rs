@@ -10,6 +10,7 @@
 use heapscan_pointcloud::DepthImage;
 use serde::{Deserialize, Serialize};
 
+use crate::inference::LANES;
 use crate::{Error, Result};
 
 /// How a profile is made to show shape rather than absolute height.
@@ -89,6 +90,7 @@ fn floor_i64(x: f32) -> i64 {
 }
 
 /// Depth at a sub-pixel position: bilinear over the valid pixels among the four around it.
+#[inline]
 pub fn depth_at(depth: &DepthImage, u: f32, v: f32) -> Option<f32> {
     let (w, h) = (depth.width() as i64, depth.height() as i64);
     let (u0, v0) = (floor_i64(u), floor_i64(v));
@@ -128,13 +130,31 @@ pub fn profile_into(
     options: &FeatureOptions,
     out: &mut [f32],
 ) -> bool {
+    profile_from(depth, a, depth_at(depth, a[0], a[1]), b, options, out)
+}
+
+/// [`profile_into`] with the depth at `a` given (`a_depth`, as [`depth_at`] gives it): the geodesics of a
+/// round all start at its centre.
+pub(crate) fn profile_from(
+    depth: &DepthImage,
+    a: [f32; 2],
+    a_depth: Option<f32>,
+    b: [f32; 2],
+    options: &FeatureOptions,
+    out: &mut [f32],
+) -> bool {
     let m = options.bins;
     debug_assert_eq!(out.len(), m);
     let mut valid = 0;
     let step = 1.0 / (m - 1) as f32;
     for (i, o) in out.iter_mut().enumerate() {
         let t = i as f32 * step;
-        match depth_at(depth, a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])) {
+        let d = if i == 0 {
+            a_depth
+        } else {
+            depth_at(depth, a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1]))
+        };
+        match d {
             Some(d) => {
                 *o = d;
                 valid += 1;
@@ -142,6 +162,14 @@ pub fn profile_into(
             None => *o = f32::NAN,
         }
     }
+    finish_profile(out, valid, options)
+}
+
+/// Fills the gaps of raw samples (NaN where invalid; `valid` of them are not) and normalises them; `false`
+/// when fewer than two are valid.
+fn finish_profile(out: &mut [f32], valid: usize, options: &FeatureOptions) -> bool {
+    let m = out.len();
+    let step = 1.0 / (m - 1) as f32;
     if valid < 2 {
         return false;
     }
@@ -162,6 +190,120 @@ pub fn profile_into(
         }
     }
     true
+}
+
+/// The profiles from `a` (its depth `a_depth`, as [`depth_at`] gives it) to the first `count` of `ends`, one
+/// per lane, into `out[j][lane]` (`bins` rows); per lane whether it is a feature. The same values as
+/// [`profile_into`] for each, bit for bit: on AVX2 the sample positions, fractions and bilinear blends of the
+/// eight lanes are computed together (the pixel reads stay one by one), and a sample without four valid
+/// pixels around it takes [`depth_at`]'s path.
+pub(crate) fn profiles_lanes(
+    depth: &DepthImage,
+    a: [f32; 2],
+    a_depth: Option<f32>,
+    ends: &[[f32; 2]; LANES],
+    count: usize,
+    options: &FeatureOptions,
+    out: &mut [[f32; LANES]],
+) -> [bool; LANES] {
+    let m = options.bins;
+    debug_assert_eq!(out.len(), m);
+    let count = count.min(LANES);
+    #[cfg(target_arch = "x86_64")]
+    if let Some(simd) = pulp::x86::V3::try_new() {
+        pulp::Simd::vectorize(simd, SampleLanes { simd, depth, a, ends, out });
+        let mut ok = [false; LANES];
+        let mut buf = [0.0f32; 256];
+        let buf = &mut buf[..m];
+        for (lane, ok) in ok.iter_mut().enumerate().take(count) {
+            let mut valid = 0;
+            for (j, b) in buf.iter_mut().enumerate() {
+                *b = if j == 0 { a_depth.unwrap_or(f32::NAN) } else { out[j][lane] };
+                valid += usize::from(b.is_finite());
+            }
+            *ok = finish_profile(buf, valid, options);
+            for (row, &b) in out.iter_mut().zip(buf.iter()) {
+                row[lane] = b;
+            }
+        }
+        return ok;
+    }
+    let mut ok = [false; LANES];
+    let mut buf = vec![0.0f32; m];
+    for (lane, ok) in ok.iter_mut().enumerate().take(count) {
+        *ok = profile_from(depth, a, a_depth, ends[lane], options, &mut buf);
+        for (row, &b) in out.iter_mut().zip(&buf) {
+            row[lane] = b;
+        }
+    }
+    ok
+}
+
+/// The raw samples 1.. of [`profiles_lanes`] (NaN where invalid), eight lanes at a time on AVX2.
+#[cfg(target_arch = "x86_64")]
+struct SampleLanes<'a> {
+    simd: pulp::x86::V3,
+    depth: &'a DepthImage,
+    a: [f32; 2],
+    ends: &'a [[f32; 2]; LANES],
+    out: &'a mut [[f32; LANES]],
+}
+
+#[cfg(target_arch = "x86_64")]
+impl pulp::WithSimd for SampleLanes<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _simd: S) {
+        use pulp::{Simd, cast, f32x8};
+        let s = self.simd;
+        let (w, h) = (self.depth.width() as i64, self.depth.height() as i64);
+        let d = self.depth.as_slice();
+        let m = self.out.len();
+        let step = 1.0 / (m - 1) as f32;
+        let eu: f32x8 = cast(self.ends.map(|e| e[0]));
+        let ev: f32x8 = cast(self.ends.map(|e| e[1]));
+        let (au, av) = (s.splat_f32s(self.a[0]), s.splat_f32s(self.a[1]));
+        let (du, dv) = (s.sub_f32s(eu, au), s.sub_f32s(ev, av));
+        let one = s.splat_f32s(1.0);
+        let infinity = s.splat_f32s(f32::INFINITY);
+        for (j, row) in self.out.iter_mut().enumerate().skip(1) {
+            let t = s.splat_f32s(j as f32 * step);
+            let u = s.add_f32s(au, s.mul_f32s(t, du));
+            let v = s.add_f32s(av, s.mul_f32s(t, dv));
+            let (us, vs): ([f32; LANES], [f32; LANES]) = (cast(u), cast(v));
+            let (u0, v0) = (us.map(floor_i64), vs.map(floor_i64));
+            let fu = s.sub_f32s(u, cast(u0.map(|x| x as f32)));
+            let fv = s.sub_f32s(v, cast(v0.map(|x| x as f32)));
+            // The four pixels around each sample, NaN where they leave the image (the slow path then decides).
+            let mut corners = [[f32::NAN; LANES]; 4];
+            for l in 0..LANES {
+                if u0[l] >= 0 && v0[l] >= 0 && u0[l] + 1 < w && v0[l] + 1 < h {
+                    let i = (v0[l] * w + u0[l]) as usize;
+                    let wu = w as usize;
+                    corners[0][l] = d[i];
+                    corners[1][l] = d[i + 1];
+                    corners[2][l] = d[i + wu];
+                    corners[3][l] = d[i + wu + 1];
+                }
+            }
+            let [ca, cb, cc, ce]: [f32x8; 4] = corners.map(cast);
+            let finite = |x: f32x8| s.less_than_f32s(s.abs_f32s(x), infinity);
+            let all = s.and_m32s(s.and_m32s(finite(ca), finite(cb)), s.and_m32s(finite(cc), finite(ce)));
+            let (gu, gv) = (s.sub_f32s(one, fu), s.sub_f32s(one, fv));
+            let top = s.add_f32s(s.mul_f32s(ca, gu), s.mul_f32s(cb, fu));
+            let bottom = s.add_f32s(s.mul_f32s(cc, gu), s.mul_f32s(ce, fu));
+            let blend: [f32; LANES] = cast(s.add_f32s(s.mul_f32s(top, gv), s.mul_f32s(bottom, fv)));
+            let all: [u32; LANES] = cast(all);
+            for l in 0..LANES {
+                row[l] = if all[l] != 0 {
+                    blend[l]
+                } else {
+                    depth_at(self.depth, us[l], vs[l]).unwrap_or(f32::NAN)
+                };
+            }
+        }
+    }
 }
 
 /// Replaces NaN samples by linear interpolation between the nearest valid ones (the nearest at the ends).
@@ -230,5 +372,54 @@ mod tests {
         let mut p = [f32::NAN, 1.0, f32::NAN, f32::NAN, 4.0, f32::NAN];
         fill_gaps(&mut p);
         assert_eq!(p, [1.0, 1.0, 2.0, 3.0, 4.0, 4.0]);
+    }
+
+    #[test]
+    fn lane_profiles_equal_single_ones_bit_for_bit() {
+        // A bumpy surface with holes, so that samples take both the four-pixel path and the hole path.
+        let (w, h) = (40u32, 30u32);
+        let d: Vec<f32> = (0..w * h)
+            .map(|i| {
+                let (u, v) = ((i % w) as f32, (i / w) as f32);
+                if i % 13 == 0 || (u > 20.0 && u < 23.0) {
+                    f32::NAN
+                } else {
+                    1.0 + 0.01 * (0.3 * u).sin() * v
+                }
+            })
+            .collect();
+        let depth = DepthImage::from_metres(w, h, d).expect("depth");
+        let a = [17.3, 12.6];
+        let ends: [[f32; 2]; LANES] = [
+            [0.0, 0.0],
+            [39.0, 29.0],
+            [25.5, 3.25],
+            [21.7, 14.1],
+            [5.0, 28.9],
+            [17.3, 12.6],
+            [30.2, 20.0],
+            [38.9, 0.1],
+        ];
+        for normalisation in Normalisation::ALL {
+            let options = FeatureOptions { bins: 10, normalisation };
+            for count in [LANES, 5] {
+                let mut out = vec![[0.0f32; LANES]; 10];
+                let ok =
+                    profiles_lanes(&depth, a, depth_at(&depth, a[0], a[1]), &ends, count, &options, &mut out);
+                for lane in 0..count {
+                    let mut one = vec![0.0f32; 10];
+                    assert_eq!(
+                        ok[lane],
+                        profile_into(&depth, a, ends[lane], &options, &mut one),
+                        "lane {lane}"
+                    );
+                    if ok[lane] {
+                        let col: Vec<u32> = out.iter().map(|r| r[lane].to_bits()).collect();
+                        assert_eq!(col, one.iter().map(|x| x.to_bits()).collect::<Vec<_>>(), "lane {lane}");
+                    }
+                }
+                assert!(ok[count..].iter().all(|&o| !o));
+            }
+        }
     }
 }

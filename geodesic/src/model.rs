@@ -11,7 +11,7 @@ use heapscan_pointcloud::io::{read_bytes, write_atomic};
 use serde::{Deserialize, Serialize};
 
 use crate::features::FeatureOptions;
-use crate::inference::DenseMlp;
+use crate::inference::{DenseMlp, LANES, Scratch};
 use crate::{Error, Result};
 
 /// Metadata key holding the JSON configuration.
@@ -109,16 +109,37 @@ impl GeodesicNet {
         if !features.len().is_multiple_of(m) {
             return Err(Error::Model(format!("{} feature values are not rows of {m}", features.len())));
         }
-        let dense = match self.dense.get() {
-            Some(d) => d,
-            None => {
-                let layers: Vec<(Tensor, Option<Tensor>)> =
-                    self.layers.iter().map(|l| (l.weight().clone(), l.bias().cloned())).collect();
-                let d = DenseMlp::new(&layers, &self.config.feature_mean, &self.config.feature_std)?;
-                self.dense.get_or_init(|| d)
-            }
-        };
+        let dense = self.dense()?;
         Ok(dense.second_class_probability(features))
+    }
+
+    /// Probabilities for [`LANES`] geodesics at once, their features laid out by feature (`x[j][lane]`);
+    /// lanes that hold no geodesic give a value to ignore. The same probabilities as
+    /// [`GeodesicNet::inside_probability`], whatever the other lanes hold.
+    ///
+    /// # Errors
+    /// [`Error::Model`] when `x` does not hold one row per feature.
+    pub(crate) fn inside_probability_lanes(
+        &self,
+        x: &[[f32; LANES]],
+        scratch: &mut Scratch,
+    ) -> Result<[f32; LANES]> {
+        let dense = self.dense()?;
+        if x.len() != dense.inputs() {
+            return Err(Error::Model(format!("{} feature rows for {} inputs", x.len(), dense.inputs())));
+        }
+        Ok(dense.lanes_probability(x, scratch))
+    }
+
+    /// The weights copied out for inference, at the first call.
+    fn dense(&self) -> Result<&DenseMlp> {
+        if let Some(d) = self.dense.get() {
+            return Ok(d);
+        }
+        let layers: Vec<(Tensor, Option<Tensor>)> =
+            self.layers.iter().map(|l| (l.weight().clone(), l.bias().cloned())).collect();
+        let d = DenseMlp::new(&layers, &self.config.feature_mean, &self.config.feature_std)?;
+        Ok(self.dense.get_or_init(|| d))
     }
 
     /// Reads a model file.
@@ -211,10 +232,33 @@ impl GeodesicNet {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use rand::rngs::StdRng;
     use rand::{Rng, SeedableRng};
+
+    /// A network of 10 bins with weights uniform in ±`range.0` and biases in `range.1`, and the given
+    /// standardisation.
+    pub(crate) fn random_net(
+        rng: &mut StdRng,
+        range: (f32, (f32, f32)),
+        mean: Vec<f32>,
+        std: Vec<f32>,
+    ) -> GeodesicNet {
+        let sizes = layer_sizes(10);
+        let mut tensors = HashMap::new();
+        for i in 0..4 {
+            let (o, n) = (sizes[i + 1], sizes[i]);
+            let w: Vec<f32> = (0..o * n).map(|_| rng.random_range(-range.0..range.0)).collect();
+            let b: Vec<f32> = (0..o).map(|_| rng.random_range(range.1.0..range.1.1)).collect();
+            tensors.insert(format!("fc{i}.weight"), Tensor::from_vec(w, (o, n), &Device::Cpu).unwrap());
+            tensors.insert(format!("fc{i}.bias"), Tensor::from_vec(b, o, &Device::Cpu).unwrap());
+        }
+        let mut config = GeodesicNet::config_for(FeatureOptions::default(), 30.0, None);
+        config.feature_mean = mean;
+        config.feature_std = std;
+        GeodesicNet::new(VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu), config).unwrap()
+    }
 
     /// Probabilities of the inference path and of the training path (candle's softmax) may differ by this.
     const PATHS_AGREE: f32 = 1e-5;
@@ -222,21 +266,13 @@ mod tests {
     #[test]
     fn inference_and_training_paths_give_the_same_probabilities() {
         let m = 10;
-        let sizes = layer_sizes(m);
         let mut rng = StdRng::seed_from_u64(7);
-        let mut tensors = HashMap::new();
-        for i in 0..4 {
-            let (o, n) = (sizes[i + 1], sizes[i]);
-            let w: Vec<f32> = (0..o * n).map(|_| rng.random_range(-0.8..0.8)).collect();
-            let b: Vec<f32> = (0..o).map(|_| rng.random_range(-0.3..0.3)).collect();
-            tensors.insert(format!("fc{i}.weight"), Tensor::from_vec(w, (o, n), &Device::Cpu).unwrap());
-            tensors.insert(format!("fc{i}.bias"), Tensor::from_vec(b, o, &Device::Cpu).unwrap());
-        }
-        let mut config = GeodesicNet::config_for(FeatureOptions::default(), 30.0, None);
-        config.feature_mean = (0..m).map(|j| 0.01 * j as f32 - 0.02).collect();
-        config.feature_std = (0..m).map(|j| 0.02 + 0.005 * j as f32).collect();
-        let net =
-            GeodesicNet::new(VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu), config).unwrap();
+        let net = random_net(
+            &mut rng,
+            (0.8, (-0.3, 0.3)),
+            (0..m).map(|j| 0.01 * j as f32 - 0.02).collect(),
+            (0..m).map(|j| 0.02 + 0.005 * j as f32).collect(),
+        );
         let rows = 257;
         let x: Vec<f32> = (0..rows * m).map(|_| rng.random_range(-0.5..0.5)).collect();
         let fast = net.inside_probability(&x).unwrap();

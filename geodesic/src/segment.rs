@@ -2,9 +2,10 @@
 //!
 //! The seed is the tallest point of the image that is broad enough to pick (the least "opened" depth: a pixel
 //! counts only as tall as the farthest valid depth within `top_radius_frac` pick radii of it, so thin rims such
-//! as a bin's walls do not win); endpoints are drawn within the pick radius around it; each seed → endpoint
-//! geodesic is classified; the endpoints classified inside are cut per angular sector at the first outside one
-//! (robust: a stray "inside" beyond an outside endpoint does not stretch the mask); `recentre` more rounds
+//! as a bin's walls do not win); endpoints are drawn within the pick radius around it; the seed → endpoint
+//! geodesics are classified; the endpoints classified inside are cut per angular sector at the first outside
+//! one (robust: a stray "inside" beyond an outside endpoint does not stretch the mask; each sector is classified
+//! nearest first and stops there, since nothing beyond the cut counts); `recentre` more rounds
 //! classify again from the centre of the inside endpoints found so far (the tallest point of a tilted item lies
 //! near its rim; 0 rounds is the paper's procedure). The mask is the convex hull of every round's kept endpoints
 //! (the paper) or the union of each round's star ([`MaskShape`]). The next seed is the tallest point outside
@@ -12,6 +13,8 @@
 //! until the tallest point left lies on the workspace's plane. With intrinsics, "tall" is the height above the
 //! workspace's dominant plane (fitted by RANSAC), so that a tilted camera does not favour the near side of the
 //! floor; without, it is the depth.
+
+use std::f32::consts::TAU;
 
 use heapscan_pointcloud::mask::PixelBox;
 use heapscan_pointcloud::nalgebra::Point3;
@@ -23,12 +26,13 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::dataset::radius_px;
-use crate::features::profile_into;
+use crate::features::{depth_at, profiles_lanes};
 use crate::hull::{contains, convex_hull};
+use crate::inference::{LANES, LaneBlock, Scratch};
 use crate::model::GeodesicNet;
 use crate::opening::{opened, opened_in};
 use crate::seeds::SeedFinder;
-use crate::star::{Star, polar, star_pixels};
+use crate::star::{Star, star_pixels};
 use crate::{Error, Result};
 
 /// Points the workspace's plane is fitted on.
@@ -178,7 +182,8 @@ pub struct Instance {
     pub pick_point_cam: Option<[f64; 3]>,
     /// Hull corners (u, v) when the mask is the convex hull ([`MaskShape::Hull`]); empty otherwise.
     pub hull: Vec<[f32; 2]>,
-    /// Endpoints (u, v) and whether each was classified inside (for the overlay).
+    /// The endpoints classified, (u, v), and whether each was inside (for the overlay); those beyond a
+    /// sector's first outside endpoint are not classified.
     #[serde(skip)]
     pub endpoints: Vec<([f32; 2], bool)>,
 }
@@ -222,7 +227,7 @@ fn segment_in_pool(
 ) -> Result<Segmentation> {
     options.validate()?;
     let (w, h) = (depth.width(), depth.height());
-    if depth.valid_count() == 0 {
+    if !depth.as_slice().iter().any(|z| z.is_finite()) {
         return Err(Error::Input { what: "depth".into(), reason: "no valid pixel".into() });
     }
     if let Some(k) = intrinsics {
@@ -264,7 +269,7 @@ fn segment_in_pool(
         Some(r) => r.iter().map(|&inside| !inside).collect(),
         None => vec![false; d.len()],
     };
-    let mut seeds = SeedFinder::new(&opened, &tallness, w as usize, excluded);
+    let mut seeds = SeedFinder::new(&opened, &tallness, w as usize, excluded, region);
     let mut labels = vec![0u16; d.len()];
     let mut instances = Vec::new();
     let mut rng = StdRng::seed_from_u64(options.seed);
@@ -366,9 +371,16 @@ pub(crate) fn lowness(
         let p = k.unproject(f64::from(i as u32 % w), f64::from(i as u32 / w), f64::from(d[i]));
         Point3::new(p.x, p.y, p.z)
     };
-    // Every `step`-th eligible pixel in row-major order, about PLANE_POINTS of them.
-    let step = ((0..d.len()).filter(|&i| eligible(i)).count() / PLANE_POINTS).max(1);
-    let sample: Vec<Point3<f64>> = (0..d.len()).filter(|&i| eligible(i)).step_by(step).map(point).collect();
+    // Every `step`-th eligible pixel in row-major order, about PLANE_POINTS of them (eligible pixels lie in
+    // `region` when one is given).
+    let b = region.unwrap_or(PixelBox { x0: 0, y0: 0, x1: w, y1: depth.height() });
+    let candidates = || {
+        (b.y0 as usize..b.y1 as usize)
+            .flat_map(move |v| v * w as usize + b.x0 as usize..v * w as usize + b.x1 as usize)
+            .filter(|&i| eligible(i))
+    };
+    let step = (candidates().count() / PLANE_POINTS).max(1);
+    let sample: Vec<Point3<f64>> = candidates().step_by(step).map(point).collect();
     let Some(fit) = ransac_plane(&sample, PLANE_THRESHOLD_M, PLANE_ITERATIONS, seed) else {
         return (d.to_vec(), false);
     };
@@ -379,7 +391,6 @@ pub(crate) fn lowness(
     let mut low = vec![f32::NAN; d.len()];
     let distorted = k.active_distortion().is_some();
     let along_u: Vec<f64> = (0..w).map(|u| n.x * (f64::from(u) - k.cx) / k.fx).collect();
-    let b = region.unwrap_or(PixelBox { x0: 0, y0: 0, x1: w, y1: depth.height() });
     low.par_chunks_mut(w as usize).enumerate().for_each(|(v, row)| {
         let v = v as u32;
         if v < b.y0 || v >= b.y1 {
@@ -422,12 +433,15 @@ fn hull_pixels(hull: &[[f32; 2]], w: u32, h: u32) -> impl Iterator<Item = usize>
         .map(move |(u, v)| (v * w + u) as usize)
 }
 
-/// Endpoints per parallel task of a round: a task's profiles and forward pass take some 100 µs.
-const CLASSIFY_CHUNK: usize = 512;
-
 /// Classifies the geodesics from `centre` to endpoints around it; returns them with their probabilities, the
-/// inside ones kept by the robust cut, and those ones' mean probability. Profiles and forward passes run in
-/// parallel over chunks of endpoints, in order (the same answers on any number of threads).
+/// inside ones kept by the robust cut, and those ones' mean probability.
+///
+/// The robust cut keeps, in each sector, the inside endpoints nearer than the sector's nearest outside one; so
+/// each sector's endpoints are classified nearest first, [`LANES`] at a time, and the sector stops at the
+/// first block with an outside endpoint: the endpoints beyond it could not be kept nor move the cut, and are
+/// not classified (on a typical item most of the pick disc lies beyond its outline). Sectors run in parallel;
+/// a geodesic's probability does not depend on the lanes beside it, so the answers are those of classifying
+/// every endpoint, on any number of threads.
 #[allow(clippy::too_many_arguments)]
 fn classify_around(
     net: &GeodesicNet,
@@ -439,28 +453,60 @@ fn classify_around(
     options: &SegmentOptions,
     rng: &mut StdRng,
 ) -> Result<Round> {
-    let endpoints = draw_endpoints(&options.sampler, centre, r, w, h, rng);
-    let m = net.config.features.bins;
-    let sectors = options.sectors;
-    let chunks: Vec<Vec<Classified>> = endpoints
-        .par_chunks(CLASSIFY_CHUNK)
-        .map(|chunk| {
-            let mut buf = vec![0.0f32; m];
-            let mut feats = Vec::with_capacity(chunk.len() * m);
-            let mut kept = Vec::with_capacity(chunk.len());
-            for e in chunk {
-                if let Some(p) = polar(centre, *e, sectors)
-                    && profile_into(depth, centre, *e, &net.config.features, &mut buf)
-                {
-                    feats.extend_from_slice(&buf);
-                    kept.push((*e, p));
+    let by_sector = draw_endpoints(&options.sampler, options.sectors, rng);
+    let in_image =
+        |p: &[f32; 2]| p[0] >= 0.0 && p[1] >= 0.0 && p[0] <= (w - 1) as f32 && p[1] <= (h - 1) as f32;
+    let centre_depth = depth_at(depth, centre[0], centre[1]);
+    let sectors: Vec<Vec<Classified>> = by_sector
+        .into_par_iter()
+        .enumerate()
+        .map_init(
+            || SectorWork::new(net.config.features.bins),
+            |work, (sector, draws)| {
+                let mut draws = Nearest::new(&draws).map(|(area, turn)| {
+                    let dist = r * area.sqrt();
+                    let (sin, cos) = (turn * TAU).sin_cos();
+                    ([centre[0] + dist * cos, centre[1] + dist * sin], dist)
+                });
+                let mut out: Vec<Classified> = Vec::new();
+                loop {
+                    // The next endpoints in the image, one per lane; those whose line has too few valid
+                    // samples are left out of the block's answers.
+                    let mut ends = [centre; LANES];
+                    let mut dists = [0.0f32; LANES];
+                    let mut filled = 0;
+                    for (e, dist) in draws.by_ref() {
+                        if in_image(&e) {
+                            (ends[filled], dists[filled]) = (e, dist);
+                            filled += 1;
+                            if filled == LANES {
+                                break;
+                            }
+                        }
+                    }
+                    if filled == 0 {
+                        return Ok(out);
+                    }
+                    let features = &net.config.features;
+                    let ok =
+                        profiles_lanes(depth, centre, centre_depth, &ends, filled, features, &mut work.block);
+                    if !ok.contains(&true) {
+                        continue;
+                    }
+                    let probs = net.inside_probability_lanes(&work.block, &mut work.scratch)?;
+                    let mut outside = false;
+                    for lane in (0..filled).filter(|&l| ok[l]) {
+                        outside |= probs[lane] < options.threshold;
+                        out.push((ends[lane], probs[lane], (sector, dists[lane])));
+                    }
+                    if outside {
+                        return Ok(out);
+                    }
                 }
-            }
-            let probs = net.inside_probability(&feats)?;
-            Ok(kept.into_iter().zip(probs).map(|((e, p), prob)| (e, prob, p)).collect())
-        })
+            },
+        )
         .collect::<Result<_>>()?;
-    let all: Vec<Classified> = chunks.into_iter().flatten().collect();
+    let all: Vec<Classified> = sectors.into_iter().flatten().collect();
     let (kept, score) = robust_inside(&all, options);
     Ok(Round {
         inside: kept.iter().map(|k| k.0).collect(),
@@ -470,12 +516,79 @@ fn classify_around(
     })
 }
 
+/// Distance buckets of [`Nearest`].
+const NEAREST_BUCKETS: usize = 16;
+
+/// A sector's draws nearest first, sorted a bucket at a time as they are reached: bucketed by their share of
+/// the pick disc's area (so about equal counts for random endpoints), and a sector usually stops in an early
+/// bucket, so most of them are never sorted.
+struct Nearest {
+    /// The draws (area share, turn), bucket after bucket.
+    draws: Vec<(f32, f32)>,
+    /// Where each bucket starts in `draws`, and the end.
+    starts: [usize; NEAREST_BUCKETS + 1],
+    /// The next draw and the next bucket to sort.
+    next: usize,
+    bucket: usize,
+}
+
+impl Nearest {
+    fn new(draws: &[(f32, f32)]) -> Self {
+        let bucket_of = |area: f32| ((area * NEAREST_BUCKETS as f32) as usize).min(NEAREST_BUCKETS - 1);
+        let mut starts = [0usize; NEAREST_BUCKETS + 1];
+        for &(area, _) in draws {
+            starts[bucket_of(area) + 1] += 1;
+        }
+        for b in 0..NEAREST_BUCKETS {
+            starts[b + 1] += starts[b];
+        }
+        let mut fill = starts;
+        let mut sorted = vec![(0.0f32, 0.0f32); draws.len()];
+        for &draw in draws {
+            let b = bucket_of(draw.0);
+            sorted[fill[b]] = draw;
+            fill[b] += 1;
+        }
+        Self { draws: sorted, starts, next: 0, bucket: 0 }
+    }
+}
+
+impl Iterator for Nearest {
+    type Item = (f32, f32);
+
+    fn next(&mut self) -> Option<(f32, f32)> {
+        while self.bucket < NEAREST_BUCKETS && self.next == self.starts[self.bucket] {
+            // Entering a bucket: sort it (area shares are in [0, 1]: their bits sort as they do).
+            let (a, b) = (self.starts[self.bucket], self.starts[self.bucket + 1]);
+            self.draws[a..b].sort_unstable_by_key(|d| d.0.to_bits());
+            self.bucket += 1;
+        }
+        let d = self.draws.get(self.next).copied();
+        self.next += 1;
+        d
+    }
+}
+
+/// A thread's buffers for classifying sectors.
+struct SectorWork {
+    /// The profiles of a block, by feature.
+    block: LaneBlock,
+    /// The forward pass's activations.
+    scratch: Scratch,
+}
+
+impl SectorWork {
+    fn new(bins: usize) -> Self {
+        Self { block: vec![[0.0; LANES]; bins], scratch: Scratch::default() }
+    }
+}
+
 /// An endpoint, its inside probability, and its sector and distance about the round's centre.
 type Classified = ([f32; 2], f32, (usize, f32));
 
 /// One round of classification around a centre.
 struct Round {
-    /// Endpoints with their inside probabilities.
+    /// Endpoints classified, with their inside probabilities.
     classified: Vec<([f32; 2], f32)>,
     /// The inside endpoints the robust cut keeps.
     inside: Vec<[f32; 2]>,
@@ -485,37 +598,37 @@ struct Round {
     score: f32,
 }
 
-fn draw_endpoints(
-    sampler: &EndpointSampler,
-    c: [f32; 2],
-    r: f32,
-    w: u32,
-    h: u32,
-    rng: &mut StdRng,
-) -> Vec<[f32; 2]> {
-    let inside =
-        |p: &[f32; 2]| p[0] >= 0.0 && p[1] >= 0.0 && p[0] <= (w - 1) as f32 && p[1] <= (h - 1) as f32;
-    let mut out = Vec::new();
+/// The endpoints of a round about its centre, per angular sector (of `sectors` equal ones, counter-clockwise
+/// in image coordinates from the +u axis, as [`crate::star::polar`]): each as its share of the pick disc's
+/// area (its distance is `r · √share`) and its direction in turns (of 2π, in [0, 1)).
+fn draw_endpoints(sampler: &EndpointSampler, sectors: usize, rng: &mut StdRng) -> Vec<Vec<(f32, f32)>> {
+    let total = match *sampler {
+        EndpointSampler::Random { count } => count,
+        EndpointSampler::Systematic { radii, step_deg } => {
+            radii * (360.0 / step_deg).round().max(1.0) as usize
+        }
+    };
+    let mut out: Vec<Vec<(f32, f32)>> =
+        (0..sectors).map(|_| Vec::with_capacity(total / sectors * 5 / 4 + 8)).collect();
+    let sector_of = |turn: f32| ((turn * sectors as f32) as usize).min(sectors - 1);
     match *sampler {
         EndpointSampler::Random { count } => {
             for _ in 0..count {
-                let rho = r * rng.random::<f32>().sqrt();
-                let (sin, cos) = (rng.random::<f32>() * std::f32::consts::TAU).sin_cos();
-                out.push([c[0] + rho * cos, c[1] + rho * sin]);
+                let area = rng.random::<f32>();
+                let turn = rng.random::<f32>();
+                out[sector_of(turn)].push((area, turn));
             }
         }
         EndpointSampler::Systematic { radii, step_deg } => {
             let angles = (360.0 / step_deg).round().max(1.0) as usize;
-            for j in 1..=radii {
-                let rho = r * j as f32 / radii as f32;
-                for k in 0..angles {
-                    let phi = (k as f32 * step_deg).to_radians();
-                    out.push([c[0] + rho * phi.cos(), c[1] + rho * phi.sin()]);
+            for k in 0..angles {
+                let turn = (k as f32 * step_deg / 360.0).rem_euclid(1.0);
+                for j in 1..=radii {
+                    out[sector_of(turn)].push(((j as f32 / radii as f32).powi(2), turn));
                 }
             }
         }
     }
-    out.retain(inside);
     out
 }
 
@@ -540,6 +653,8 @@ fn robust_inside(classified: &[Classified], options: &SegmentOptions) -> (Vec<Cl
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::features::profile_into;
+    use crate::star::polar;
 
     #[test]
     fn the_robust_hull_stops_at_the_first_outside_endpoint() {
@@ -555,16 +670,93 @@ mod tests {
     }
 
     #[test]
-    fn systematic_endpoints_are_beta_times_angles() {
+    fn systematic_endpoints_are_beta_times_angles_in_their_sectors() {
         let mut rng = StdRng::seed_from_u64(0);
-        let e = draw_endpoints(
-            &EndpointSampler::Systematic { radii: 15, step_deg: 2.0 },
-            [100.0, 100.0],
-            20.0,
-            400,
-            400,
-            &mut rng,
+        let by_sector =
+            draw_endpoints(&EndpointSampler::Systematic { radii: 15, step_deg: 2.0 }, 36, &mut rng);
+        assert_eq!(by_sector.iter().map(Vec::len).sum::<usize>(), 15 * 180);
+        for (s, draws) in by_sector.iter().enumerate() {
+            for &(area, turn) in draws {
+                let dist = 20.0 * area.sqrt();
+                let (sin, cos) = (turn * TAU).sin_cos();
+                let e = [100.0 + dist * cos, 100.0 + dist * sin];
+                let (sector, d) = polar([100.0, 100.0], e, 36).unwrap();
+                // A direction on a sector's edge may round into its neighbour.
+                assert!(sector == s || (sector + 1) % 36 == s || (s + 1) % 36 == sector, "{s} {sector}");
+                assert!((d - dist).abs() < 1e-4);
+            }
+        }
+    }
+
+    /// A random network (any classifier will do) and a depth image of a few domes on a plane.
+    fn random_net_and_domes() -> (GeodesicNet, DepthImage) {
+        let net = crate::model::tests::random_net(
+            &mut StdRng::seed_from_u64(3),
+            (1.0, (-0.2, 0.4)),
+            vec![0.0; 10],
+            vec![0.005; 10],
         );
-        assert_eq!(e.len(), 15 * 180);
+        let (w, h) = (120u32, 90u32);
+        let domes = [(40.0f32, 40.0f32, 18.0f32), (80.0, 50.0, 14.0), (60.0, 70.0, 10.0)];
+        let depth: Vec<f32> = (0..w * h)
+            .map(|i| {
+                let (u, v) = ((i % w) as f32, (i / w) as f32);
+                let bulge = domes
+                    .iter()
+                    .map(|&(cu, cv, r)| {
+                        let q = 1.0 - ((u - cu).powi(2) + (v - cv).powi(2)) / (r * r);
+                        0.03 * q.max(0.0).sqrt()
+                    })
+                    .fold(0.0, f32::max);
+                if i % 97 == 0 { f32::NAN } else { 1.0 - bulge }
+            })
+            .collect();
+        (net, DepthImage::from_metres(w, h, depth).unwrap())
+    }
+
+    #[test]
+    fn stopping_each_sector_at_its_first_outside_block_keeps_what_classifying_everything_keeps() {
+        let (net, depth) = random_net_and_domes();
+        for (centre, sampler) in [
+            ([40.0, 40.0], EndpointSampler::Random { count: 3000 }),
+            ([81.5, 49.0], EndpointSampler::Random { count: 1000 }),
+            ([60.0, 70.0], EndpointSampler::Systematic { radii: 15, step_deg: 2.0 }),
+        ] {
+            let options = SegmentOptions { sampler, ..SegmentOptions::default() };
+            let r = 30.0;
+            let round =
+                classify_around(&net, &depth, centre, r, 120, 90, &options, &mut StdRng::seed_from_u64(5))
+                    .unwrap();
+            // Every endpoint of the same draw classified, then cut.
+            let mut all: Vec<Classified> = Vec::new();
+            let draws = draw_endpoints(&sampler, options.sectors, &mut StdRng::seed_from_u64(5));
+            for (sector, draws) in draws.into_iter().enumerate() {
+                for (area, turn) in draws {
+                    let dist = r * area.sqrt();
+                    let (sin, cos) = (turn * TAU).sin_cos();
+                    let e = [centre[0] + dist * cos, centre[1] + dist * sin];
+                    let mut buf = vec![0.0; 10];
+                    if e[0] >= 0.0
+                        && e[1] >= 0.0
+                        && e[0] <= 119.0
+                        && e[1] <= 89.0
+                        && profile_into(&depth, centre, e, &net.config.features, &mut buf)
+                    {
+                        let p = net.inside_probability(&buf).unwrap()[0];
+                        all.push((e, p, (sector, dist)));
+                    }
+                }
+            }
+            let (kept, score) = robust_inside(&all, &options);
+            let sorted = |mut v: Vec<[f32; 2]>| {
+                v.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+                v
+            };
+            assert!(!kept.is_empty() && kept.len() < all.len(), "{} of {}", kept.len(), all.len());
+            assert_eq!(sorted(round.inside.clone()), sorted(kept.iter().map(|k| k.0).collect()));
+            assert!((round.score - score).abs() < 1e-5, "{} {score}", round.score);
+            // Fewer geodesics than endpoints were classified.
+            assert!(round.classified.len() < all.len(), "{} of {}", round.classified.len(), all.len());
+        }
     }
 }

@@ -94,7 +94,10 @@ impl Mask {
     /// One boolean per pixel, row-major (the inverse of [`Mask::from_bools`]).
     pub fn to_bools(&self) -> Vec<bool> {
         let n = self.width as usize * self.height as usize;
-        (0..n).map(|i| self.words[i / 64] >> (i % 64) & 1 == 1).collect()
+        let mut out: Vec<bool> =
+            self.words.iter().flat_map(|&w| (0..64).map(move |b| w >> b & 1 == 1)).collect();
+        out.truncate(n);
+        out
     }
 
     /// Number of set pixels.
@@ -121,13 +124,30 @@ impl Mask {
 
     /// The tightest box around the set pixels; `None` for an empty mask.
     pub fn bounding_box(&self) -> Option<PixelBox> {
+        let w = self.width as usize;
         let mut b: Option<PixelBox> = None;
-        for (u, v) in self.pixels() {
+        let mut grow = |i: usize| {
+            let (u, v) = ((i % w) as u32, (i / w) as u32);
             let bb = b.get_or_insert(PixelBox { x0: u, y0: v, x1: u + 1, y1: v + 1 });
             bb.x0 = bb.x0.min(u);
             bb.y0 = bb.y0.min(v);
             bb.x1 = bb.x1.max(u + 1);
             bb.y1 = bb.y1.max(v + 1);
+        };
+        for (k, &word) in self.words.iter().enumerate().filter(|(_, w)| **w != 0) {
+            let (first, last) =
+                (k * 64 + word.trailing_zeros() as usize, k * 64 + 63 - word.leading_zeros() as usize);
+            if first / w == last / w {
+                // Within one row the word's first and last pixels bound the others.
+                grow(first);
+                grow(last);
+            } else {
+                let mut bits = word;
+                while bits != 0 {
+                    grow(k * 64 + bits.trailing_zeros() as usize);
+                    bits &= bits - 1;
+                }
+            }
         }
         b
     }
@@ -265,6 +285,31 @@ impl LabelImage {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_bounding_box_equals_the_brute_force_one_at_widths_that_split_words_and_that_do_not() {
+        for (w, h) in [(10u32, 7u32), (64, 5), (128, 3), (97, 11), (640, 4)] {
+            for seed in 0..20u64 {
+                let mut m = Mask::new(w, h);
+                // A few scattered pixels (a cheap deterministic hash of the seed picks them).
+                let mut x = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+                for _ in 0..(seed % 10) {
+                    x ^= x << 13;
+                    x ^= x >> 7;
+                    x ^= x << 17;
+                    m.set((x % u64::from(w)) as u32, ((x >> 32) % u64::from(h)) as u32, true);
+                }
+                let px: Vec<(u32, u32)> = m.pixels().collect();
+                let brute = (!px.is_empty()).then(|| PixelBox {
+                    x0: px.iter().map(|p| p.0).min().unwrap_or(0),
+                    y0: px.iter().map(|p| p.1).min().unwrap_or(0),
+                    x1: px.iter().map(|p| p.0 + 1).max().unwrap_or(0),
+                    y1: px.iter().map(|p| p.1 + 1).max().unwrap_or(0),
+                });
+                assert_eq!(m.bounding_box(), brute, "{w} x {h}, seed {seed}");
+            }
+        }
+    }
 
     #[test]
     fn mask_bits_box_and_iou() -> Result<()> {
