@@ -57,6 +57,13 @@ impl Star {
         self.radius[s0] * (1.0 - t) + self.radius[s1] * t
     }
 
+    /// A distance within which every direction is inside: a little under the smallest sector's, since the
+    /// outline between sector middles never comes nearer than the nearer of the two (the margin covers the
+    /// interpolation's rounding).
+    fn surely_inside(&self) -> f32 {
+        self.radius.iter().copied().fold(f32::INFINITY, f32::min) * (1.0 - 1e-5)
+    }
+
     /// Whether pixel centre `(u, v)` lies inside or on the outline (the centre always does).
     pub fn contains(&self, u: f32, v: f32) -> bool {
         let (dx, dy) = (u - self.centre[0], v - self.centre[1]);
@@ -79,8 +86,8 @@ pub fn polar(centre: [f32; 2], p: [f32; 2], sectors: usize) -> Option<(usize, f3
 }
 
 /// The pixels (row-major indices) of a `width × height` image inside any of the stars, each once, in row-major
-/// order, visiting only the stars' bounding boxes (a pixel's angle is computed only within a star's reach and
-/// only until one star holds it).
+/// order, visiting only the stars' bounding boxes (a pixel's angle is computed only between a star's smallest
+/// sector distance and its reach, and only until one star holds it).
 pub fn star_pixels(stars: &[Star], width: u32, height: u32) -> impl Iterator<Item = usize> {
     let clip = |l: f32, h: f32, n: u32| -> (u32, u32) {
         if n == 0 || l.is_nan() || h.is_nan() || l > h || h < 0.0 || l > (n - 1) as f32 {
@@ -104,13 +111,16 @@ pub fn star_pixels(stars: &[Star], width: u32, height: u32) -> impl Iterator<Ite
     let mut inside = vec![false; bw * bh];
     for (s, ((su0, su1), (sv0, sv1))) in stars.iter().zip(&boxes) {
         let reach2 = s.reach() * s.reach();
+        // Within the smallest sector's distance no angle is needed.
+        let sure2 = s.surely_inside().powi(2);
         for v in *sv0..*sv1 {
             let dy = v as f32 - s.centre[1];
             let row = (v - v0) as usize * bw;
             for u in *su0..*su1 {
                 let k = row + (u - u0) as usize;
                 let dx = u as f32 - s.centre[0];
-                if !inside[k] && dx * dx + dy * dy <= reach2 && s.contains(u as f32, v as f32) {
+                let d2 = dx * dx + dy * dy;
+                if !inside[k] && d2 <= reach2 && (d2 <= sure2 || s.contains(u as f32, v as f32)) {
                     inside[k] = true;
                 }
             }
@@ -209,5 +219,30 @@ mod tests {
             vec![4 * 20 + 3]
         );
         assert_eq!(star_pixels(&[], 20, 10).count(), 0);
+    }
+
+    #[test]
+    fn the_raster_holds_exactly_the_pixels_the_stars_contain() {
+        // Stars with every sector filled (ragged radii between 6 and 14 px) and one with an empty sector.
+        let mut stars = Vec::new();
+        for (k, c) in [[20.0f32, 18.0], [31.5, 22.25], [12.0, 30.0]].into_iter().enumerate() {
+            let pts: Vec<[f32; 2]> = (0..36)
+                .map(|j| {
+                    let a = (j as f32 * 10.0 + 5.0).to_radians();
+                    let r = 6.0 + ((j * 7 + k * 3) % 9) as f32;
+                    [c[0] + r * a.cos(), c[1] + r * a.sin()]
+                })
+                .collect();
+            let pts = if k == 2 { pts[1..].to_vec() } else { pts };
+            stars.push(Star::new(c, &pts, 36));
+        }
+        let (w, h) = (48u32, 44u32);
+        let raster: Vec<usize> = star_pixels(&stars, w, h).collect();
+        let brute: Vec<usize> = (0..w * h)
+            .filter(|&i| stars.iter().any(|s| s.contains((i % w) as f32, (i / w) as f32)))
+            .map(|i| i as usize)
+            .collect();
+        assert_eq!(raster, brute);
+        assert!(stars[0].surely_inside() > 5.9 && stars[2].surely_inside() == 0.0);
     }
 }
