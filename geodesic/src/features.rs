@@ -209,27 +209,24 @@ pub(crate) fn profiles_lanes(
     let m = options.bins;
     debug_assert_eq!(out.len(), m);
     let count = count.min(LANES);
+    let mut ok = [false; LANES];
+    let mut buf = vec![0.0f32; m];
     #[cfg(target_arch = "x86_64")]
     if let Some(simd) = pulp::x86::V3::try_new() {
         pulp::Simd::vectorize(simd, SampleLanes { simd, depth, a, ends, out });
-        let mut ok = [false; LANES];
-        let mut buf = [0.0f32; 256];
-        let buf = &mut buf[..m];
         for (lane, ok) in ok.iter_mut().enumerate().take(count) {
             let mut valid = 0;
             for (j, b) in buf.iter_mut().enumerate() {
                 *b = if j == 0 { a_depth.unwrap_or(f32::NAN) } else { out[j][lane] };
                 valid += usize::from(b.is_finite());
             }
-            *ok = finish_profile(buf, valid, options);
-            for (row, &b) in out.iter_mut().zip(buf.iter()) {
+            *ok = finish_profile(&mut buf, valid, options);
+            for (row, &b) in out.iter_mut().zip(&buf) {
                 row[lane] = b;
             }
         }
         return ok;
     }
-    let mut ok = [false; LANES];
-    let mut buf = vec![0.0f32; m];
     for (lane, ok) in ok.iter_mut().enumerate().take(count) {
         *ok = profile_from(depth, a, a_depth, ends[lane], options, &mut buf);
         for (row, &b) in out.iter_mut().zip(&buf) {

@@ -172,7 +172,7 @@ impl Avx2 {
         let n = layer.inputs;
         let rows: [&[f32]; K] = std::array::from_fn(|k| &layer.w[(o + k) * n..(o + k + 1) * n]);
         let mut acc = [s.splat_f32s(0.0); K];
-        for (i, x) in input.iter().enumerate().take(n) {
+        for (i, x) in input.iter().enumerate() {
             let x: f32x8 = cast(*x);
             for (acc, row) in acc.iter_mut().zip(&rows) {
                 *acc = s.add_f32s(*acc, s.mul_f32s(s.splat_f32s(row[i]), x));

@@ -237,11 +237,12 @@ pub(crate) mod tests {
     use rand::rngs::StdRng;
     use rand::{Rng, SeedableRng};
 
-    /// A network of 10 bins with weights uniform in ±`range.0` and biases in `range.1`, and the given
+    /// A network of 10 bins with weights uniform in ±`weight`, biases uniform in `bias`, and the given
     /// standardisation.
     pub(crate) fn random_net(
         rng: &mut StdRng,
-        range: (f32, (f32, f32)),
+        weight: f32,
+        bias: std::ops::Range<f32>,
         mean: Vec<f32>,
         std: Vec<f32>,
     ) -> GeodesicNet {
@@ -249,8 +250,8 @@ pub(crate) mod tests {
         let mut tensors = HashMap::new();
         for i in 0..4 {
             let (o, n) = (sizes[i + 1], sizes[i]);
-            let w: Vec<f32> = (0..o * n).map(|_| rng.random_range(-range.0..range.0)).collect();
-            let b: Vec<f32> = (0..o).map(|_| rng.random_range(range.1.0..range.1.1)).collect();
+            let w: Vec<f32> = (0..o * n).map(|_| rng.random_range(-weight..weight)).collect();
+            let b: Vec<f32> = (0..o).map(|_| rng.random_range(bias.clone())).collect();
             tensors.insert(format!("fc{i}.weight"), Tensor::from_vec(w, (o, n), &Device::Cpu).unwrap());
             tensors.insert(format!("fc{i}.bias"), Tensor::from_vec(b, o, &Device::Cpu).unwrap());
         }
@@ -269,7 +270,8 @@ pub(crate) mod tests {
         let mut rng = StdRng::seed_from_u64(7);
         let net = random_net(
             &mut rng,
-            (0.8, (-0.3, 0.3)),
+            0.8,
+            -0.3..0.3,
             (0..m).map(|j| 0.01 * j as f32 - 0.02).collect(),
             (0..m).map(|j| 0.02 + 0.005 * j as f32).collect(),
         );
