@@ -71,17 +71,20 @@ impl FeatureOptions {
     /// Checks the options.
     ///
     /// # Errors
-    /// [`Error::InvalidOption`] for fewer than 3 or more than 256 bins.
+    /// [`Error::InvalidOption`] for fewer than 3 or more than [`MAX_BINS`] bins.
     pub fn validate(&self) -> Result<()> {
-        if !(3..=256).contains(&self.bins) {
+        if !(3..=MAX_BINS).contains(&self.bins) {
             return Err(Error::InvalidOption {
                 option: "bins",
-                reason: format!("{} is outside 3..=256", self.bins),
+                reason: format!("{} is outside 3..={MAX_BINS}", self.bins),
             });
         }
         Ok(())
     }
 }
+
+/// The most bins a profile may have.
+pub const MAX_BINS: usize = 256;
 
 /// `x.floor()` as an integer without a libm call (`floorf` needs SSE4.1 to be inlined on baseline x86-64).
 fn floor_i64(x: f32) -> i64 {
@@ -210,7 +213,14 @@ pub(crate) fn profiles_lanes(
     debug_assert_eq!(out.len(), m);
     let count = count.min(LANES);
     let mut ok = [false; LANES];
-    let mut buf = vec![0.0f32; m];
+    // On the stack for every model `validate` accepts.
+    let (mut stack, mut heap) = ([0.0f32; MAX_BINS], Vec::new());
+    let buf: &mut [f32] = if m <= MAX_BINS {
+        &mut stack[..m]
+    } else {
+        heap.resize(m, 0.0);
+        &mut heap
+    };
     #[cfg(target_arch = "x86_64")]
     if let Some(simd) = pulp::x86::V3::try_new() {
         pulp::Simd::vectorize(simd, SampleLanes { simd, depth, a, ends, out });
@@ -220,16 +230,16 @@ pub(crate) fn profiles_lanes(
                 *b = if j == 0 { a_depth.unwrap_or(f32::NAN) } else { out[j][lane] };
                 valid += usize::from(b.is_finite());
             }
-            *ok = finish_profile(&mut buf, valid, options);
-            for (row, &b) in out.iter_mut().zip(&buf) {
+            *ok = finish_profile(buf, valid, options);
+            for (row, &b) in out.iter_mut().zip(buf.iter()) {
                 row[lane] = b;
             }
         }
         return ok;
     }
     for (lane, ok) in ok.iter_mut().enumerate().take(count) {
-        *ok = profile_from(depth, a, a_depth, ends[lane], options, &mut buf);
-        for (row, &b) in out.iter_mut().zip(&buf) {
+        *ok = profile_from(depth, a, a_depth, ends[lane], options, buf);
+        for (row, &b) in out.iter_mut().zip(buf.iter()) {
             row[lane] = b;
         }
     }
@@ -269,9 +279,13 @@ impl pulp::WithSimd for SampleLanes<'_> {
             let u = s.add_f32s(au, s.mul_f32s(t, du));
             let v = s.add_f32s(av, s.mul_f32s(t, dv));
             let (us, vs): ([f32; LANES], [f32; LANES]) = (cast(u), cast(v));
-            let (u0, v0) = (us.map(floor_i64), vs.map(floor_i64));
-            let fu = s.sub_f32s(u, cast(u0.map(|x| x as f32)));
-            let fv = s.sub_f32s(v, cast(v0.map(|x| x as f32)));
+            // floor as `floor_i64` gives it (exact); a lane past i32's range converts to i32::MIN and takes
+            // the slow path below.
+            let (uf, vf) = (s.floor_f32x8(u), s.floor_f32x8(v));
+            let (fu, fv) = (s.sub_f32s(u, uf), s.sub_f32s(v, vf));
+            let u0: [i32; LANES] = cast(s.convert_f32x8_to_i32x8(uf));
+            let v0: [i32; LANES] = cast(s.convert_f32x8_to_i32x8(vf));
+            let (u0, v0) = (u0.map(i64::from), v0.map(i64::from));
             // The four pixels around each sample, NaN where they leave the image (the slow path then decides).
             let mut corners = [[f32::NAN; LANES]; 4];
             for l in 0..LANES {

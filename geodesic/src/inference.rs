@@ -22,9 +22,59 @@ pub(crate) type LaneBlock = Vec<[f32; LANES]>;
 #[derive(Debug, Clone)]
 struct Dense {
     w: Vec<f32>,
+    /// `w` again for the AVX2 sums: block after block of `blocks`, each input by input (the block's weights
+    /// of input 0, then of input 1, …).
+    blocked: Vec<f32>,
+    /// The outputs summed together on AVX2 ([`output_blocks`]).
+    blocks: Vec<OutputBlock>,
     b: Vec<f32>,
     inputs: usize,
     outputs: usize,
+}
+
+impl Dense {
+    /// The layer of weights `w` (`outputs × inputs`, row-major) and biases `b`.
+    fn new(w: Vec<f32>, b: Vec<f32>, inputs: usize, outputs: usize) -> Self {
+        let blocks = output_blocks(outputs, inputs);
+        let blocked = blocks
+            .iter()
+            .flat_map(|k| (0..inputs).flat_map(move |i| (k.first..k.first + k.size).map(move |r| (r, i))))
+            .map(|(r, i)| w[r * inputs + i])
+            .collect();
+        Self { w, blocked, blocks, b, inputs, outputs }
+    }
+}
+
+/// Outputs summed together on AVX2.
+#[derive(Debug, Clone, Copy)]
+struct OutputBlock {
+    /// The first output.
+    first: usize,
+    /// How many: [`OUTPUT_BLOCK`], 4, 2 or 1.
+    size: usize,
+    /// Where its weights start in [`Dense::blocked`].
+    at: usize,
+}
+
+/// The outputs in blocks of [`OUTPUT_BLOCK`], then one each of 4, 2 and 1 as the rest needs.
+fn output_blocks(outputs: usize, inputs: usize) -> Vec<OutputBlock> {
+    let mut blocks = Vec::new();
+    let (mut first, mut at) = (0, 0);
+    let mut push = |size: usize| {
+        blocks.push(OutputBlock { first, size, at });
+        (first, at) = (first + size, at + size * inputs);
+    };
+    for _ in 0..outputs / OUTPUT_BLOCK {
+        push(OUTPUT_BLOCK);
+    }
+    // The rest, under OUTPUT_BLOCK = 8, by its binary digits.
+    const { assert!(OUTPUT_BLOCK == 8) };
+    for size in [4, 2, 1] {
+        if (outputs % OUTPUT_BLOCK) & size != 0 {
+            push(size);
+        }
+    }
+    blocks
 }
 
 /// The network's weights, copied out of the tensors, ready for blocks of lanes.
@@ -72,7 +122,7 @@ impl DenseMlp {
                     }
                 }
             }
-            out.push(Dense { w, b, inputs, outputs });
+            out.push(Dense::new(w, b, inputs, outputs));
         }
         let inputs = out.first().map_or(0, |l| l.inputs);
         let widest = out.iter().map(|l| l.outputs).max().unwrap_or(0);
@@ -116,7 +166,8 @@ impl DenseMlp {
 }
 
 /// How a layer's sums are computed: on AVX2 registers or in plain loops, with the same operations in the same
-/// order (a multiply, then an add: no fused multiply–add, whose rounding differs).
+/// order: each term a fused multiply–add (one rounding; `f32::mul_add` in the plain loops rounds the same
+/// way, in hardware or not).
 trait LaneOps: Copy {
     /// `output = w · input + b` per lane, then the ReLU when `relu`; each output's sum runs over the inputs in
     /// order.
@@ -134,7 +185,7 @@ impl LaneOps for Plain {
             let mut acc = [0.0f32; LANES];
             for (x, &w) in input.iter().zip(w_row) {
                 for l in 0..LANES {
-                    acc[l] += w * x[l];
+                    acc[l] = w.mul_add(x[l], acc[l]);
                 }
             }
             for (o, a) in out.iter_mut().zip(acc) {
@@ -152,30 +203,29 @@ impl LaneOps for Plain {
 struct Avx2(pulp::x86::V3);
 
 /// Outputs summed together on AVX2.
-#[cfg(target_arch = "x86_64")]
 const OUTPUT_BLOCK: usize = 8;
 
 #[cfg(target_arch = "x86_64")]
 impl Avx2 {
-    /// Outputs `o..o + K` of `layer`.
+    /// The `K` outputs of `block` in `layer`.
     #[inline(always)]
     fn outputs<const K: usize>(
         self,
         layer: &Dense,
-        o: usize,
+        block: OutputBlock,
         input: &[[f32; LANES]],
         output: &mut [[f32; LANES]],
         relu: bool,
     ) {
         use pulp::{Simd, cast, f32x8};
         let s = self.0;
-        let n = layer.inputs;
-        let rows: [&[f32]; K] = std::array::from_fn(|k| &layer.w[(o + k) * n..(o + k + 1) * n]);
+        let (o, at) = (block.first, block.at);
+        let (weights, _) = layer.blocked[at..at + layer.inputs * K].as_chunks::<K>();
         let mut acc = [s.splat_f32s(0.0); K];
-        for (i, x) in input.iter().enumerate() {
+        for (x, w) in input.iter().zip(weights) {
             let x: f32x8 = cast(*x);
-            for (acc, row) in acc.iter_mut().zip(&rows) {
-                *acc = s.add_f32s(*acc, s.mul_f32s(s.splat_f32s(row[i]), x));
+            for (acc, &w) in acc.iter_mut().zip(w) {
+                *acc = s.mul_add_f32s(s.splat_f32s(w), x, *acc);
             }
         }
         for (k, acc) in acc.into_iter().enumerate() {
@@ -190,22 +240,13 @@ impl Avx2 {
 impl LaneOps for Avx2 {
     #[inline(always)]
     fn dense(self, layer: &Dense, input: &[[f32; LANES]], output: &mut [[f32; LANES]], relu: bool) {
-        let mut o = 0;
-        while o + OUTPUT_BLOCK <= layer.outputs {
-            self.outputs::<OUTPUT_BLOCK>(layer, o, input, output, relu);
-            o += OUTPUT_BLOCK;
-        }
-        // The rest in blocks of 4, 2 and 1.
-        if o + 4 <= layer.outputs {
-            self.outputs::<4>(layer, o, input, output, relu);
-            o += 4;
-        }
-        if o + 2 <= layer.outputs {
-            self.outputs::<2>(layer, o, input, output, relu);
-            o += 2;
-        }
-        if o < layer.outputs {
-            self.outputs::<1>(layer, o, input, output, relu);
+        for &block in &layer.blocks {
+            match block.size {
+                OUTPUT_BLOCK => self.outputs::<OUTPUT_BLOCK>(layer, block, input, output, relu),
+                4 => self.outputs::<4>(layer, block, input, output, relu),
+                2 => self.outputs::<2>(layer, block, input, output, relu),
+                _ => self.outputs::<1>(layer, block, input, output, relu),
+            }
         }
     }
 }
@@ -267,11 +308,9 @@ mod tests {
         let sizes = [10usize, 50, 10, 5, 2];
         let layers: Vec<Dense> = sizes
             .windows(2)
-            .map(|io| Dense {
-                w: (0..io[0] * io[1]).map(|_| seq.next().unwrap_or(0.0) * 0.5).collect(),
-                b: (0..io[1]).map(|_| seq.next().unwrap_or(0.0) * 0.1).collect(),
-                inputs: io[0],
-                outputs: io[1],
+            .map(|io| {
+                let w = (0..io[0] * io[1]).map(|_| seq.next().unwrap_or(0.0) * 0.5).collect();
+                Dense::new(w, (0..io[1]).map(|_| seq.next().unwrap_or(0.0) * 0.1).collect(), io[0], io[1])
             })
             .collect();
         let mlp = DenseMlp { layers, inputs: 10, widest: 50 };
@@ -293,5 +332,28 @@ mod tests {
             row[3] = full[3];
         }
         assert_eq!(mlp.lanes_probability(&alone, &mut scratch)[3].to_bits(), plain[3].to_bits());
+    }
+
+    #[test]
+    fn output_blocks_tile_the_outputs_and_hold_their_weights() {
+        for outputs in 0..=27 {
+            let blocks = output_blocks(outputs, 3);
+            let mut next = 0;
+            for b in &blocks {
+                assert!([OUTPUT_BLOCK, 4, 2, 1].contains(&b.size) && b.first == next && b.at == next * 3);
+                next += b.size;
+            }
+            assert_eq!(next, outputs);
+            // Weights numbered by (row, input) come back block by block, input by input.
+            let w: Vec<f32> = (0..outputs * 3).map(|k| k as f32).collect();
+            let layer = Dense::new(w, vec![0.0; outputs], 3, outputs);
+            for b in &blocks {
+                for i in 0..3 {
+                    for k in 0..b.size {
+                        assert_eq!(layer.blocked[b.at + i * b.size + k], ((b.first + k) * 3 + i) as f32);
+                    }
+                }
+            }
+        }
     }
 }

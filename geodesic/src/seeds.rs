@@ -84,9 +84,14 @@ impl<'a> SeedFinder<'a> {
 
 /// `x`'s bits as an unsigned key that sorts as `f32::total_cmp` does (negative values' bits flipped, the
 /// sign bit set on the others).
-fn total_key(x: f32) -> u32 {
+pub(crate) fn total_key(x: f32) -> u32 {
     let b = x.to_bits();
     if b >> 31 == 1 { !b } else { b | 0x8000_0000 }
+}
+
+/// The value whose [`total_key`] is `k`.
+pub(crate) fn from_total_key(k: u32) -> f32 {
+    f32::from_bits(if k >> 31 == 1 { k & 0x7fff_ffff } else { !k })
 }
 
 #[cfg(test)]
@@ -127,6 +132,7 @@ mod tests {
             for b in v {
                 assert_eq!(total_key(a).cmp(&total_key(b)), a.total_cmp(&b), "{a} {b}");
             }
+            assert_eq!(from_total_key(total_key(a)).to_bits(), a.to_bits(), "{a}");
         }
     }
 

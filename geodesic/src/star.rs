@@ -4,6 +4,8 @@
 
 use std::f32::consts::TAU;
 
+use rayon::prelude::*;
+
 /// A star about `centre`: the outline's distance from it in each of `sectors` equal angular sectors is the
 /// farthest point given in that sector (0 where the sector has none); between sector middles the distance is
 /// interpolated linearly in angle.
@@ -109,23 +111,26 @@ pub fn star_pixels(stars: &[Star], width: u32, height: u32) -> impl Iterator<Ite
         boxes.iter().filter(|b| b.1.0 < b.1.1).fold((u32::MAX, 0), |a, b| (a.0.min(b.1.0), a.1.max(b.1.1)));
     let (bw, bh) = (u1.saturating_sub(u0) as usize, v1.saturating_sub(v0) as usize);
     let mut inside = vec![false; bw * bh];
-    for (s, ((su0, su1), (sv0, sv1))) in stars.iter().zip(&boxes) {
-        let reach2 = s.reach() * s.reach();
-        // Within the smallest sector's distance no angle is needed.
-        let sure2 = s.surely_inside().powi(2);
-        for v in *sv0..*sv1 {
+    // Within a star's smallest sector distance no angle is needed.
+    let radii: Vec<(f32, f32)> =
+        stars.iter().map(|s| (s.reach() * s.reach(), s.surely_inside().powi(2))).collect();
+    inside.par_chunks_mut(bw.max(1)).enumerate().for_each(|(row, flags)| {
+        let v = v0 + row as u32;
+        for ((s, ((su0, su1), (sv0, sv1))), &(reach2, sure2)) in stars.iter().zip(&boxes).zip(&radii) {
+            if v < *sv0 || v >= *sv1 {
+                continue;
+            }
             let dy = v as f32 - s.centre[1];
-            let row = (v - v0) as usize * bw;
             for u in *su0..*su1 {
-                let k = row + (u - u0) as usize;
+                let k = (u - u0) as usize;
                 let dx = u as f32 - s.centre[0];
                 let d2 = dx * dx + dy * dy;
-                if !inside[k] && d2 <= reach2 && (d2 <= sure2 || s.contains(u as f32, v as f32)) {
-                    inside[k] = true;
+                if !flags[k] && d2 <= reach2 && (d2 <= sure2 || s.contains(u as f32, v as f32)) {
+                    flags[k] = true;
                 }
             }
         }
-    }
+    });
     inside
         .into_iter()
         .enumerate()

@@ -94,8 +94,12 @@ impl Mask {
     /// One boolean per pixel, row-major (the inverse of [`Mask::from_bools`]).
     pub fn to_bools(&self) -> Vec<bool> {
         let n = self.width as usize * self.height as usize;
-        let mut out: Vec<bool> =
-            self.words.iter().flat_map(|&w| (0..64).map(move |b| w >> b & 1 == 1)).collect();
+        let mut out = vec![false; self.words.len() * 64];
+        for (chunk, &word) in out.chunks_exact_mut(64).zip(&self.words) {
+            for (b, px) in chunk.iter_mut().enumerate() {
+                *px = word >> b & 1 == 1;
+            }
+        }
         out.truncate(n);
         out
     }

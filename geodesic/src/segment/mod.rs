@@ -20,8 +20,6 @@ use heapscan_pointcloud::mask::PixelBox;
 use heapscan_pointcloud::nalgebra::Point3;
 use heapscan_pointcloud::ops::ransac_plane;
 use heapscan_pointcloud::{CameraIntrinsics, DepthImage, Mask};
-use rand::SeedableRng;
-use rand::rngs::StdRng;
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -29,10 +27,10 @@ use crate::dataset::radius_px;
 use crate::hull::{contains, convex_hull};
 use crate::model::GeodesicNet;
 use crate::opening::{opened, opened_in};
-use crate::seeds::SeedFinder;
+use crate::seeds::{SeedFinder, from_total_key, total_key};
 use crate::star::{Star, star_pixels};
 use crate::{Error, Result};
-use round::{Round, classify_around};
+use round::{EndpointStream, Round, classify_around};
 
 /// Points the workspace's plane is fitted on.
 const PLANE_POINTS: usize = 2_000;
@@ -241,12 +239,16 @@ fn segment_in_pool(
     let d = depth.as_slice();
     // The radius of the pickable-top test, at the typical depth.
     let typical = {
-        let mut v: Vec<f32> = d.iter().step_by(TYPICAL_STRIDE).copied().filter(|x| x.is_finite()).collect();
+        // Selected by keys that order as `f32::total_cmp` does (integer comparisons are cheaper).
+        let keys = |step: usize| -> Vec<u32> {
+            d.iter().step_by(step).filter(|x| x.is_finite()).map(|&x| total_key(x)).collect()
+        };
+        let mut v = keys(TYPICAL_STRIDE);
         if v.is_empty() {
-            v = d.iter().copied().filter(|x| x.is_finite()).collect();
+            v = keys(1);
         }
         let mid = v.len() / 2;
-        *v.select_nth_unstable_by(mid, f32::total_cmp).1
+        from_total_key(*v.select_nth_unstable(mid).1)
     };
     let top_r = (options.top_radius_frac
         * radius_px(cfg.pick_radius_px, cfg.pick_radius_m, intrinsics, typical))
@@ -271,7 +273,7 @@ fn segment_in_pool(
     let mut seeds = SeedFinder::new(&opened, &tallness, w as usize, excluded, region);
     let mut labels = vec![0u16; d.len()];
     let mut instances = Vec::new();
-    let mut rng = StdRng::seed_from_u64(options.seed);
+    let mut endpoints = EndpointStream::new(options);
     while instances.len() < options.max_instances {
         let Some(seed) = seeds.next() else {
             break;
@@ -292,7 +294,7 @@ fn segment_in_pool(
         }
         let seed_px = [su as f32, sv as f32];
         let Round { mut classified, inside: mut kept, inside_polar, mut score } =
-            classify_around(net, depth, seed_px, r, w, h, options, &mut rng)?;
+            classify_around(net, depth, seed_px, r, w, h, options, &mut endpoints)?;
         // Each round's star, when the mask is made of them.
         let star = |c: [f32; 2], pts: Vec<(usize, f32)>| {
             (options.mask == MaskShape::Star).then(|| Star::from_polar(c, pts, options.sectors))
@@ -306,7 +308,7 @@ fn segment_in_pool(
             let n = kept.len() as f32;
             let c = [kept.iter().map(|p| p[0]).sum::<f32>() / n, kept.iter().map(|p| p[1]).sum::<f32>() / n];
             let Round { classified: more, inside: more_points, inside_polar, score: more_score } =
-                classify_around(net, depth, c, r, w, h, options, &mut rng)?;
+                classify_around(net, depth, c, r, w, h, options, &mut endpoints)?;
             let total = (kept.len() + more_points.len()).max(1) as f32;
             score = (score * kept.len() as f32 + more_score * more_points.len() as f32) / total;
             stars.extend(star(c, inside_polar));

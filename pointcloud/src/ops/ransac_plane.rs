@@ -40,6 +40,8 @@ pub fn ransac_plane(
     let scale2 = (hi - lo).norm_squared();
     let mut state = seed;
     let mut best: Option<(usize, Unit<Vector3<f64>>, f64)> = None;
+    // The coordinates by axis, so that a try's distances are computed four or eight at a time.
+    let axes: [Vec<f64>; 3] = [0, 1, 2].map(|k| points.iter().map(|p| p[k]).collect());
     for _ in 0..iterations {
         let [a, b, c] = [0, 1, 2].map(|_| points[(next(&mut state) % points.len() as u64) as usize]);
         let n = (b - a).cross(&(c - a));
@@ -48,8 +50,8 @@ pub fn ransac_plane(
         }
         let n = Unit::new_normalize(n);
         let d = n.dot(&a.coords);
-        let inliers = points.iter().filter(|p| (n.dot(&p.coords) - d).abs() <= threshold).count();
-        if best.as_ref().is_none_or(|b| inliers > b.0) {
+        let to_beat = best.as_ref().map(|b| b.0);
+        if let Some(inliers) = inliers_beating(&axes, &n, d, threshold, to_beat) {
             best = Some((inliers, n, d));
         }
     }
@@ -63,6 +65,34 @@ pub fn ransac_plane(
     }
     let inliers = points.iter().filter(|p| (normal.dot(&p.coords) - offset).abs() <= threshold).count();
     Some(PlaneFit { normal, offset, inliers })
+}
+
+/// Points of `axes` (x, y, z by axis) within `threshold` of the plane `n · p = d`, when more than `to_beat`;
+/// `None` as soon as the points left could no longer make more. Distances as `n.dot(p) − d`, the same bits.
+fn inliers_beating(
+    axes: &[Vec<f64>; 3],
+    n: &Vector3<f64>,
+    d: f64,
+    threshold: f64,
+    to_beat: Option<usize>,
+) -> Option<usize> {
+    const CHUNK: usize = 256;
+    let [xs, ys, zs] = axes;
+    let len = xs.len();
+    let mut inliers = 0usize;
+    for start in (0..len).step_by(CHUNK) {
+        let end = (start + CHUNK).min(len);
+        inliers += xs[start..end]
+            .iter()
+            .zip(&ys[start..end])
+            .zip(&zs[start..end])
+            .map(|((&x, &y), &z)| usize::from((n.x * x + n.y * y + n.z * z - d).abs() <= threshold))
+            .sum::<usize>();
+        if to_beat.is_some_and(|b| inliers + (len - end) <= b) {
+            return None;
+        }
+    }
+    (to_beat.is_none_or(|b| inliers > b)).then_some(inliers)
 }
 
 #[cfg(test)]
@@ -87,5 +117,31 @@ mod tests {
         assert!((fit.offset / fit.normal.dot(&expected) - 1.0 / 1.25f64.sqrt()).abs() < 1e-9);
         assert_eq!(fit.inliers, 400);
         assert!(ransac_plane(&pts[..2], 1e-3, 10, 1).is_none());
+    }
+
+    #[test]
+    fn abandoning_tries_that_cannot_win_keeps_every_count() {
+        use rand::rngs::StdRng;
+        use rand::{Rng, SeedableRng};
+        // A noisy tilted floor under clutter, 1,000 points (a count that is not a multiple of the chunk).
+        let mut rng = StdRng::seed_from_u64(3);
+        let pts: Vec<Point3<f64>> = (0..1_000)
+            .map(|i| {
+                let (x, y) = (rng.random::<f64>() * 2.0, rng.random::<f64>() * 2.0);
+                let lift = if i % 3 == 0 { rng.random::<f64>() * 0.3 } else { rng.random::<f64>() * 2e-3 };
+                Point3::new(x, y, 0.2 * x - 0.1 * y + 1.0 + lift)
+            })
+            .collect();
+        let axes: [Vec<f64>; 3] = [0, 1, 2].map(|k| pts.iter().map(|p| p[k]).collect());
+        for (k, &[a, b, c]) in [[0usize, 1, 2], [3, 9, 27], [5, 500, 999], [1, 3, 6]].iter().enumerate() {
+            let n = Unit::new_normalize((pts[b] - pts[a]).cross(&(pts[c] - pts[a])));
+            let d = n.dot(&pts[a].coords);
+            let full = pts.iter().filter(|p| (n.dot(&p.coords) - d).abs() <= 1e-3).count();
+            assert_eq!(inliers_beating(&axes, &n, d, 1e-3, None), Some(full), "try {k}");
+            for beat in [0, full / 2, full.saturating_sub(1), full, full + 1, 1_000] {
+                let expected = (full > beat).then_some(full);
+                assert_eq!(inliers_beating(&axes, &n, d, 1e-3, Some(beat)), expected, "try {k}, {beat}");
+            }
+        }
     }
 }
