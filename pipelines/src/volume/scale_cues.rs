@@ -11,10 +11,12 @@
 //! - the photographer's camera height above the ground, from body-height statistics
 //!   ([`CameraHeightPrior`]), used only when the cameras stand on the ground the heap stands on.
 //!
-//! Cues that disagree beyond their errors are reported. With three or more, the one whose removal leaves the
-//! others consistent is left out; otherwise the fused spread is widened by the Birge ratio `√(χ²/(n−1))` (as
-//! the Particle Data Group widens averages of inconsistent measurements), so that a wrong cue widens the
-//! interval instead of narrowing it around a wrong number.
+//! Cues that disagree beyond their errors are reported. With three or more, the largest group of two or more
+//! that agree among themselves sets the scale and the others are left out, when one such group is largest (or
+//! the largest groups are majorities: two majorities share a cue, and the group with the smallest χ² is taken);
+//! otherwise the fused spread is widened by the Birge ratio `√(χ²/(n−1))` (as the Particle Data Group widens
+//! averages of inconsistent measurements), so that a wrong cue widens the interval instead of narrowing it
+//! around a wrong number.
 
 use heapscan_meshvol::Plane;
 use heapscan_pointcloud::nalgebra::{Point3, Vector3};
@@ -244,6 +246,39 @@ fn chi2_limit(n: usize) -> f64 {
     k * (1.0 - 2.0 / (9.0 * k) + z * (2.0 / (9.0 * k)).sqrt()).powi(3)
 }
 
+/// The largest group (two or more) of the cues `ids` (three or more) whose χ² stays within [`chi2_limit`], when
+/// it is the only largest one or the largest are majorities (then the one of smallest χ²); `None` otherwise.
+fn agreeing_group(cues: &[ScaleCue], ids: &[usize]) -> Option<Vec<usize>> {
+    let n = ids.len();
+    if !(3..=16).contains(&n) {
+        return None;
+    }
+    // Every subset of two or more, as a bit mask over `ids` (a capture has at most a handful of cues).
+    let groups: Vec<(Vec<usize>, f64)> = (1u32..1 << n)
+        .filter(|m| m.count_ones() >= 2)
+        .map(|m| (0..n).filter(|k| m >> k & 1 == 1).map(|k| ids[k]).collect::<Vec<usize>>())
+        .map(|g| {
+            let chi2 = weighted(cues, &g).2;
+            (g, chi2)
+        })
+        .filter(|(g, chi2)| *chi2 <= chi2_limit(g.len()))
+        .collect();
+    let largest = groups.iter().map(|(g, _)| g.len()).max()?;
+    let mut best = groups.into_iter().filter(|(g, _)| g.len() == largest);
+    let first = best.next()?;
+    let rest: Vec<(Vec<usize>, f64)> = best.collect();
+    if rest.is_empty() {
+        return Some(first.0);
+    }
+    (2 * largest > n).then(|| {
+        std::iter::once(first)
+            .chain(rest)
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(g, _)| g)
+            .unwrap_or_default()
+    })
+}
+
 /// Fuses the cues. Cues whose factor or spread is not a positive number are left out.
 pub fn fuse(mut cues: Vec<ScaleCue>) -> FusedScale {
     let mut warnings = Vec::new();
@@ -271,23 +306,17 @@ pub fn fuse(mut cues: Vec<ScaleCue>) -> FusedScale {
             })
             .collect();
         warnings.push(format!("the scale cues disagree beyond their errors: {}", names.join(", ")));
-        // With three or more, the one whose removal leaves the rest consistent is the wrong one.
-        if ids.len() >= 3 {
-            let best = (0..ids.len())
-                .map(|k| {
-                    let rest: Vec<usize> = ids.iter().copied().filter(|&j| j != ids[k]).collect();
-                    (k, weighted(&cues, &rest).2, rest.len())
-                })
-                .filter(|(_, chi2, n)| *chi2 <= chi2_limit(*n))
-                .min_by(|a, b| a.1.total_cmp(&b.1));
-            if let Some((k, _, _)) = best {
-                let out = ids.remove(k);
+        // With three or more, the cues outside the largest group that agrees are the wrong ones.
+        if let Some(group) = agreeing_group(&cues, &ids) {
+            for &out in ids.iter().filter(|i| !group.contains(i)) {
                 cues[out].used = false;
                 warnings.push(format!(
-                    "the {} cue left out: the other cues agree with each other and not with it",
-                    cues[out].kind.name()
+                    "the {} cue left out: {} other cues agree with each other and not with it",
+                    cues[out].kind.name(),
+                    group.len()
                 ));
             }
+            ids = group;
         }
     }
     let (mean, sd, chi2) = weighted(&cues, &ids);
@@ -463,6 +492,42 @@ mod tests {
         let half_width = 1.96 * f.rel_std;
         assert!(half_width > (2.0f64 / f.factor).ln() && half_width > (f.factor / 1.0).ln());
         assert!(f.warnings.iter().any(|w| w.contains("disagree")));
+    }
+
+    #[test]
+    fn the_largest_agreeing_group_sets_the_scale_when_no_single_cue_explains_the_disagreement() {
+        // As measured on a benchmark capture: a marker, a false sheet, GPS and the camera height, where only
+        // the marker and the camera height agree.
+        let f = fuse(vec![
+            cue(CueKind::Marker, 1.0, 0.0107),
+            cue(CueKind::Gps, 1.534, 0.109),
+            cue(CueKind::Object, 2.631, 0.016),
+            cue(CueKind::CameraHeight, 0.876, 0.073),
+        ]);
+        let used: Vec<bool> = f.cues.iter().map(|c| c.used).collect();
+        assert_eq!(used, [true, false, false, true], "{:?}", f.warnings);
+        // The pair's own mean, its spread widened by its own Birge ratio (√χ² for two).
+        let (mean, sd, chi2) = weighted(&f.cues, &[0, 3]);
+        assert!((f.factor - mean.exp()).abs() < 1e-12, "{f:?}");
+        assert!((f.rel_std - sd * chi2.sqrt().max(1.0)).abs() < 1e-12, "{f:?}");
+        assert_eq!(f.warnings.iter().filter(|w| w.contains("left out")).count(), 2, "{:?}", f.warnings);
+        // Two pairs that agree within and not across: no group is largest, so every cue stays, widened.
+        let f = fuse(vec![
+            cue(CueKind::Marker, 1.0, 0.01),
+            cue(CueKind::Object, 1.01, 0.01),
+            cue(CueKind::Gps, 1.5, 0.05),
+            cue(CueKind::CameraHeight, 1.55, 0.05),
+        ]);
+        assert!(f.cues.iter().all(|c| c.used) && f.widened_by > 3.0, "{f:?}");
+        // Three of four agree: the fourth is left out.
+        let f = fuse(vec![
+            cue(CueKind::Marker, 1.0, 0.01),
+            cue(CueKind::Object, 1.01, 0.02),
+            cue(CueKind::Gps, 1.05, 0.06),
+            cue(CueKind::CameraHeight, 1.6, 0.05),
+        ]);
+        let used: Vec<bool> = f.cues.iter().map(|c| c.used).collect();
+        assert_eq!(used, [true, true, true, false], "{:?}", f.warnings);
     }
 
     #[test]
