@@ -44,7 +44,7 @@ use crate::progress::Progress;
 use crate::{Error, Result};
 
 /// Two-sided 95 % normal quantile for the interval.
-const Z95: f64 = 1.959_964;
+pub(crate) const Z95: f64 = 1.959_964;
 /// Relative standard deviation of the completed (hidden) side's volume beyond its priors' disagreement: the
 /// completion guesses what no photo saw. Calibrated with [`SURFACE_REL_STD`] on 20 `heap` captures measured with
 /// the marker, whose errors are the completion's and the surface's (BENCHMARKS.md, "Scale without a marker"):

@@ -15,8 +15,8 @@
 //! that agree among themselves sets the scale and the others are left out, when one such group is largest (or
 //! the largest groups are majorities: two majorities share a cue, and the group with the smallest χ² is taken);
 //! otherwise the fused spread is widened by the Birge ratio `√(χ²/(n−1))` (as the Particle Data Group widens
-//! averages of inconsistent measurements), so that a wrong cue widens the interval instead of narrowing it
-//! around a wrong number.
+//! averages of inconsistent measurements), and with three or more at least until the 95 % interval reaches
+//! every cue, so that a wrong cue widens the interval instead of narrowing it around a wrong number.
 
 use heapscan_meshvol::Plane;
 use heapscan_pointcloud::nalgebra::{Point3, Vector3};
@@ -25,6 +25,7 @@ use heapscan_sfm::ScaleSource;
 use heapscan_sfm::sheet::{ObjectSearch, ObjectSighting};
 use serde::{Deserialize, Serialize};
 
+use super::Z95;
 use crate::{Error, Result};
 
 /// Floor of a marker's or object's relative scale error beyond its own corners' spread: structure from motion
@@ -321,7 +322,13 @@ pub fn fuse(mut cues: Vec<ScaleCue>) -> FusedScale {
     }
     let (mean, sd, chi2) = weighted(&cues, &ids);
     let n = ids.len();
-    let widened_by = if n >= 2 { (chi2 / (n - 1) as f64).sqrt().max(1.0) } else { 1.0 };
+    let mut widened_by = if n >= 2 { (chi2 / (n - 1) as f64).sqrt().max(1.0) } else { 1.0 };
+    if n >= 3 && chi2 > chi2_limit(n) {
+        // Three or more that no group of agrees with: none can be trusted over the others, so the 95 %
+        // interval reaches every one of them.
+        let reach = ids.iter().map(|&i| (cues[i].factor.ln() - mean).abs()).fold(0.0, f64::max);
+        widened_by = widened_by.max(reach / (Z95 * sd));
+    }
     if widened_by > 1.0 && chi2 > chi2_limit(n) {
         warnings.push(format!("the scale's spread widened {widened_by:.2}× to cover the disagreeing cues"));
     }
@@ -519,6 +526,17 @@ mod tests {
             cue(CueKind::CameraHeight, 1.55, 0.05),
         ]);
         assert!(f.cues.iter().all(|c| c.used) && f.widened_by > 3.0, "{f:?}");
+        // Three that disagree pairwise (a false sheet, GPS, the camera height): all kept, and the 95 %
+        // interval reaches each of them.
+        let f = fuse(vec![
+            cue(CueKind::Gps, 1.0, 0.05),
+            cue(CueKind::Object, 1.715, 0.016),
+            cue(CueKind::CameraHeight, 0.571, 0.073),
+        ]);
+        assert!(f.cues.iter().all(|c| c.used), "{f:?}");
+        for c in &f.cues {
+            assert!((c.factor / f.factor).ln().abs() <= Z95 * f.rel_std * (1.0 + 1e-12), "{c:?} {f:?}");
+        }
         // Three of four agree: the fourth is left out.
         let f = fuse(vec![
             cue(CueKind::Marker, 1.0, 0.01),
