@@ -4,6 +4,7 @@
 //! completion; advice on what photo to add; the outputs and a one-page sheet.
 
 mod advice;
+mod camera_height;
 mod report;
 pub mod scale_cues;
 pub mod sheet;
