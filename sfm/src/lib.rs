@@ -36,6 +36,7 @@ pub mod marker;
 pub mod matching;
 pub mod photo;
 pub mod pipeline;
+mod quad_edges;
 pub mod reconstruction;
 pub mod refine;
 pub mod registration;

@@ -10,6 +10,7 @@ use opencv::prelude::*;
 
 use crate::error::{Error, Result};
 use crate::photo::Photo;
+use crate::quad_edges::{Polarity, refine_edges, srgb_midpoint};
 use crate::reconstruction::Reconstruction;
 use crate::triangulation::{View, triangulate};
 
@@ -21,6 +22,13 @@ const MIN_AREA_PX: f64 = 150.0;
 const MIN_CONTRAST: f64 = 30.0;
 /// Largest reprojection error (px) of a triangulated marker corner.
 const MAX_CORNER_ERROR_PX: f64 = 3.0;
+/// Smallest cell (px, the square's shortest side over 6) whose edges are refined where the light is halfway: a
+/// marker seen nearly edge-on has a border too thin to cross cleanly (and its corners, refined or not, are
+/// off by a pixel or two); such views are measured only when fewer than two views show larger cells.
+const MIN_REFINED_CELL_PX: f64 = 5.0;
+/// Largest move (px) of a corner by that refinement: it corrects the blur's bias, a fraction of a pixel; a
+/// larger move found another edge.
+const MAX_REFINE_SHIFT_PX: f64 = 1.5;
 
 /// One marker seen in one photo.
 #[derive(Debug, Clone)]
@@ -29,6 +37,8 @@ pub struct MarkerDetection {
     pub code: u16,
     /// Corners (px) in the canonical order.
     pub corners: [Point2<f64>; 4],
+    /// The pattern's cell (px): the square's shortest side over 6.
+    pub cell_px: f64,
 }
 
 /// The marker measured in the reconstruction.
@@ -36,7 +46,7 @@ pub struct MarkerDetection {
 pub struct MarkerScale {
     /// The pattern.
     pub code: u16,
-    /// Registered photos it was found in.
+    /// Registered photos it was measured in (those with the larger cells, when two or more have them).
     pub views: usize,
     /// Its mean side in the reconstruction's units.
     pub side: f64,
@@ -164,8 +174,21 @@ fn read(gray: &[u8], w: u32, h: u32, corners: [Point2<f64>; 4]) -> Option<Marker
             shift = s;
         }
     }
-    let corners = std::array::from_fn(|k| corners[(k + shift) % 4]);
-    Some(MarkerDetection { code: best, corners })
+    let corners: [Point2<f64>; 4] = std::array::from_fn(|k| corners[(k + shift) % 4]);
+    // The corners again from the square's outer edges, where the light is halfway between border and margin
+    // (cornerSubPix places them on the dark side: the square 1.5 % small in 1600 × 1200 photos); the search
+    // stays within the border cell. Kept as they are when the cells are too small for that, an edge is not
+    // clean, or a corner would move by more than a correction of the blur's bias does.
+    let cell_px = (0..4).map(|k| (corners[(k + 1) % 4] - corners[k]).norm()).fold(f64::INFINITY, f64::min)
+        / CELLS as f64;
+    let level = srgb_midpoint(dark, light);
+    let refined = (cell_px >= MIN_REFINED_CELL_PX)
+        .then(|| refine_edges(gray, w, h, &corners, level, Polarity::DarkInside, 0.8 * cell_px))
+        .flatten()
+        .and_then(|c| refine_edges(gray, w, h, &c, level, Polarity::DarkInside, 0.8 * cell_px))
+        .filter(|c| c.iter().zip(&corners).all(|(a, b)| (a - b).norm() <= MAX_REFINE_SHIFT_PX));
+    let corners = refined.unwrap_or(corners);
+    Some(MarkerDetection { code: best, corners, cell_px })
 }
 
 /// A grey photo as an OpenCV image (copied).
@@ -305,9 +328,12 @@ pub fn measure_marker(rec: &Reconstruction, photos: &[Photo], size_m: f64) -> Re
     codes.dedup();
     let mut best: Option<MarkerScale> = None;
     for code in codes {
-        let views: Vec<&(usize, MarkerDetection)> = seen.iter().filter(|(_, d)| d.code == code).collect();
+        let mut views: Vec<&(usize, MarkerDetection)> = seen.iter().filter(|(_, d)| d.code == code).collect();
         if views.len() < 2 {
             continue;
+        }
+        if views.iter().filter(|(_, d)| d.cell_px >= MIN_REFINED_CELL_PX).count() >= 2 {
+            views.retain(|(_, d)| d.cell_px >= MIN_REFINED_CELL_PX);
         }
         let mut corners = Vec::new();
         for k in 0..4 {

@@ -372,14 +372,6 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_edge_level_is_the_middle_in_light_not_in_grey_levels() {
-        // 0 and 255: the light's middle, 0.5, encodes to 188 of 255.
-        assert!((srgb_midpoint(0.0, 255.0) - 187.5).abs() < 0.6, "{}", srgb_midpoint(0.0, 255.0));
-        assert!((srgb_midpoint(120.0, 120.0) - 120.0).abs() < 1e-9);
-        assert!(srgb_midpoint(120.0, 231.0) > (120.0 + 231.0) / 2.0);
-    }
-
-    #[test]
     fn aspect_ratios_name_the_object_and_a_square_is_none() {
         assert_eq!(kind_of(297.0 / 210.0, &FLAT_OBJECTS), Some(FlatObject::A4));
         assert_eq!(kind_of(11.0 / 8.5, &FLAT_OBJECTS), Some(FlatObject::Letter));
