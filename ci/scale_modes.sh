@@ -18,6 +18,10 @@
 #   full_360     12 photos over 360°: GPS and the camera height
 #   varied       8 photos over an arc of 120–360° and ground sloping 0–5° (both drawn from the seed), the
 #                photos carrying GPSHPositioningError 4 m: GPS and the camera height
+#   wall         8 photos over 180° of a heap dumped against a wall across the far side, with the marker
+#                (--marker-size 0.25 --no-object): the marker, GPS and the camera height
+#   card         the 180° capture with an ID-1 card instead of the A4 sheet (and the marker, not used): GPS,
+#                the camera height and the card
 # Fixtures and results already in WORK_DIR are reused (remove out_MODE_SEED.json to measure again).
 set -euo pipefail
 work="${1:?usage: scale_modes.sh WORK_DIR [SEEDS] [MODES]}"
@@ -37,6 +41,8 @@ for s in $seeds; do
       gps_height|a4|gps_only|marker) dir=$(fixture half "$s" "${capture[@]}" --object a4) ;;
       height_only) dir=$(fixture nogps "$s" "${capture[@]}" --no-gps) ;;
       full_360) dir=$(fixture full "$s" "${capture[@]}" --views 12 --arc 360) ;;
+      wall) dir=$(fixture wall "$s" "${capture[@]}" --wall) ;;
+      card) dir=$(fixture card "$s" "${capture[@]}" --object card) ;;
       varied)
         arc=$(( 120 + (s * 97) % 241 ))
         slope=$(python3 -c "print(round(($s * 0.37) % 5, 2))")
@@ -47,7 +53,7 @@ for s in $seeds; do
     args=(--images "$dir/images" --out "$work/out_${mode}_$s" --truth "$dir/truth/scene.json")
     case "$mode" in
       gps_height) args+=(--no-object) ;;
-      marker) args+=(--marker-size 0.25 --no-object) ;;
+      marker|wall) args+=(--marker-size 0.25 --no-object) ;;
       gps_only) args+=(--no-camera-height --no-object) ;;
     esac
     if ! "$hs" --json volume "${args[@]}" > "$work/out_${mode}_$s.json" 2> "$work/out_${mode}_$s.log"; then
@@ -80,7 +86,7 @@ for mode in modes:
         rows.append((abs(v / t - 1) * 100, covers, r["seconds"]["total"], math.log(v / t) / u["total_rel_std"],
                      r["seconds"].get("scale", 0.0)))
         print(f"{s} {t:.3f} {v:.3f} {100 * (v / t - 1):+.2f} [{i['low']:.3f}, {i['high']:.3f}] "
-              f"{'yes' if covers else 'no'} {r['scale_source']} ({cues})")
+              f"{'yes' if covers else 'no'} {r['scale_source']} ({cues}){'; a wall found' if r.get('wall') else ''}")
     if rows:
         rms = math.sqrt(sum(r[3] ** 2 for r in rows) / len(rows))
         print(f"{mode}: median |error| {statistics.median(r[0] for r in rows):.2f} %, interval covers "

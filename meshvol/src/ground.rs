@@ -5,7 +5,7 @@
 
 use heapscan_pointcloud::TriangleMesh;
 use heapscan_pointcloud::nalgebra::{Point3, Vector3};
-use heapscan_pointcloud::ops::ransac_plane as ransac_plane_fit;
+use heapscan_pointcloud::ops::{NormalNear, ransac_plane_near};
 use serde::Serialize;
 
 use crate::topology::{edge_groups, edge_uses};
@@ -36,11 +36,16 @@ pub struct GroundOptions {
     pub iterations: usize,
     /// Seed of the sampling.
     pub seed: u64,
+    /// Where up is, when known (the cameras' up): the ground's normal must lie within [`Self::max_tilt_deg`] of
+    /// it, so that a wall with more points on it than the ground is not taken for the ground. `None`: any plane.
+    pub up: Option<[f64; 3]>,
+    /// Largest angle between the ground's normal and `up` (degrees).
+    pub max_tilt_deg: f64,
 }
 
 impl Default for GroundOptions {
     fn default() -> Self {
-        Self { threshold_rel: 0.002, iterations: 500, seed: 7 }
+        Self { threshold_rel: 0.002, iterations: 500, seed: 7, up: None, max_tilt_deg: 30.0 }
     }
 }
 
@@ -80,11 +85,23 @@ fn ransac_plane(v: &[Point3<f64>], above: &[Point3<f64>], options: &GroundOption
     }
     let (lo, hi) = v.iter().fold((v[0], v[0]), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
     let threshold = options.threshold_rel * (hi - lo).norm();
-    let fit = ransac_plane_fit(v, threshold, options.iterations, options.seed)
-        .ok_or_else(|| bad("all vertex triples are collinear"))?;
+    let near =
+        options.up.map(|up| NormalNear { axis: Vector3::from(up), max_angle_deg: options.max_tilt_deg });
+    let fit = ransac_plane_near(v, threshold, options.iterations, options.seed, near.as_ref()).ok_or_else(
+        || {
+            bad(if near.is_some() {
+                "no plane within the tilt limit of up, or all vertex triples are collinear"
+            } else {
+                "all vertex triples are collinear"
+            })
+        },
+    )?;
     let (mut normal, mut offset) = (fit.normal, fit.offset);
-    // Up is where the mesh is.
-    let side = above.iter().map(|p| normal.dot(&p.coords) - offset).sum::<f64>();
+    // Up is where the mesh is (or the up given).
+    let side = match options.up {
+        Some(up) => normal.dot(&Vector3::from(up)),
+        None => above.iter().map(|p| normal.dot(&p.coords) - offset).sum::<f64>(),
+    };
     if side < 0.0 {
         normal = -normal;
         offset = -offset;

@@ -63,11 +63,12 @@ pub mod repair;
 pub mod self_intersection;
 pub mod surface;
 pub mod topology;
+pub mod wall;
 
 pub use ball_pivoting::{BallPivotingOptions, BallPivotingResult, ball_pivoting};
 pub use distance::{SurfaceDistances, distances, sample_surface};
 pub use ground::{GroundOptions, Plane, fit_ground, fit_ground_to_points, volume_above};
-pub use heap_completion::{Completion, CompletionOptions, complete_heap};
+pub use heap_completion::{Completion, CompletionOptions, complete_heap, complete_heap_within};
 pub use heap_crop::{Coverage, HeapCrop, HeapCropOptions, bootstrap_ground_volumes, coverage, crop_heap};
 pub use measure::{MeshReport, measure};
 pub use poisson::{Boundary, PoissonOptions, PoissonResult, poisson};
@@ -76,6 +77,7 @@ pub use repair::{RepairOptions, RepairReport, remove_unused_vertices, repair};
 pub use self_intersection::{SelfIntersections, self_intersections};
 pub use surface::{SurfaceMethod, reconstruct_surface};
 pub use topology::{Topology, topology};
+pub use wall::{Wall, WallOptions, find_wall};
 
 use std::path::PathBuf;
 

@@ -23,6 +23,8 @@ const VOLUME_REL: f64 = 0.2;
 /// The same with the scale from an A4 sheet, or from the true camera height (the completed far side and the
 /// 320 px stereo dominate).
 const SHEET_VOLUME_REL: f64 = 0.2;
+/// The same for a heap against a wall (its back against the wall, completed up to it).
+const WALL_VOLUME_REL: f64 = 0.25;
 
 fn heap(dir: &Path, seed: u64, width: u32, height: u32) -> PathBuf {
     let o = HeapOptions { width, height, ..HeapOptions::default() };
@@ -257,4 +259,26 @@ fn without_a_marker_the_sheet_sets_the_scale_and_the_camera_height_and_gps_back_
     let h = measure_heap(&images, &options, &Silent).unwrap().report;
     assert_eq!(h.scale_source, ScaleSource::CameraHeight, "{:?}", h.scale_cues);
     assert!((h.volume_m3 / truth - 1.0).abs() < SHEET_VOLUME_REL, "{} vs {truth}", h.volume_m3);
+}
+
+/// A heap dumped against a wall: the wall has more dense points than the ground, yet the ground is the plane
+/// under the cameras, the wall is found, and the heap ends at it.
+#[test]
+fn a_heap_against_a_wall_is_measured_up_to_the_wall() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("heap");
+    let o = HeapOptions { width: 960, height: 720, wall: true, ..HeapOptions::default() };
+    write_heap(&dir, 4, &o, &|_| {}).unwrap();
+    let truth = read_true_volume(&dir.join("truth/scene.json")).unwrap();
+    let r = measure_heap(&dir.join("images"), &fast(Some(0.25)), &Silent).unwrap().report;
+    let w = r.wall.as_ref().expect("a wall found");
+    // The ground is not taken on the wall (their normals are at right angles); the wall's front faces the
+    // heap, and its points span over a metre of its 2.4 m.
+    let up = heapscan_pointcloud::nalgebra::Vector3::from(r.heap.plane.normal);
+    let wall_normal = heapscan_pointcloud::nalgebra::Vector3::from(w.plane.normal);
+    assert!(up.dot(&wall_normal).abs() < 0.1, "{:?} {:?}", r.heap.plane, w.plane);
+    assert!(w.plane.height(&heapscan_pointcloud::nalgebra::Point3::from(r.heap.centre)) > 0.0, "{w:?}");
+    assert!(w.height_span > 1.0, "{w:?}");
+    assert!(r.warnings.iter().any(|m| m.starts_with("a wall stands behind the heap")), "{:?}", r.warnings);
+    assert!((r.volume_m3 / truth - 1.0).abs() < WALL_VOLUME_REL, "{} vs {truth}", r.volume_m3);
 }

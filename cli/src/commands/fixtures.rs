@@ -137,6 +137,9 @@ pub struct HeapArgs {
     /// Scale the heap's heights by this (0: bare ground, a capture with no heap in it).
     #[arg(long, default_value_t = 1.0)]
     pub heap_height_factor: f64,
+    /// Stand the heap against a wall across the far side of the walk (the arc at most 180 degrees).
+    #[arg(long)]
+    pub wall: bool,
 }
 
 impl HeapArgs {
@@ -160,6 +163,7 @@ impl HeapArgs {
                 ObjectArg::Card => ObjectKind::Card,
             }),
             heap_height_factor: self.heap_height_factor,
+            wall: self.wall,
             ..HeapOptions::default()
         }
     }

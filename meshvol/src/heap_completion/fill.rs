@@ -117,12 +117,14 @@ pub(crate) fn repose_fill(
 }
 
 /// The unknown heights minimising the sum of squared discrete Laplacians over the grid's interior cells, the
-/// known heights held.
+/// known heights held; Laplacians that reach a `void` cell (behind a wall) are left out, so the surface is free
+/// where it meets the void.
 pub(crate) fn solve_fill(
     size: usize,
     known: &[Option<f64>],
     unknown: &[usize],
     slot: &[usize],
+    void: &[bool],
 ) -> Result<Vec<f64>> {
     use faer::linalg::solvers::Solve;
     use faer::sparse::{SparseColMat, Triplet};
@@ -136,7 +138,7 @@ pub(crate) fn solve_fill(
         for i in 1..size - 1 {
             let c = j * size + i;
             let stencil = [(c, -4.0), (c - 1, 1.0), (c + 1, 1.0), (c - size, 1.0), (c + size, 1.0)];
-            if stencil.iter().all(|&(s, _)| slot[s] == usize::MAX) {
+            if stencil.iter().all(|&(s, _)| slot[s] == usize::MAX) || stencil.iter().any(|&(s, _)| void[s]) {
                 continue;
             }
             let fixed: f64 = stencil.iter().filter_map(|&(s, w)| known[s].map(|v| w * v)).sum();
@@ -154,6 +156,10 @@ pub(crate) fn solve_fill(
                 }
             }
         }
+    }
+    // Every unknown on the diagonal (one that no Laplacian reaches keeps the regularisation alone: height 0).
+    for i in 0..n {
+        matrix.entry((i, i)).or_insert(0.0);
     }
     let mut triplets: Vec<Triplet<usize, usize, f64>> = Vec::with_capacity(2 * matrix.len());
     for (&(r, c), &v) in &matrix {

@@ -40,7 +40,12 @@ pub struct CompletionOptions {
     pub fill: Fill,
     /// Cells lower than this share of the highest observed cell are ground (for finding the heap's foot).
     pub foot_height: f64,
-    /// Unseen cells farther out than the ellipse fitted to the seen foot, scaled by 1 + this, are ground.
+    /// Unseen cells farther out than the ellipse fitted to the seen foot, scaled by 1 + this, are ground. The
+    /// default, 0.2, leaves the hidden foot room to bulge past that ellipse as a dumped heap's irregular outline
+    /// does; it was chosen on ten `heap` captures of 8 photos over 180° with the marker (seeds 101–110: the mean
+    /// error of the completed height field, the scale taken from the true cameras, crosses zero at 0.17–0.2;
+    /// 0.05 gave −4.5 %) and checked on ten others (111–120: median |error| 4.2 % at 0.05, 2.8 % at 0.2, mean
+    /// −3.5 % and +0.8 %): `python3 ci/completion_check.py` over those captures' outputs gives these figures.
     pub foot_margin: f64,
 }
 
@@ -72,7 +77,7 @@ impl Default for CompletionOptions {
             min_seen_neighbours: 5,
             fill: Fill::Smooth,
             foot_height: 0.05,
-            foot_margin: 0.05,
+            foot_margin: 0.2,
         }
     }
 }
@@ -160,6 +165,25 @@ pub fn complete_heap(
     sight_lines: &[(Point3<f64>, Point3<f64>)],
     options: &CompletionOptions,
 ) -> Result<Completion> {
+    complete_heap_within(points, plane, centre, radius, sight_lines, &[], options)
+}
+
+/// [`complete_heap`] for a heap that ends at `walls` (faces whose normal points to the heap's side, as
+/// [`crate::find_wall`] gives them): cells behind a wall are no part of the heap, and the fill is free at the
+/// wall (the Laplacians that would reach behind it are left out) instead of pulled down to the ground there,
+/// since a heap dumped against a wall stands against it.
+///
+/// # Errors
+/// As [`complete_heap`].
+pub fn complete_heap_within(
+    points: &[Point3<f64>],
+    plane: &Plane,
+    centre: &Point3<f64>,
+    radius: f64,
+    sight_lines: &[(Point3<f64>, Point3<f64>)],
+    walls: &[Plane],
+    options: &CompletionOptions,
+) -> Result<Completion> {
     if options.grid < 8 || options.grid > 2048 {
         return Err(Error::InvalidOption { option: "grid", reason: "must be in 8..=2048 cells".into() });
     }
@@ -200,6 +224,13 @@ pub fn complete_heap(
             })
         })
         .collect();
+    // Cells behind a wall are no part of the heap (the caller left out what was seen there).
+    let behind: Vec<bool> = (0..cells)
+        .map(|c| {
+            let p = f.world(c % size, c / size, 0.0);
+            walls.iter().any(|w| w.height(&p) < 0.0)
+        })
+        .collect();
     // Speckle: a cell counts as seen only among seen neighbours (stray points in the hidden part would pin the
     // fill to themselves).
     let observed: Vec<Option<f64>> = (0..cells)
@@ -210,7 +241,7 @@ pub fn complete_heap(
                 .filter(|&(a, b)| (a, b) != (i, j) && a >= 0 && b >= 0 && a < size as i64 && b < size as i64)
                 .filter(|&(a, b)| medians[b as usize * size + a as usize].is_some())
                 .count();
-            medians[c].filter(|_| seen_around >= options.min_seen_neighbours)
+            medians[c].filter(|_| seen_around >= options.min_seen_neighbours && !behind[c])
         })
         .collect();
     // Free space: the lowest sight line over each cell.
@@ -235,14 +266,15 @@ pub fn complete_heap(
     let outside = |c: usize| {
         outline.as_ref().is_some_and(|e| e.outside((c % size) as f64, (c / size) as f64, options.foot_margin))
     };
-    let known: Vec<Option<f64>> =
-        (0..cells).map(|c| observed[c].or_else(|| (on_edge(c) || outside(c)).then_some(0.0))).collect();
+    let known: Vec<Option<f64>> = (0..cells)
+        .map(|c| observed[c].or_else(|| (on_edge(c) || outside(c) || behind[c]).then_some(0.0)))
+        .collect();
     let unknown: Vec<usize> = (0..cells).filter(|&c| known[c].is_none()).collect();
     let mut slot = vec![usize::MAX; cells];
     for (k, &c) in unknown.iter().enumerate() {
         slot[c] = k;
     }
-    let smooth = solve_fill(size, &known, &unknown, &slot)?;
+    let smooth = solve_fill(size, &known, &unknown, &slot, &behind)?;
     let slope = typical_slope(size, f.cell, &observed);
     let repose = repose_fill(size, f.cell, &observed, &unknown, slope);
     let profile: Vec<f64> = match &outline {
@@ -442,5 +474,52 @@ mod tests {
                 .filter(|p| p.x > 0.35 && p.x < 2.3 && p.y.abs() < 1.9)
                 .all(|p| p.z <= 0.2 + 1e-9)
         );
+    }
+
+    #[test]
+    fn a_heap_against_a_wall_is_completed_up_to_the_wall_and_not_behind_it() {
+        // The dome h = 1 − r² cut by a wall along y = −0.5 (its face towards +y); the cameras on the +y side
+        // saw it down to y = 0.3, and nothing behind the wall.
+        let h = |x: f64, y: f64| (1.0 - x * x - y * y).max(0.0);
+        let n = 300;
+        let mut pts = Vec::new();
+        let mut truth = 0.0;
+        let step = 5.0 / (n - 1) as f64;
+        for j in 0..n {
+            for i in 0..n {
+                let (x, y) = (-2.5 + step * i as f64, -2.5 + step * j as f64);
+                if y < -0.5 {
+                    continue;
+                }
+                truth += h(x, y) * step * step;
+                if (x * x + y * y).sqrt() < 1.15 && y < 0.3 {
+                    continue;
+                }
+                pts.push(Point3::new(x, y, h(x, y)));
+            }
+        }
+        let wall = Plane { normal: [0.0, 1.0, 0.0], offset: -0.5 };
+        let options = CompletionOptions { grid: 100, ..CompletionOptions::default() };
+        let within =
+            complete_heap_within(&pts, &PLANE, &Point3::origin(), 1.0, &[], &[wall], &options).unwrap();
+        let open = complete_heap(&pts, &PLANE, &Point3::origin(), 1.0, &[], &options).unwrap();
+        let total = |c: &Completion| c.observed_volume + c.hidden_volume;
+        // Nothing is made behind the wall.
+        assert!(within.samples.iter().filter(|p| p.y < -0.52).all(|p| p.z.abs() < 1e-12));
+        eprintln!(
+            "truth {truth}: within {} ({} hidden, priors {:?}, outline {:?}), open {} ({} hidden, {} behind the wall)",
+            total(&within),
+            within.hidden_volume,
+            within.hidden_volume_priors,
+            within.outline,
+            total(&open),
+            open.hidden_volume,
+            open.samples.iter().filter(|p| p.y < -0.5).map(|p| p.z).sum::<f64>() * open.cell * open.cell
+        );
+        let err = |c: &Completion| total(c) / truth - 1.0;
+        // 58 % of this dome is hidden, and the ellipse through the seen quarter of its foot comes out 7–17 %
+        // small (an algebraic fit on a short arc): −19 % with the wall, −32 % without.
+        assert!(err(&within).abs() < 0.22, "{} for {truth}", total(&within));
+        assert!(err(&within).abs() < err(&open).abs() - 0.1, "within {} open {}", err(&within), err(&open));
     }
 }

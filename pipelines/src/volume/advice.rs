@@ -20,7 +20,7 @@ pub const NO_SCALE: &str = "no metric scale (no marker found, too little GPS, no
 /// The advice for a measured heap: `coverage` of the registered photos (named in `names`, in its order), the
 /// share of the volume on the side none saw, the photos that did not register, and the scale. `spread` is the
 /// volume's relative standard deviation from the scale and from the completion: the larger one's advice comes
-/// first, as what narrows the interval most.
+/// first, as what narrows the interval most. A heap `against_wall` has no far side to photograph.
 pub(crate) fn advice(
     coverage: Option<&Coverage>,
     names: &[String],
@@ -28,12 +28,22 @@ pub(crate) fn advice(
     unregistered: &[String],
     scale: ScaleSource,
     spread: [f64; 2],
+    against_wall: bool,
 ) -> Vec<String> {
     let [scale_rel_std, completion_rel_std] = spread;
     let mut advice = Vec::new();
     let name = |k: usize| names.get(k).cloned().unwrap_or_default();
     if let Some(c) = coverage {
-        if c.largest_gap_deg > MAX_EMPTY_SECTOR_DEG || hidden_share > MAX_HIDDEN_SHARE {
+        if against_wall && hidden_share > MAX_HIDDEN_SHARE {
+            advice.push(format!(
+                "the heap stands against a wall, so its back cannot be photographed: {:.0} % of the volume lies \
+                 where none looked (completed up to the wall); for a closer figure add photos from higher up, \
+                 looking over the heap towards the wall",
+                100.0 * hidden_share
+            ));
+        } else if !against_wall
+            && (c.largest_gap_deg > MAX_EMPTY_SECTOR_DEG || hidden_share > MAX_HIDDEN_SHARE)
+        {
             advice.push(format!(
                 "the photos cover {:.0}° around the heap and {:.0} % of the volume lies where none looked (completed \
                  from what was seen); for a closer figure add photos from the side facing azimuth {:.0}° (between \
@@ -102,7 +112,7 @@ mod tests {
             gap_centre_deg: 270.0,
             gap_between: [4, 0],
         };
-        let a = advice(Some(&c), &names, 0.3, &["IMG_9".into()], ScaleSource::Gps, [0.05, 0.1]);
+        let a = advice(Some(&c), &names, 0.3, &["IMG_9".into()], ScaleSource::Gps, [0.05, 0.1], false);
         assert!(a[0].contains("30 % of the volume") && a[0].contains("azimuth 270°"), "{a:?}");
         assert!(a[0].contains("between IMG_0 and IMG_4"), "{a:?}");
         assert!(a[1].contains("IMG_2 and IMG_3 are 70° apart"), "{a:?}");
@@ -110,7 +120,7 @@ mod tests {
         assert!(a[3].contains("phone GPS (±5 %"), "{a:?}");
         assert_eq!(a.len(), 4);
         // A scale less sure than the completion: the marker is what to add first.
-        let a = advice(Some(&c), &names, 0.3, &[], ScaleSource::CameraHeight, [0.2, 0.1]);
+        let a = advice(Some(&c), &names, 0.3, &[], ScaleSource::CameraHeight, [0.2, 0.1], false);
         assert!(
             a[0].contains("camera's height") && a[0].contains("±20 %") && a[0].contains("marker"),
             "{a:?}"
@@ -122,7 +132,16 @@ mod tests {
             gap_centre_deg: 337.5,
             gap_between: [7, 0],
         };
-        assert!(advice(Some(&c), &names, 0.05, &[], ScaleSource::Marker, [0.01, 0.01]).is_empty());
-        assert_eq!(advice(None, &names, 0.0, &[], ScaleSource::None, [0.0, 0.0]), [NO_SCALE]);
+        assert!(advice(Some(&c), &names, 0.05, &[], ScaleSource::Marker, [0.01, 0.01], false).is_empty());
+        assert_eq!(advice(None, &names, 0.0, &[], ScaleSource::None, [0.0, 0.0], false), [NO_SCALE]);
+        // Against a wall, the half circle is all there is to walk: no photos from behind the wall are asked for.
+        let half = Coverage {
+            azimuths_deg: vec![0.0, 45.0, 90.0, 135.0, 180.0],
+            largest_gap_deg: 180.0,
+            gap_centre_deg: 270.0,
+            gap_between: [4, 0],
+        };
+        let a = advice(Some(&half), &names, 0.3, &[], ScaleSource::Marker, [0.01, 0.1], true);
+        assert!(a.len() == 1 && a[0].contains("against a wall") && !a[0].contains("azimuth"), "{a:?}");
     }
 }

@@ -80,13 +80,9 @@ pub fn ground_below_cameras(
     points: &[Point3<f64>],
     heap_centre: &Point3<f64>,
 ) -> Option<Plane> {
-    let (normal, mean, spread) = plane_fit(centres.iter().copied())?;
-    // Collinear cameras (photos from one line) leave the plane's normal free.
-    if centres.len() < 3 || spread[1] <= 1e-6 * spread[2] {
-        return None;
-    }
-    let up = if normal.dot(&(mean - heap_centre)) >= 0.0 { normal } else { -normal };
-    let top = up.dot(&mean.coords);
+    let up = up_from_cameras(centres, heap_centre)?;
+    let mean = centres.iter().fold(Vector3::zeros(), |s, c| s + c.coords) / centres.len() as f64;
+    let top = up.dot(&mean);
     let mut heights: Vec<f64> = points.iter().map(|p| up.dot(&p.coords)).filter(|&h| h < top).collect();
     if heights.len() < 3 {
         return None;
@@ -113,6 +109,17 @@ pub fn ground_below_cameras(
     }
     (Vector3::from(plane.normal).dot(&up).clamp(-1.0, 1.0).acos().to_degrees() <= MAX_GROUND_TILT_DEG)
         .then_some(plane)
+}
+
+/// Up as the cameras say it: the normal of the plane through their centres (a person walking round a heap holds
+/// the phone at about one height), turned away from `looked_at` (where they look, below them). `None` for fewer
+/// than three cameras or cameras in a line, which leave the plane's normal free.
+pub fn up_from_cameras(centres: &[Point3<f64>], looked_at: &Point3<f64>) -> Option<Vector3<f64>> {
+    let (normal, mean, spread) = plane_fit(centres.iter().copied())?;
+    if centres.len() < 3 || spread[1] <= 1e-6 * spread[2] {
+        return None;
+    }
+    Some(if normal.dot(&(mean - looked_at)) >= 0.0 { normal } else { -normal })
 }
 
 /// The camera-height cue: `prior` over the registered cameras' mean height above `ground` (model units), when
@@ -192,6 +199,45 @@ pub fn camera_height_cue(
     ScaleCue::new(kind, factor, rel_std, detail)
 }
 
+/// Lowest and highest a hand-held phone stands above the ground (m): a photographer crouching by the heap
+/// (knees bent, phone at chest height: about 0.7 m) to a tall one holding it over the head (2.05 m stature,
+/// arms raised: about 2.3 m). The fixtures' drawn photographers hold it 1.06–1.87 m up.
+pub const PLAUSIBLE_CAMERA_HEIGHT_M: (f64, f64) = (0.7, 2.3);
+
+/// Leaves out every used GPS or object cue under whose scale the photographer would have held the phone at a
+/// height outside [`PLAUSIBLE_CAMERA_HEIGHT_M`] (widened to the prior's mean ± 4 standard deviations when a
+/// caller set another prior), and says so. Made only when the camera-height cue is used, that is when the
+/// cameras stand on the heap's ground: the cue's factor is the prior's mean over the cameras' height in model
+/// units, so under a factor `f` they stood `mean · f / factor` metres up. Such a cue is wrong whatever the
+/// other cues say (a light patch of marker size taken for a sheet made the cameras 2.7–4.2 m tall); the
+/// χ² test alone would only widen the interval when no two cues agree.
+pub fn leave_out_implausible(cues: &mut [ScaleCue], prior: &CameraHeightPrior) -> Vec<String> {
+    let Some(height) = cues
+        .iter()
+        .find(|c| c.kind == CueKind::CameraHeight && c.used && c.factor.is_finite() && c.factor > 0.0)
+    else {
+        return Vec::new();
+    };
+    let per_factor = prior.mean_m / height.factor;
+    let low = PLAUSIBLE_CAMERA_HEIGHT_M.0.min(prior.mean_m - 4.0 * prior.sd_m);
+    let high = PLAUSIBLE_CAMERA_HEIGHT_M.1.max(prior.mean_m + 4.0 * prior.sd_m);
+    let mut warnings = Vec::new();
+    for c in cues.iter_mut().filter(|c| c.used && matches!(c.kind, CueKind::Gps | CueKind::Object)) {
+        let metres = per_factor * c.factor;
+        if metres.is_finite() && (low..=high).contains(&metres) {
+            continue;
+        }
+        let why = format!(
+            "under its scale the photos were taken {metres:.2} m above the ground, where a hand-held phone \
+             stands {low:.1}-{high:.1} m"
+        );
+        warnings.push(format!("the {} cue left out: {why}", c.kind.name()));
+        c.used = false;
+        c.detail = format!("{}; {why}", c.detail);
+    }
+    warnings
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -244,6 +290,47 @@ mod tests {
         // Cameras in a line span no plane.
         let line: Vec<Point3<f64>> = (0..5).map(|i| Point3::new(i as f64, 0.0, 1.4)).collect();
         assert!(ground_below_cameras(&line, &points, &Point3::origin()).is_none());
+    }
+
+    #[test]
+    fn a_cue_that_puts_the_phone_where_no_hand_holds_it_is_left_out() {
+        // Benchmark seed 3 without the marker: a light patch taken for a Letter sheet (×1.72), GPS under 3 m of
+        // independent noise (×1.53), the camera height ×0.88: the cameras 1.59 model units up.
+        let prior = CameraHeightPrior::default();
+        let cue = |kind, factor, rel_std| ScaleCue::new(kind, factor, rel_std, "");
+        let mut cues = vec![
+            cue(CueKind::Object, 1.72, 0.016),
+            cue(CueKind::Gps, 1.53, 0.11),
+            cue(CueKind::CameraHeight, 0.88, 0.072),
+        ];
+        let warnings = leave_out_implausible(&mut cues, &prior);
+        // 1.59 × 1.72 = 2.74 m and 1.59 × 1.53 = 2.43 m: both past 2.3 m.
+        assert!(!cues[0].used && !cues[1].used && cues[2].used, "{cues:?}");
+        assert_eq!(warnings.len(), 2, "{warnings:?}");
+        assert!(warnings[0].contains("2.74 m") && cues[0].detail.contains("2.74 m"), "{warnings:?}");
+        // A sheet that puts the phone 1.40 × 0.95 / 0.88 = 1.51 m up stays, and so does a crouch at 0.75 m.
+        let mut cues = vec![
+            cue(CueKind::Object, 0.95, 0.016),
+            cue(CueKind::Gps, 0.47, 0.11),
+            cue(CueKind::CameraHeight, 0.88, 0.072),
+        ];
+        assert!(leave_out_implausible(&mut cues, &prior).is_empty() && cues.iter().all(|c| c.used));
+        // A camera on a 2.8 m pole (the caller's prior): 3.3 m is within its mean ± 4 sd, 4.0 m is not.
+        let pole = CameraHeightPrior { mean_m: 2.8, sd_m: 0.2 };
+        let mut cues = vec![
+            cue(CueKind::Object, 1.18, 0.016),
+            cue(CueKind::Gps, 1.43, 0.11),
+            cue(CueKind::CameraHeight, 1.0, 0.072),
+        ];
+        leave_out_implausible(&mut cues, &pole);
+        assert!(cues[0].used && !cues[1].used, "{cues:?}");
+        // No camera-height cue in use (the cameras on other ground): nothing to check against.
+        let mut cues =
+            vec![cue(CueKind::Object, 9.0, 0.016), ScaleCue::left_out(CueKind::CameraHeight, 1.0, 0.07, "")];
+        assert!(leave_out_implausible(&mut cues, &prior).is_empty() && cues[0].used);
+        // The marker is never checked: its size is the user's word.
+        let mut cues = vec![cue(CueKind::Marker, 3.0, 0.01), cue(CueKind::CameraHeight, 1.0, 0.072)];
+        assert!(leave_out_implausible(&mut cues, &prior).is_empty() && cues[0].used);
     }
 
     #[test]

@@ -5,6 +5,7 @@
 
 mod advice;
 mod camera_height;
+mod heap_cloud;
 mod report;
 pub mod scale_cues;
 pub mod sheet;
@@ -17,7 +18,7 @@ use heapscan_meshvol::heap_crop::plane_frame;
 use heapscan_meshvol::io::write_mesh;
 use heapscan_meshvol::{
     BallPivotingOptions, CompletionOptions, HeapCropOptions, PoissonOptions, SurfaceMethod,
-    bootstrap_ground_volumes, complete_heap, coverage, crop_heap, reconstruct_surface, topology,
+    bootstrap_ground_volumes, complete_heap_within, coverage, crop_heap, reconstruct_surface, topology,
     volume_above,
 };
 use heapscan_pointcloud::geo::enu_to_geo;
@@ -286,6 +287,9 @@ fn set_scale(sfm: &mut SfmResult, photos: &[Photo], options: &VolumeOptions) -> 
             }
         });
     }
+    if let Some(prior) = &options.camera_height {
+        warnings.extend(scale_cues::leave_out_implausible(&mut cues, prior));
+    }
     let mut fused = scale_cues::fuse(cues);
     warnings.append(&mut fused.warnings);
     fused.warnings = warnings;
@@ -388,17 +392,31 @@ pub fn measure_heap(
 
     let t = Instant::now();
     progress.begin("surface and volume", None);
-    let all = points_f64(&dense.cloud);
-    let crop = crop_heap(&all, rec.viewing_centre(), &HeapCropOptions::default())
-        .map_err(|e| Error::NoHeap { images: images.to_path_buf(), reason: e.to_string() })?;
-    // The side no photo saw, completed as a height field under the free space the photos looked through.
+    let heap_cloud::HeapCloud { points: all, kept, crop, wall } =
+        heap_cloud::heap_cloud(&points_f64(&dense.cloud), rec, images)?;
+    if let Some(w) = &wall {
+        let warning = format!(
+            "a wall stands behind the heap ({} dense points, {:.0} % of what stands on the ground, {:.2} {} \
+             high): the heap is taken to end at it, and what lies on it or behind it is left out",
+            w.points,
+            100.0 * w.share,
+            w.height_span,
+            if sfm.scale.source.is_metric() { "m" } else { "model units" }
+        );
+        progress.warn(&warning);
+        warnings.push(warning);
+    }
+    // The side no photo saw, completed as a height field under the free space the photos looked through, up to
+    // the wall when there is one.
+    let walls: Vec<heapscan_meshvol::Plane> = wall.iter().map(|w| w.plane).collect();
     let completion = match options.completion {
-        Some(fill) => Some(complete_heap(
+        Some(fill) => Some(complete_heap_within(
             &all,
             &crop.plane,
             &Point3::from(Vector3::from(crop.centre)),
             crop.equivalent_radius,
             &dense.sight_lines,
+            &walls,
             &CompletionOptions { fill, ..CompletionOptions::default() },
         )?),
         None => None,
@@ -413,6 +431,7 @@ pub fn measure_heap(
             let d = all[i].coords - centre_v;
             d.dot(&e1).abs() < half && d.dot(&e2).abs() < half
         })
+        .map(|i| kept[i])
         .collect();
     let cropped = dense.cloud.select(&region);
     let voxel = (4.0 * half * half / options.surface_points as f64).sqrt();
@@ -486,6 +505,7 @@ pub fn measure_heap(
         &unregistered,
         sfm.scale.source,
         [scale_rel_std, completion_rel_std],
+        wall.is_some(),
     );
     let gps_centre = sfm.scale.origin.as_ref().filter(|_| metric).map(|o| enu_to_geo(o, &centre.coords));
     let topo = topology(&mesh);
@@ -499,6 +519,7 @@ pub fn measure_heap(
         units: if metric { Units::Metres } else { Units::ModelUnits },
         gps_centre,
         heap: crop,
+        wall,
         completion,
         photos: PhotoCounts { given: photos.len(), registered: sfm.summary.registered, unregistered },
         regions,

@@ -168,6 +168,8 @@ pub struct HeapReport {
     pub gps_centre: Option<GeoPoint>,
     /// The heap's footprint and height.
     pub heap: HeapCrop,
+    /// The wall the heap stands against, when one was found (the heap ends at it).
+    pub wall: Option<heapscan_meshvol::Wall>,
     /// The completed hidden side.
     pub completion: Option<Completion>,
     /// Photos given / registered, and those left out.

@@ -11,6 +11,9 @@
 //! - the photographer's camera height above the ground, from body-height statistics
 //!   ([`CameraHeightPrior`], [`super::camera_height`]), used only when the cameras stand on the ground the heap stands on.
 //!
+//! Before the fusion, a GPS or object cue under whose scale the phone would have stood at a height no person
+//! holds one at is left out ([`leave_out_implausible`]).
+//!
 //! Cues that disagree beyond their errors are reported. With three or more, the largest group of two or more
 //! that agree among themselves sets the scale and the others are left out, when one such group is largest (or
 //! the largest groups are majorities: two majorities share a cue, and the group with the smallest χ² is taken);
@@ -25,7 +28,7 @@ use serde::{Deserialize, Serialize};
 use super::Z95;
 pub use super::camera_height::{
     CameraHeightPrior, MAX_GROUND_STEP, MAX_GROUND_TILT_DEG, MAX_HEIGHT_SPREAD, MIN_GROUND_POINTS,
-    camera_height_cue, ground_below_cameras,
+    PLAUSIBLE_CAMERA_HEIGHT_M, camera_height_cue, ground_below_cameras, leave_out_implausible,
 };
 
 /// Floor of a marker's or object's relative scale error beyond its own corners' spread: structure from motion

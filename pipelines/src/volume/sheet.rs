@@ -162,6 +162,12 @@ pub fn sheet(o: &HeapMeasurement) -> Result<ColorImage> {
     }
     lines.extend([
         format!("footprint    {:.2} m2, height {:.2} m", r.heap.footprint_area, r.heap.max_height),
+        match &r.wall {
+            Some(w) => {
+                format!("wall         behind the heap, {:.2} m high: the heap ends at it", w.height_span)
+            }
+            None => "wall         none found".into(),
+        },
         format!("photos       {} of {} registered", r.photos.registered, r.photos.given),
         format!("scale        {} ({})", r.scale_source, r.units.name()),
         format!("points       {} dense, {} on the heap", r.points.dense, r.points.cropped),

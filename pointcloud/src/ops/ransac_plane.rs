@@ -33,6 +33,31 @@ pub fn ransac_plane(
     iterations: usize,
     seed: u64,
 ) -> Option<PlaneFit> {
+    ransac_plane_near(points, threshold, iterations, seed, None)
+}
+
+/// A direction a plane's normal must stay near: within `max_angle_deg` of `axis` (either sign).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NormalNear {
+    /// The direction (any length but zero).
+    pub axis: Vector3<f64>,
+    /// Largest angle between the normal and the axis (degrees).
+    pub max_angle_deg: f64,
+}
+
+/// [`ransac_plane`] over the tries whose plane's normal lies near `near` (a ground plane whose normal is near
+/// where the cameras' up points, so that a wall with more points on it is not taken for the ground); the same
+/// tries and answer as [`ransac_plane`] when `near` is `None`. `None` also when no try meets the constraint; the
+/// best try unrefined when its least-squares refinement does not.
+pub fn ransac_plane_near(
+    points: &[Point3<f64>],
+    threshold: f64,
+    iterations: usize,
+    seed: u64,
+    near: Option<&NormalNear>,
+) -> Option<PlaneFit> {
+    let cos_limit = near.map(|c| (c.axis.normalize(), c.max_angle_deg.to_radians().cos()));
+    let accept = |n: &Vector3<f64>| cos_limit.is_none_or(|(axis, limit)| n.dot(&axis).abs() >= limit);
     if points.len() < 3 {
         return None;
     }
@@ -49,6 +74,9 @@ pub fn ransac_plane(
             continue;
         }
         let n = Unit::new_normalize(n);
+        if !accept(&n) {
+            continue;
+        }
         let d = n.dot(&a.coords);
         let to_beat = best.as_ref().map(|b| b.0);
         if let Some(inliers) = inliers_beating(&axes, &n, d, threshold, to_beat) {
@@ -62,6 +90,10 @@ pub fn ransac_plane(
     {
         normal = m;
         offset = m.dot(&centroid.coords);
+    }
+    if !accept(&normal) {
+        // The refinement tilted past the limit: the best try's plane as it was.
+        (normal, offset) = (n.into_inner(), d);
     }
     let inliers = points.iter().filter(|p| (normal.dot(&p.coords) - offset).abs() <= threshold).count();
     Some(PlaneFit { normal, offset, inliers })
@@ -117,6 +149,28 @@ mod tests {
         assert!((fit.offset / fit.normal.dot(&expected) - 1.0 / 1.25f64.sqrt()).abs() < 1e-9);
         assert_eq!(fit.inliers, 400);
         assert!(ransac_plane(&pts[..2], 1e-3, 10, 1).is_none());
+    }
+
+    #[test]
+    fn a_normal_held_near_an_axis_finds_the_floor_beside_a_larger_wall() {
+        // 300 points on the floor z = 0 and 600 on the wall x = 2 (from z = 0 up): the wall has more.
+        let mut pts = Vec::new();
+        for i in 0..300 {
+            pts.push(Point3::new((i % 20) as f64 * 0.1, (i / 20) as f64 * 0.1, 0.0));
+        }
+        for i in 0..600 {
+            pts.push(Point3::new(2.0, (i % 30) as f64 * 0.1, 0.05 + (i / 30) as f64 * 0.1));
+        }
+        let free = ransac_plane(&pts, 0.01, 300, 3).unwrap();
+        assert!(free.normal.x.abs() > 0.999, "{free:?}");
+        let near = NormalNear { axis: Vector3::new(0.1, 0.0, 1.0), max_angle_deg: 30.0 };
+        let floor = ransac_plane_near(&pts, 0.01, 300, 3, Some(&near)).unwrap();
+        assert!(floor.normal.z.abs() > 0.999 && floor.offset.abs() < 1e-9, "{floor:?}");
+        assert_eq!(floor.inliers, 300);
+        // Unconstrained, the same answer as the plain call; and no plane of the floor alone faces sideways.
+        assert_eq!(ransac_plane_near(&pts, 0.01, 300, 3, None), Some(free));
+        let sideways = NormalNear { axis: Vector3::x(), max_angle_deg: 30.0 };
+        assert_eq!(ransac_plane_near(&pts[..300], 0.01, 300, 3, Some(&sideways)), None);
     }
 
     #[test]
