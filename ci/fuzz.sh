@@ -79,7 +79,7 @@ echo "fuzz.sh: building the instrumented targets"
 # `cargo fuzz build` takes one target or builds them all.
 one=()
 [ "${#targets[@]}" -eq 1 ] && one=("${targets[0]}")
-cargo fuzz build -s none --dev --fuzz-dir fuzz --target-dir "$target_dir" "${one[@]}"
+cargo fuzz build -s none --fuzz-dir fuzz --target-dir "$target_dir" "${one[@]}"
 
 failed=()
 printf '%-16s %10s %9s %7s %s\n' target execs exec/s cov result
@@ -91,7 +91,7 @@ for t in "${targets[@]}"; do
   log="$work/$t.log"
   # -seed fixes libFuzzer's mutations; -rss_limit_mb and -malloc_limit_mb make an allocation past 2 GiB a
   # failure; -timeout makes an input that takes over 10 s a hang.
-  if cargo fuzz run -s none --dev --fuzz-dir fuzz --target-dir "$target_dir" "$t" "$corpus" -- \
+  if cargo fuzz run -s none --fuzz-dir fuzz --target-dir "$target_dir" "$t" "$corpus" -- \
       -runs="$runs" -seed=1 -max_len=65536 -rss_limit_mb=2048 -malloc_limit_mb=2048 -timeout=10 \
       -artifact_prefix="$artifacts" -print_final_stats=1 >"$log" 2>&1; then
     result=ok
