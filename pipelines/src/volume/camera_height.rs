@@ -89,17 +89,7 @@ pub fn ground_below_cameras(
     }
     heights.sort_by(f64::total_cmp);
     let band = GROUND_BAND * (top - heights[heights.len() / 2]);
-    // The band [h_i, h_i + band] holding the most points.
-    let (mut best, mut best_count, mut j) = (0, 0, 0);
-    for i in 0..heights.len() {
-        while j < heights.len() && heights[j] <= heights[i] + band {
-            j += 1;
-        }
-        if j - i > best_count {
-            (best, best_count) = (i, j - i);
-        }
-    }
-    let level = heights[best] + band / 2.0;
+    let level = crowded_level(&heights, band);
     let mut plane = Plane { normal: up.into(), offset: level };
     for _ in 0..2 {
         let near = points.iter().copied().filter(|p| plane.height(p).abs() <= band);
@@ -109,6 +99,21 @@ pub fn ground_below_cameras(
     }
     (Vector3::from(plane.normal).dot(&up).clamp(-1.0, 1.0).acos().to_degrees() <= MAX_GROUND_TILT_DEG)
         .then_some(plane)
+}
+
+/// The middle of the band `band` wide that holds the most of the `sorted` heights: where the ground is, since
+/// ground points crowd into one level and a heap's, a wall's or a fence's spread over their heights.
+fn crowded_level(sorted: &[f64], band: f64) -> f64 {
+    let (mut best, mut best_count, mut j) = (0, 0, 0);
+    for i in 0..sorted.len() {
+        while j < sorted.len() && sorted[j] <= sorted[i] + band {
+            j += 1;
+        }
+        if j - i > best_count {
+            (best, best_count) = (i, j - i);
+        }
+    }
+    sorted.get(best).map_or(0.0, |h| h + band / 2.0)
 }
 
 /// Up as the cameras say it: the normal of the plane through their centres (a person walking round a heap holds
@@ -182,7 +187,8 @@ pub fn camera_height_cue(
         .collect();
     if steps.len() >= MIN_GROUND_POINTS {
         steps.sort_by(f64::total_cmp);
-        let step = steps[steps.len() / 2];
+        // The crowded level, not the median: a wall or a fence by the cameras spreads points over its height.
+        let step = crowded_level(&steps, GROUND_BAND * mean);
         if step.abs() > MAX_GROUND_STEP * mean {
             return ScaleCue::left_out(
                 kind,
@@ -340,6 +346,13 @@ mod tests {
         let bank: Vec<Point3<f64>> = (0..40).map(|i| Point3::new(5.0 + 0.05 * i as f64, 0.3, 1.0)).collect();
         let c = camera_height_cue(&walk(2.8, 8.0), &flat_ground(), &Point3::origin(), &bank, &prior);
         assert!(!c.used && c.detail.contains("other ground"), "{c:?}");
+        // The ground by the cameras level with the heap's, beside a wall whose points (more of them) spread over
+        // its height: the same ground, the cue used (their median lies 16 % of the cameras' height up).
+        let mut walled: Vec<Point3<f64>> =
+            (0..40).map(|i| Point3::new(5.0 + 0.05 * i as f64, 0.3, 0.0)).collect();
+        walled.extend((0..100).map(|i| Point3::new(6.0, -1.0 + 0.02 * i as f64, 0.05 + 0.013 * i as f64)));
+        let c = camera_height_cue(&walk(2.8, 8.0), &flat_ground(), &Point3::origin(), &walled, &prior);
+        assert!(c.used, "{c:?}");
         let mut uneven = walk(2.8, 8.0);
         uneven[3].z = 0.5;
         uneven[5].z = 6.0;

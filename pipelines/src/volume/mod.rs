@@ -52,6 +52,12 @@ pub(crate) const Z95: f64 = 1.959_964;
 /// the marker, whose errors are the completion's and the surface's (BENCHMARKS.md, "Scale without a marker"):
 /// the log errors over the interval's standard deviation have an RMS of 0.9 there.
 pub const HIDDEN_VOLUME_REL_STD: f64 = 0.10;
+/// [`HIDDEN_VOLUME_REL_STD`] for a heap against a wall: what lies between the seen front and the wall is less
+/// bound by the seen foot, and the fill comes out low there (on ten `heap --wall` captures measured with the
+/// marker, seeds 101–110 of `ci/scale_modes.sh`'s wall mode, every error negative, −2 to −17 %, median −9 %).
+/// Chosen on those ten: the log errors over the interval's standard deviation have an RMS of 1.17 at 0.2 and
+/// 0.86 at 0.3 (1.65 with [`HIDDEN_VOLUME_REL_STD`], 7 of 10 covered).
+pub const WALL_HIDDEN_VOLUME_REL_STD: f64 = 0.25;
 /// Relative standard deviation of the volume from dense stereo and the surface, calibrated with
 /// [`HIDDEN_VOLUME_REL_STD`].
 pub const SURFACE_REL_STD: f64 = 0.02;
@@ -472,7 +478,8 @@ pub fn measure_heap(
     // proportion to how much of the heap it makes.
     let completion_rel_std = completion.as_ref().map_or(0.0, |c| {
         let priors = 0.5 * (c.hidden_volume_priors[0] - c.hidden_volume_priors[1]).abs();
-        priors.hypot(HIDDEN_VOLUME_REL_STD * c.hidden_volume) / volume.max(1e-12)
+        let hidden = if wall.is_some() { WALL_HIDDEN_VOLUME_REL_STD } else { HIDDEN_VOLUME_REL_STD };
+        priors.hypot(hidden * c.hidden_volume) / volume.max(1e-12)
     });
     let total = (ground_rel_std.powi(2)
         + scale_rel_std.powi(2)
