@@ -22,6 +22,8 @@ const MIN_AREA_PX: f64 = 150.0;
 const MIN_CONTRAST: f64 = 30.0;
 /// Largest reprojection error (px) of a triangulated marker corner.
 const MAX_CORNER_ERROR_PX: f64 = 3.0;
+/// Fewest bits of each colour in a pattern: a square dark or light all over inside is no marker.
+const MIN_PATTERN_BITS: u32 = 2;
 /// Smallest cell (px, the square's shortest side over 6) whose edges are refined where the light is halfway: a
 /// marker seen nearly edge-on has a border too thin to cross cleanly (and its corners, refined or not, are
 /// off by a pixel or two); such views are measured only when fewer than two views show larger cells.
@@ -164,6 +166,11 @@ fn read(gray: &[u8], w: u32, h: u32, corners: [Point2<f64>; 4]) -> Option<Marker
         if v > threshold {
             code |= 1 << k;
         }
+    }
+    // A square nearly all dark or all light inside is a dark patch (a bag, a shadow), not a printed pattern.
+    let white = code.count_ones();
+    if white < MIN_PATTERN_BITS || 16 - white < MIN_PATTERN_BITS {
+        return None;
     }
     // Canonical rotation: the smallest code; corners shifted to match.
     let (mut best, mut shift, mut c) = (code, 0usize, code);
@@ -326,7 +333,7 @@ pub fn measure_marker(rec: &Reconstruction, photos: &[Photo], size_m: f64) -> Re
     let mut codes: Vec<u16> = seen.iter().map(|(_, d)| d.code).collect();
     codes.sort_unstable();
     codes.dedup();
-    let mut best: Option<MarkerScale> = None;
+    let mut best: Option<(MarkerScale, f64)> = None;
     for code in codes {
         let mut views: Vec<&(usize, MarkerDetection)> = seen.iter().filter(|(_, d)| d.code == code).collect();
         if views.len() < 2 {
@@ -389,11 +396,13 @@ pub fn measure_marker(rec: &Reconstruction, photos: &[Photo], size_m: f64) -> Re
             scale: size_m / side,
             scale_rel_std: sd / side / 2.0,
         };
-        if best.as_ref().is_none_or(|b| m.views > b.views) {
-            best = Some(m);
+        // The pattern seen in the most photos; of two seen alike, the one measured larger in them.
+        let cells = views.iter().map(|(_, d)| d.cell_px).sum::<f64>() / views.len() as f64;
+        if best.as_ref().is_none_or(|(b, b_cells)| m.views > b.views || (m.views == b.views && cells > *b_cells)) {
+            best = Some((m, cells));
         }
     }
-    Ok(best)
+    Ok(best.map(|(m, _)| m))
 }
 
 #[cfg(test)]
@@ -414,7 +423,7 @@ mod tests {
         // A 6-cell marker of 20 px cells on white at (100, 80), bits from a fixed code.
         let (w, h) = (320u32, 260u32);
         let code: u16 = 0b1011_0010_0110_1001;
-        let draw = |turns: usize| {
+        let draw_code = |code: u16, turns: usize| {
             let mut img = vec![230u8; (w * h) as usize];
             for y in 0..120 {
                 for x in 0..120 {
@@ -432,6 +441,7 @@ mod tests {
             }
             img
         };
+        let draw = |turns: usize| draw_code(code, turns);
         let square = [(99.5, 79.5), (219.5, 79.5), (219.5, 199.5), (99.5, 199.5)];
         let mut codes = Vec::new();
         let mut first = Vec::new();
@@ -457,5 +467,8 @@ mod tests {
         for (t, &i) in first.iter().enumerate() {
             assert_eq!(i, (first[0] + 4 - t) % 4, "turn {t}: corner 0 at {i}, {first:?}");
         }
+        // A square dark all over inside, or with one light bit, is a dark patch: no marker.
+        assert!(detect_markers(&draw_code(0, 0), w, h).unwrap().is_empty());
+        assert!(detect_markers(&draw_code(1 << 5, 0), w, h).unwrap().is_empty());
     }
 }
