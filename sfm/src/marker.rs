@@ -398,7 +398,10 @@ pub fn measure_marker(rec: &Reconstruction, photos: &[Photo], size_m: f64) -> Re
         };
         // The pattern seen in the most photos; of two seen alike, the one measured larger in them.
         let cells = views.iter().map(|(_, d)| d.cell_px).sum::<f64>() / views.len() as f64;
-        if best.as_ref().is_none_or(|(b, b_cells)| m.views > b.views || (m.views == b.views && cells > *b_cells)) {
+        if best
+            .as_ref()
+            .is_none_or(|(b, b_cells)| m.views > b.views || (m.views == b.views && cells > *b_cells))
+        {
             best = Some((m, cells));
         }
     }
