@@ -53,7 +53,8 @@ fn exact_capture(
 
 #[test]
 fn the_marker_measures_its_true_side_with_exact_cameras() {
-    for (seed, (width, height)) in [(101, (1600, 1200)), (102, (1600, 1200)), (4, (960, 720))] {
+    // The capture that showed the bias at full size, and a smaller one (102 at 1600 × 1200 gave 0.9977 too).
+    for (seed, (width, height)) in [(101, (1600, 1200)), (4, (960, 720))] {
         let options = HeapOptions { width, height, photographer: true, ..HeapOptions::default() };
         let (_dir, _, photos, rec) = exact_capture(seed, &options);
         let m = measure_marker(&rec, &photos, options.marker_size_m).unwrap().expect("the marker is found");
