@@ -8,6 +8,7 @@ mod camera_height;
 mod heap_cloud;
 mod report;
 pub mod scale_cues;
+mod set_scale;
 pub mod sheet;
 
 use std::path::{Path, PathBuf};
@@ -17,22 +18,18 @@ use heapscan_meshvol::heap_completion::Fill;
 use heapscan_meshvol::heap_crop::plane_frame;
 use heapscan_meshvol::io::write_mesh;
 use heapscan_meshvol::{
-    BallPivotingOptions, CompletionOptions, HeapCropOptions, PoissonOptions, SurfaceMethod,
-    bootstrap_ground_volumes, complete_heap_within, coverage, crop_heap, reconstruct_surface, topology,
-    volume_above,
+    BallPivotingOptions, CompletionOptions, PoissonOptions, SurfaceMethod, bootstrap_ground_volumes,
+    complete_heap_within, coverage, crop_heap, reconstruct_surface, topology, volume_above,
 };
 use heapscan_pointcloud::geo::enu_to_geo;
 use heapscan_pointcloud::io::write_atomic;
-use heapscan_pointcloud::nalgebra::{Isometry3, Point3, Vector3};
+use heapscan_pointcloud::nalgebra::{Point3, Vector3};
 use heapscan_pointcloud::ops::voxel_downsample;
 use heapscan_pointcloud::{CloudFormat, ColorImage, PointCloud, TriangleMesh};
 use heapscan_segnet::heap_region::{Finder, FinderKind};
 use heapscan_sfm::dense::{DenseInput, DenseOptions, DenseResult, densify};
 use heapscan_sfm::photo::Photo;
-use heapscan_sfm::sheet::{GroundPlane, find_objects};
-use heapscan_sfm::{
-    HOLD_TABLE_FOCAL_BELOW, ScaleSource, SfmOptions, SfmResult, read_photo_dir, reconstruct, write_model,
-};
+use heapscan_sfm::{HOLD_TABLE_FOCAL_BELOW, SfmOptions, SfmResult, read_photo_dir, reconstruct, write_model};
 
 pub use heapscan_sfm::sheet::{FLAT_OBJECTS, FlatObject};
 pub use scale_cues::{CameraHeightPrior, CueKind, FusedScale, ScaleCue};
@@ -254,81 +251,6 @@ fn find_regions(
     Ok(Regions { masks, boxes })
 }
 
-/// Every scale cue of the capture, fused; the model rescaled to the fused scale, and structure from motion's
-/// scale report updated to say so.
-fn set_scale(sfm: &mut SfmResult, photos: &[Photo], options: &VolumeOptions) -> Result<FusedScale> {
-    let rec = &sfm.reconstruction;
-    let points: Vec<Point3<f64>> = rec.points.values().map(|p| p.point_in_world).collect();
-    let ground = sparse_ground(rec, &points);
-    let sc = &sfm.scale;
-    let mut cues = Vec::new();
-    let mut warnings = Vec::new();
-    match sc.source {
-        ScaleSource::Marker => {
-            let side = sc.marker.as_ref().map_or(String::new(), |m| format!("found in {} photos", m.views));
-            let rel_std = sc.scale_rel_std.hypot(scale_cues::FIDUCIAL_REL_STD);
-            cues.push(ScaleCue::new(CueKind::Marker, 1.0, rel_std, side));
-            if let (Some(g), Some(sd)) = (sc.gps_scale, sc.gps_rel_std) {
-                cues.push(gps_cue(g / sc.scale, sd, sc));
-            }
-        }
-        ScaleSource::Gps => cues.push(gps_cue(1.0, sc.scale_rel_std, sc)),
-        ScaleSource::CameraHeight | ScaleSource::Object | ScaleSource::None => {}
-    }
-    if !options.objects.is_empty() {
-        let plane = ground
-            .as_ref()
-            .ok()
-            .map(|(p, _)| GroundPlane { normal: Vector3::from(p.normal), offset: p.offset });
-        let search = find_objects(rec, photos, &options.objects, plane.as_ref())?;
-        cues.push(scale_cues::object_cue(&search, &mut warnings));
-    }
-    if let Some(prior) = &options.camera_height {
-        let centres: Vec<Point3<f64>> =
-            rec.registered().iter().filter_map(|&i| rec.images[i].centre()).collect();
-        cues.push(match &ground {
-            Ok((plane, centre)) => scale_cues::camera_height_cue(&centres, plane, centre, &points, prior),
-            Err(e) => {
-                ScaleCue::left_out(CueKind::CameraHeight, f64::NAN, f64::NAN, format!("no ground found: {e}"))
-            }
-        });
-    }
-    if let Some(prior) = &options.camera_height {
-        warnings.extend(scale_cues::leave_out_implausible(&mut cues, prior));
-    }
-    let mut fused = scale_cues::fuse(cues);
-    warnings.append(&mut fused.warnings);
-    fused.warnings = warnings;
-    if fused.source.is_metric() {
-        sfm.reconstruction.transform(fused.factor, &Isometry3::identity());
-        sfm.scale.scale *= fused.factor;
-        sfm.scale.scale_rel_std = fused.rel_std;
-        sfm.scale.source = fused.source;
-    }
-    Ok(fused)
-}
-
-fn gps_cue(factor: f64, rel_std: f64, sc: &heapscan_sfm::report::ScaleReport) -> ScaleCue {
-    let noise = sc.gps_noise_m.map_or(String::new(), |n| format!("; {n:.2} m per-photo noise"));
-    ScaleCue::new(CueKind::Gps, factor, rel_std, format!("{} photos fit their GPS{noise}", sc.inliers))
-}
-
-/// The sparse model's ground: the level plane below the cameras ([`scale_cues::ground_below_cameras`]), else
-/// the heap crop's; and where the cameras look.
-fn sparse_ground(
-    rec: &heapscan_sfm::reconstruction::Reconstruction,
-    points: &[Point3<f64>],
-) -> std::result::Result<(heapscan_meshvol::Plane, Point3<f64>), String> {
-    let centres: Vec<Point3<f64>> = rec.registered().iter().filter_map(|&i| rec.images[i].centre()).collect();
-    let look = rec.viewing_centre().unwrap_or_else(Point3::origin);
-    if let Some(plane) = scale_cues::ground_below_cameras(&centres, points, &look) {
-        return Ok((plane, look));
-    }
-    crop_heap(points, rec.viewing_centre(), &HeapCropOptions::default())
-        .map(|c| (c.plane, Point3::from(Vector3::from(c.centre))))
-        .map_err(|e| e.to_string())
-}
-
 fn points_f64(cloud: &PointCloud) -> Vec<Point3<f64>> {
     cloud.positions.iter().map(|p| p.cast::<f64>()).collect()
 }
@@ -373,7 +295,7 @@ pub fn measure_heap(
     }
     progress.begin("scale", None);
     let t_scale = Instant::now();
-    let scale_cues = set_scale(&mut sfm, &photos, options);
+    let scale_cues = set_scale::set_scale(&mut sfm, &photos, options);
     let t_scale = t_scale.elapsed().as_secs_f64();
     progress.end();
     let scale_cues = scale_cues?;
