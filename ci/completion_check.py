@@ -7,7 +7,9 @@ EXAMPLE is the release build of `heapscan-meshvol`'s `complete_cloud` example; W
 the fixtures WORK/FIXTURE_SEED/truth). Each heap's dense cloud is completed again (the environment's
 FOOT_MARGIN and FOOT_HEIGHT, when set, override the completion's defaults); the true volume is brought into the
 model's scale by the similarity of the estimated camera centres onto the true ones, so that what is printed is
-the completion's and the surface's error, not the scale's. Prints per seed and the median |error| and mean error.
+the completion's and the surface's error, not the scale's. Prints per seed that error and the scale's own
+(the estimated model against the true cameras), then the median |error| and mean error of the completion and
+the median |error| of the scale.
 """
 import json
 import math
@@ -43,7 +45,7 @@ def spread(points):
 
 def main():
     example, work, mode, fixture, seeds = sys.argv[1:6]
-    errors = []
+    errors, scales = [], []
     for s in seeds.split():
         report = json.load(open(f'{work}/out_{mode}_{s}.json'))
         heap, plane = report['heap'], report['heap']['plane']
@@ -58,10 +60,12 @@ def main():
         truth = report['truth']['volume_m3'] / k ** 3
         e = 100.0 * ((observed + hidden) / truth - 1.0)
         errors.append(e)
+        scales.append(100.0 * (1.0 / k - 1.0))
         print(f'{s} completed {observed + hidden:.3f} (hidden {hidden:.3f}) true {truth:.3f} in the model\'s scale: '
-              f'{e:+.1f} %')
+              f'{e:+.1f} %; the scale {scales[-1]:+.2f} %')
     print(f'median |error| {statistics.median(abs(e) for e in errors):.1f} %, mean {statistics.mean(errors):+.1f} % '
-          f'over {len(errors)}')
+          f'over {len(errors)}; the scale: median |error| {statistics.median(abs(x) for x in scales):.2f} %, '
+          f'{min(scales):+.2f} to {max(scales):+.2f} %')
 
 
 main()
