@@ -52,8 +52,9 @@ pub const HIDDEN_VOLUME_REL_STD: f64 = 0.10;
 /// [`HIDDEN_VOLUME_REL_STD`] for a heap against a wall: what lies between the seen front and the wall is less
 /// bound by the seen foot, and the fill comes out low there (on ten `heap --wall` captures measured with the
 /// marker, seeds 101–110 of `ci/scale_modes.sh`'s wall mode, every error negative, −2 to −17 %, median −9 %).
-/// Chosen on those ten: the log errors over the interval's standard deviation have an RMS of 1.17 at 0.2 and
-/// 0.86 at 0.3 (1.65 with [`HIDDEN_VOLUME_REL_STD`], 7 of 10 covered).
+/// Chosen on those ten, the intervals recomputed from their reports' parts by hand: the log errors over the
+/// interval's standard deviation have an RMS of 1.17 at 0.2 and 0.86 at 0.3 (1.65 with
+/// [`HIDDEN_VOLUME_REL_STD`], 7 of 10 covered); seeds 111–120 with it: 10 of 10 covered, RMS 0.69.
 pub const WALL_HIDDEN_VOLUME_REL_STD: f64 = 0.25;
 /// Relative standard deviation of the volume from dense stereo and the surface, calibrated with
 /// [`HIDDEN_VOLUME_REL_STD`].
